@@ -19,8 +19,9 @@
 //! loop {
 //!     let step = env.step(&vec![0.5; env.spec().action_space.dim()])?;
 //!     episode_return += step.reward;
+//!     let done = step.done();
 //!     obs = step.obs;
-//!     if step.done() {
+//!     if done {
 //!         break;
 //!     }
 //! }
