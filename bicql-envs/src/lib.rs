@@ -9,6 +9,7 @@
 //! * [`Env`]: the interface in Gymnasium's shape; envs are `Send`, so many step in
 //!   parallel (e.g. with rayon).
 //! * [`replay`]: replays recorded Gymnasium transitions (JSON) and reports deviations.
+//! * [`rollout`]: whole episodes and their returns; [`bench`]: env speed against bare `mj_step`.
 //!
 //! ```
 //! use bicql_envs::{Env, Task};
@@ -29,8 +30,10 @@
 //! # let _ = (obs, episode_return);
 //! # Ok::<(), bicql_envs::EnvError>(())
 //! ```
+pub mod bench;
 pub mod env;
 pub mod replay;
+pub mod rollout;
 pub mod sim;
 pub mod tasks;
 

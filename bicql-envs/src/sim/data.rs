@@ -160,6 +160,20 @@ impl Data {
         Ok(())
     }
 
+    /// `nstep` bare `mj_step` calls, outside the error guard and without the instability
+    /// check: the reference loop that benchmarks compare [`Data::step`] with. A MuJoCo fatal
+    /// error here aborts the process (with its message) instead of returning an error.
+    #[doc(hidden)]
+    pub fn bare_mj_step_loop(&mut self, nstep: usize) {
+        let m = self.model.as_ptr();
+        let d = self.ptr.as_ptr();
+        for _ in 0..nstep {
+            // SAFETY: model and data are valid and belong together; ensure_runtime installed
+            // handlers under which a MuJoCo error aborts rather than exits or waits on stdin.
+            unsafe { sys::mj_step(m, d) };
+        }
+    }
+
     /// Simulation time in seconds.
     pub fn time(&self) -> f64 {
         self.raw().time

@@ -1,0 +1,82 @@
+//! `bicql bench ...`: speed measurements, each printed as a table or one JSON object.
+
+use bicql_envs::bench::{bench_envs, EnvBenchConfig, TaskBench};
+use bicql_envs::Task;
+use clap::{Args, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    what: BenchWhat,
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Env steps/s of each task against a bare loop of frame_skip mj_step calls on the same
+    /// model, with the same actions and resets, in the same run; and N envs in parallel.
+    Env {
+        /// Tasks to measure (default: all four).
+        #[arg(long = "task")]
+        tasks: Vec<Task>,
+        /// Env steps per timed run.
+        #[arg(long, default_value_t = 20_000)]
+        steps: usize,
+        /// Timed runs of each kind; the best is kept.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Batch sizes of envs stepped in parallel on the thread pool.
+        #[arg(long = "parallel-envs", value_delimiter = ',', default_values_t = [2, 8])]
+        parallel_envs: Vec<usize>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
+    match args.what {
+        BenchWhat::Env { tasks, steps, repeats, parallel_envs, json } => {
+            anyhow::ensure!(steps > 0 && repeats > 0, "--steps and --repeats must be at least 1");
+            anyhow::ensure!(parallel_envs.iter().all(|&n| n > 0), "--parallel-envs sizes must be at least 1");
+            let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
+            let config = EnvBenchConfig { steps, repeats, parallel_envs };
+            if !json {
+                println!(
+                    "{:<15} {:>14} {:>14} {:>13} {:>7}  parallel ({} threads)",
+                    "task",
+                    "env steps/s",
+                    "bare steps/s",
+                    "mj_step/s",
+                    "ratio",
+                    rayon::current_num_threads()
+                );
+            }
+            let report = bench_envs(&tasks, &config, |t| {
+                if json {
+                    eprintln!("measured {}", t.task);
+                } else {
+                    print_row(t);
+                }
+            })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn print_row(t: &TaskBench) {
+    let parallel: Vec<String> =
+        t.parallel.iter().map(|p| format!("{} envs {:.0}/s", p.envs, p.env_steps_per_s)).collect();
+    println!(
+        "{:<15} {:>14.0} {:>14.0} {:>13.0} {:>7.3}  {}",
+        t.task,
+        t.env_steps_per_s,
+        t.bare_steps_per_s,
+        t.mj_step_per_s,
+        t.ratio,
+        parallel.join(", ")
+    );
+}

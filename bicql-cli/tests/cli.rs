@@ -1,0 +1,112 @@
+//! The `bicql` binary as a user runs it.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn bicql(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_bicql")).args(args).output().expect("bicql runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn fixture(name: &str) -> String {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/gymnasium-v4");
+    root.join(name).display().to_string()
+}
+
+#[test]
+fn envs_lists_the_four_tasks_with_their_sizes() {
+    let out = bicql(&["envs"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    for (id, obs, act) in [("HalfCheetah-v4", 17, 6), ("Hopper-v4", 11, 3), ("Walker2d-v4", 17, 6), ("Ant-v4", 27, 8)] {
+        let line = text.lines().find(|l| l.contains(id)).unwrap_or_else(|| panic!("{id} missing:\n{text}"));
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(fields[2..4], [obs.to_string(), act.to_string()], "{line}");
+    }
+    let out = bicql(&["envs", "--json"]);
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("valid JSON");
+    assert_eq!(json["tasks"].as_array().unwrap().len(), 4);
+    assert_eq!(json["tasks"][3]["observation_dim"], 27);
+}
+
+#[test]
+fn replay_passes_on_gymnasium_fixtures() {
+    let out = bicql(&["envs", "replay", &fixture("small/walker2d.json")]);
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("PASS") && text.contains("next_qvel") && text.contains("one step"), "{text}");
+    let out = bicql(&["envs", "replay", "--json", &fixture("hopper.json")]);
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("valid JSON");
+    assert_eq!(json["pass"], true);
+    assert_eq!(json["trajectory"]["reward"]["max_abs"], 0.0);
+}
+
+#[test]
+fn replay_on_a_variant_model_reports_the_deviation_and_fails() {
+    let dir = std::env::temp_dir().join(format!("bicql-cli-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let xml = std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/mjcf/hopper.xml")).unwrap();
+    let variant = xml.replace(r#"friction="2.0""#, r#"friction="1.0""#);
+    assert_ne!(variant, xml);
+    let path = dir.join("hopper_low_friction.xml");
+    std::fs::write(&path, variant).unwrap();
+    let out = bicql(&["envs", "replay", "--mjcf", path.to_str().unwrap(), &fixture("small/hopper.json")]);
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(out.status.code(), Some(1), "{}", stdout(&out));
+    assert!(stdout(&out).contains("FAIL"), "{}", stdout(&out));
+}
+
+#[test]
+fn replay_errors_name_the_file() {
+    let out = bicql(&["envs", "replay", "no/such/recording.json"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("no/such/recording.json"), "{}", stderr(&out));
+    let not_json = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
+    let out = bicql(&["envs", "replay", not_json.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(err.contains("Cargo.toml") && err.contains("not a recording"), "{err}");
+    let out = bicql(&["envs", "replay", "--task", "humanoid", &fixture("hopper.json")]);
+    assert_eq!(out.status.code(), Some(2), "clap rejects an unknown task");
+    assert!(stderr(&out).contains("humanoid"));
+    let out = bicql(&["envs", "replay", "--task", "ant", &fixture("hopper.json")]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("Hopper-v4") && stderr(&out).contains("Ant-v4"), "{}", stderr(&out));
+}
+
+#[test]
+fn rollout_is_deterministic_across_thread_counts() {
+    let run = |threads: &str| {
+        let out = bicql(&["--threads", threads, "rollout", "--task", "walker2d", "--episodes", "4", "--seed", "3", "--json"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).expect("valid JSON")
+    };
+    let one = run("1");
+    let two = run("2");
+    assert_eq!(one["episodes"], two["episodes"]);
+    assert_eq!(one["episodes"].as_array().unwrap().len(), 4);
+    assert_eq!(one["episodes"][0]["seed"], 3);
+    let out = bicql(&["--threads", "0", "rollout"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("--threads"));
+}
+
+#[test]
+fn bench_env_prints_one_json_object() {
+    let out = bicql(&["bench", "env", "--task", "hopper", "--steps", "200", "--repeats", "1", "--parallel-envs", "2", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
+    let task = &json["tasks"][0];
+    assert_eq!(task["task"], "Hopper-v4");
+    for key in ["env_steps_per_s", "bare_steps_per_s", "mj_step_per_s", "ratio"] {
+        assert!(task[key].as_f64().unwrap() > 0.0, "{key}: {task}");
+    }
+    assert_eq!(task["parallel"][0]["envs"], 2);
+}
