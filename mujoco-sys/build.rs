@@ -67,9 +67,7 @@ fn multiarch_lib_dirs(prefix: &Path) -> Vec<PathBuf> {
 fn has_library(dir: &Path) -> bool {
     ["libmujoco.so", "libmujoco.dylib", "mujoco.lib"].iter().any(|f| dir.join(f).exists())
         || std::fs::read_dir(dir)
-            .map(|entries| {
-                entries.flatten().any(|e| e.file_name().to_string_lossy().starts_with("libmujoco.so"))
-            })
+            .map(|entries| entries.flatten().any(|e| e.file_name().to_string_lossy().starts_with("libmujoco.so")))
             .unwrap_or(false)
 }
 
@@ -105,7 +103,8 @@ fn locate() -> Result<(PathBuf, PathBuf), String> {
             prefix.display()
         ));
     }
-    let searched: Vec<String> = prefixes.iter().map(|p| p.join("include/mujoco/mujoco.h").display().to_string()).collect();
+    let searched: Vec<String> =
+        prefixes.iter().map(|p| p.join("include/mujoco/mujoco.h").display().to_string()).collect();
     Err(format!("MuJoCo headers not found (looked for {}). {install_hint}", searched.join(", ")))
 }
 
@@ -155,7 +154,8 @@ mod generate {
         let out = PathBuf::from(env::var("OUT_DIR").expect("cargo sets OUT_DIR")).join("bindings.rs");
         generated.write_to_file(&out).unwrap_or_else(|e| super::fail(&format!("cannot write {}: {e}", out.display())));
         if env::var("MUJOCO_SYS_WRITE_BINDINGS").as_deref() == Ok("1") {
-            let committed = PathBuf::from(env::var("CARGO_MANIFEST_DIR").expect("cargo sets it")).join("src/bindings.rs");
+            let committed =
+                PathBuf::from(env::var("CARGO_MANIFEST_DIR").expect("cargo sets it")).join("src/bindings.rs");
             std::fs::copy(&out, &committed)
                 .unwrap_or_else(|e| super::fail(&format!("cannot write {}: {e}", committed.display())));
         }

@@ -10,7 +10,10 @@ use std::path::PathBuf;
 const TOLERANCE: f64 = 1e-9;
 
 fn fixture(dir: &str, task: Task) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/gymnasium-v4").join(dir).join(format!("{}.json", task.name()))
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/gymnasium-v4")
+        .join(dir)
+        .join(format!("{}.json", task.name()))
 }
 
 fn run(dir: &str, task: Task) -> ReplayReport {

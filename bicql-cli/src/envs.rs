@@ -45,7 +45,9 @@ enum EnvsCommand {
 pub fn run(args: EnvsArgs) -> anyhow::Result<ExitCode> {
     match args.command {
         None => list(args.json),
-        Some(EnvsCommand::Replay { file, task, mjcf, tolerance, json }) => replay_file(file, task, mjcf, tolerance, json),
+        Some(EnvsCommand::Replay { file, task, mjcf, tolerance, json }) => {
+            replay_file(file, task, mjcf, tolerance, json)
+        }
     }
 }
 
@@ -70,7 +72,10 @@ fn list(json: bool) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "tasks": rows }))?);
         return Ok(ExitCode::SUCCESS);
     }
-    println!("{:<12} {:<15} {:>8} {:>8} {:>7} {:>11} {:>10}", "task", "reproduces", "obs dim", "act dim", "dt (s)", "frame skip", "max steps");
+    println!(
+        "{:<12} {:<15} {:>8} {:>8} {:>7} {:>11} {:>10}",
+        "task", "reproduces", "obs dim", "act dim", "dt (s)", "frame skip", "max steps"
+    );
     for task in Task::ALL {
         let env = task.make()?;
         let spec = env.spec();
@@ -100,7 +105,9 @@ fn replay_file(
     let recording = load_recording(&file)?;
     let task = match task {
         Some(t) => t,
-        None => recording.task().with_context(|| format!("{}: field `env`; pass --task to choose one", file.display()))?,
+        None => {
+            recording.task().with_context(|| format!("{}: field `env`; pass --task to choose one", file.display()))?
+        }
     };
     let mut env = match &mjcf {
         Some(path) => task.make_on_model(Arc::new(Model::from_xml_file(path)?), task.default_config())?,
@@ -137,7 +144,10 @@ fn print_report(file: &std::path::Path, report: &ReplayReport, tolerance: f64, p
     println!();
     print_table("one step from each recorded state (cold solver warm start, so not always exact):", &report.one_step);
     for m in &report.flag_mismatches {
-        println!("flag mismatch: episode {} step {}: {} recorded {}, replayed {}", m.episode, m.step, m.flag, m.recorded, m.replayed);
+        println!(
+            "flag mismatch: episode {} step {}: {} recorded {}, replayed {}",
+            m.episode, m.step, m.flag, m.recorded, m.replayed
+        );
     }
     for name in &report.missing_info {
         println!("info term mismatch: {name}");

@@ -11,7 +11,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "bicql", version, about = "Offline inverse RL (BiCQL-ML) on MuJoCo tasks: from raw simulator to report")]
+#[command(
+    name = "bicql",
+    version,
+    about = "Offline inverse RL (BiCQL-ML) on MuJoCo tasks: from raw simulator to report"
+)]
 struct Cli {
     /// Worker threads for everything parallel (one pool for the whole run). Default: the
     /// machine's available cores. Results do not depend on it unless a command says so.

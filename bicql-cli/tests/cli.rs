@@ -52,7 +52,8 @@ fn replay_passes_on_gymnasium_fixtures() {
 fn replay_on_a_variant_model_reports_the_deviation_and_fails() {
     let dir = std::env::temp_dir().join(format!("bicql-cli-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let xml = std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/mjcf/hopper.xml")).unwrap();
+    let xml =
+        std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/mjcf/hopper.xml")).unwrap();
     let variant = xml.replace(r#"friction="2.0""#, r#"friction="1.0""#);
     assert_ne!(variant, xml);
     let path = dir.join("hopper_low_friction.xml");
@@ -84,7 +85,8 @@ fn replay_errors_name_the_file() {
 #[test]
 fn rollout_is_deterministic_across_thread_counts() {
     let run = |threads: &str| {
-        let out = bicql(&["--threads", threads, "rollout", "--task", "walker2d", "--episodes", "4", "--seed", "3", "--json"]);
+        let out =
+            bicql(&["--threads", threads, "rollout", "--task", "walker2d", "--episodes", "4", "--seed", "3", "--json"]);
         assert!(out.status.success(), "{}", stderr(&out));
         serde_json::from_slice::<serde_json::Value>(&out.stdout).expect("valid JSON")
     };
@@ -100,7 +102,19 @@ fn rollout_is_deterministic_across_thread_counts() {
 
 #[test]
 fn bench_env_prints_one_json_object() {
-    let out = bicql(&["bench", "env", "--task", "hopper", "--steps", "200", "--repeats", "1", "--parallel-envs", "2", "--json"]);
+    let out = bicql(&[
+        "bench",
+        "env",
+        "--task",
+        "hopper",
+        "--steps",
+        "200",
+        "--repeats",
+        "1",
+        "--parallel-envs",
+        "2",
+        "--json",
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
     let task = &json["tasks"][0];

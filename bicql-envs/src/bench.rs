@@ -78,7 +78,11 @@ fn random_actions(dim: usize, n: usize, seed: u64) -> Vec<Vec<f64>> {
 }
 
 /// Steps the env through `actions`, resetting when an episode ends; returns the seconds taken.
-fn time_env(task: Task, actions: &[Vec<f64>], record: Option<&mut Vec<(usize, Vec<f64>, Vec<f64>)>>) -> Result<f64, EnvError> {
+fn time_env(
+    task: Task,
+    actions: &[Vec<f64>],
+    record: Option<&mut Vec<(usize, Vec<f64>, Vec<f64>)>>,
+) -> Result<f64, EnvError> {
     let mut env = task.make()?;
     let mut resets = Vec::new();
     let mut seed = 0;
@@ -181,7 +185,11 @@ pub fn bench_task(task: Task, config: &EnvBenchConfig) -> Result<TaskBench, EnvE
 }
 
 /// Benchmarks every task in `tasks`, calling `progress` after each.
-pub fn bench_envs(tasks: &[Task], config: &EnvBenchConfig, mut progress: impl FnMut(&TaskBench)) -> Result<EnvBenchReport, EnvError> {
+pub fn bench_envs(
+    tasks: &[Task],
+    config: &EnvBenchConfig,
+    mut progress: impl FnMut(&TaskBench),
+) -> Result<EnvBenchReport, EnvError> {
     let mut results = Vec::new();
     for &task in tasks {
         let result = bench_task(task, config)?;

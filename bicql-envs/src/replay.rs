@@ -67,9 +67,9 @@ pub struct RecordedStep {
 /// Why a recording could not be replayed.
 #[derive(Debug, Error)]
 pub enum ReplayError {
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}")]
     Io { path: String, source: std::io::Error },
-    #[error("{path} is not a recording of Gymnasium transitions: {source}")]
+    #[error("{path} is not a recording of Gymnasium transitions (JSON as in tests/fixtures/gymnasium-v4)")]
     Parse { path: String, source: serde_json::Error },
     #[error("{path}: {message}")]
     Invalid { path: String, message: String },
@@ -179,7 +179,8 @@ struct Tracker(BTreeMap<String, Deviation>);
 
 impl Tracker {
     fn compare(&mut self, quantity: &str, episode: usize, step: Option<usize>, replayed: &[f64], recorded: &[f64]) {
-        let entry = self.0.entry(quantity.to_string()).or_insert(Deviation { max_abs: 0.0, episode, step, compared: 0 });
+        let entry =
+            self.0.entry(quantity.to_string()).or_insert(Deviation { max_abs: 0.0, episode, step, compared: 0 });
         entry.compared += recorded.len();
         for (a, b) in replayed.iter().zip(recorded) {
             // Identical values (infinities included) deviate by 0; a NaN on one side only is infinite.
@@ -205,10 +206,15 @@ pub fn replay(recording: &Recording, env: &mut LocomotionEnv) -> Result<ReplayRe
         return Err(invalid(format!("the recording is of {}, the env is {}", recording.env, task.gym_id())));
     }
     if recording.frame_skip != task.frame_skip() {
-        return Err(invalid(format!("frame_skip {} in the recording, {} in the task", recording.frame_skip, task.frame_skip())));
+        return Err(invalid(format!(
+            "frame_skip {} in the recording, {} in the task",
+            recording.frame_skip,
+            task.frame_skip()
+        )));
     }
     let model = env.data().model().clone();
-    if recording.timestep != model.timestep() || (recording.nq, recording.nv, recording.nu) != (model.nq(), model.nv(), model.nu())
+    if recording.timestep != model.timestep()
+        || (recording.nq, recording.nv, recording.nu) != (model.nq(), model.nv(), model.nu())
     {
         return Err(invalid(format!(
             "the recording's model (timestep {}, nq {}, nv {}, nu {}) is not the env's (timestep {}, nq {}, nv {}, nu {})",
@@ -251,9 +257,10 @@ pub fn replay(recording: &Recording, env: &mut LocomotionEnv) -> Result<ReplayRe
                     missing_info.insert(format!("{name} (reported, not recorded)"));
                 }
             }
-            for (flag, rec, rep) in
-                [("terminated", recorded.terminated, step.terminated), ("truncated", recorded.truncated, step.truncated)]
-            {
+            for (flag, rec, rep) in [
+                ("terminated", recorded.terminated, step.terminated),
+                ("truncated", recorded.truncated, step.truncated),
+            ] {
                 if rec != rep {
                     flag_mismatches.push(FlagMismatch { episode: e, step: s, flag, recorded: rec, replayed: rep });
                 }

@@ -38,7 +38,11 @@ impl Clone for Data {
 
 impl std::fmt::Debug for Data {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Data").field("time", &self.time()).field("qpos", &self.qpos()).field("qvel", &self.qvel()).finish()
+        f.debug_struct("Data")
+            .field("time", &self.time())
+            .field("qpos", &self.qpos())
+            .field("qvel", &self.qvel())
+            .finish()
     }
 }
 
@@ -284,7 +288,9 @@ mod tests {
         let err = Model::from_xml_str("<mujoco><worldbody><body><geom type='nonsense'/></body></worldbody></mujoco>")
             .unwrap_err();
         match err {
-            SimError::Load { message, .. } => assert!(message.contains("nonsense") || message.contains("type"), "{message}"),
+            SimError::Load { message, .. } => {
+                assert!(message.contains("nonsense") || message.contains("type"), "{message}")
+            }
             other => panic!("unexpected error {other:?}"),
         }
         let err = Model::from_xml_str("not xml at all").unwrap_err();

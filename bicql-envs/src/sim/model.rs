@@ -74,8 +74,10 @@ impl Model {
         if !path.is_file() {
             return Err(SimError::Load { source_name, message: "no such file".into() });
         }
-        let c_path = CString::new(path.as_os_str().as_encoded_bytes())
-            .map_err(|_| SimError::Load { source_name: source_name.clone(), message: "path contains a NUL byte".into() })?;
+        let c_path = CString::new(path.as_os_str().as_encoded_bytes()).map_err(|_| SimError::Load {
+            source_name: source_name.clone(),
+            message: "path contains a NUL byte".into(),
+        })?;
         Self::load(&c_path, None, source_name)
     }
 

@@ -237,7 +237,9 @@ impl TaskConfig {
             ("healthy_state_range", self.healthy_state_range),
         ] {
             if lo.is_nan() || hi.is_nan() || lo > hi {
-                return Err(EnvError::InvalidConfig(format!("{name} is ({lo}, {hi}); it must be (low, high), low ≤ high")));
+                return Err(EnvError::InvalidConfig(format!(
+                    "{name} is ({lo}, {hi}); it must be (low, high), low ≤ high"
+                )));
             }
         }
         if self.max_episode_steps == 0 {
@@ -287,7 +289,8 @@ impl LocomotionEnv {
     fn new(task: Task, model: Arc<Model>, config: TaskConfig) -> Result<LocomotionEnv, EnvError> {
         config.validate()?;
         let rules = task.rules();
-        let mismatch = |what, expected, got| EnvError::ModelMismatch { task: task.gym_id().into(), what, expected, got };
+        let mismatch =
+            |what, expected, got| EnvError::ModelMismatch { task: task.gym_id().into(), what, expected, got };
         let sizes = rules.sizes;
         if model.nq() != sizes.nq {
             return Err(mismatch("nq", sizes.nq, model.nq()));
@@ -303,10 +306,8 @@ impl LocomotionEnv {
             what: "no body is named \"torso\"".into(),
         })?;
         let ctrlrange = model.actuator_ctrlrange();
-        let action_space = BoxSpace {
-            low: ctrlrange.iter().map(|r| r[0]).collect(),
-            high: ctrlrange.iter().map(|r| r[1]).collect(),
-        };
+        let action_space =
+            BoxSpace { low: ctrlrange.iter().map(|r| r[0]).collect(), high: ctrlrange.iter().map(|r| r[1]).collect() };
         let spec = EnvSpec {
             id: task.gym_id().to_string(),
             observation_space: BoxSpace::unbounded((rules.observation_dim)(&config)),

@@ -77,7 +77,8 @@ mod tests {
         for k in 0..8 {
             r[k] += a[8 + k];
         }
-        let expected = (((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7])) + a[16]) + a[17] + a[18] + a[19];
+        let expected =
+            (((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7])) + a[16]) + a[17] + a[18] + a[19];
         assert_eq!(sum(&a), expected);
     }
 
