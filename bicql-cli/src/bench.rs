@@ -1,5 +1,6 @@
 //! `bicql bench ...`: speed measurements, each printed as a table or one JSON object.
 
+use bicql_core::nn::bench::{run as bench_nn, NnBenchConfig};
 use bicql_envs::bench::{bench_envs, EnvBenchConfig, TaskBench};
 use bicql_envs::Task;
 use clap::{Args, Subcommand};
@@ -28,6 +29,20 @@ enum BenchWhat {
         /// Batch sizes of envs stepped in parallel on the thread pool.
         #[arg(long = "parallel-envs", value_delimiter = ',', default_values_t = [2, 8])]
         parallel_envs: Vec<usize>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The neural-network primitives: the machine's f32 GEMM peak measured in this run, and an
+    /// MLP training step (HalfCheetah critic dims, batch 256 and 2560) as a fraction of it,
+    /// for each thread count.
+    Nn {
+        /// Thread counts to measure (default: 1 and all cores).
+        #[arg(long = "threads-list", value_delimiter = ',')]
+        threads: Vec<usize>,
+        /// Repetitions of each timed step.
+        #[arg(long, default_value_t = 300)]
+        repeats: usize,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -61,6 +76,20 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             })?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchWhat::Nn { threads, repeats, json } => {
+            anyhow::ensure!(repeats > 0 && threads.iter().all(|&t| t > 0), "--repeats and thread counts must be ≥ 1");
+            let mut config = NnBenchConfig { step_repetitions: repeats, ..NnBenchConfig::default() };
+            if !threads.is_empty() {
+                config.threads = threads;
+            }
+            let report = bench_nn(&config);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{report}");
             }
             Ok(ExitCode::SUCCESS)
         }

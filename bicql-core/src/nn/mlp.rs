@@ -1,0 +1,442 @@
+//! A multi-layer perceptron: dense layers with one activation between them and one at the output.
+//!
+//! The network ([`Mlp`]) holds only parameters. What one forward pass leaves for its backward pass lives in an
+//! [`MlpTape`], and gradients in [`MlpGrads`]; so one network can be run on several batches in one training step
+//! (e.g. `Q(s, a)` on 256 rows and `Q(s, a_i)` on 2560 rows) with one tape each, and their gradients accumulated.
+//!
+//! Steady state allocates no buffers: a tape's buffers are sized on first use and reallocated only when the batch
+//! size (or the network) changes, so keep one tape per call site. (What is still allocated per call is small: a
+//! few slice lists here, and the `gemm` crate's packing buffers.)
+//!
+//! # Threads: the batch is split, not the GEMMs
+//!
+//! On a pool of `T > 1` threads a batch of `B` samples is cut into `T` runs of consecutive samples (contiguous in
+//! the `features x batch` layout). Each thread runs the whole forward pass of its run with serial GEMMs; backward,
+//! each thread backpropagates its run and computes partial weight gradients, summed at the end. That is one
+//! fork-join per pass instead of one per GEMM. Measured with 2 threads, interleaving both strategies in one
+//! process on the 23-256-256-1 critic (forward + backward, min / median of 500): batch 256, 434 / 623 us split vs
+//! 599 / 801 us with parallel GEMMs; 2560 rows, 4.25 / 5.06 ms vs 5.37 / 6.69 ms. Runs are at least
+//! [`MIN_COLUMNS_PER_THREAD`] samples; smaller batches run as one run with [`Parallelism::Auto`] GEMMs.
+
+use super::activation::Activation;
+use super::dense::{Dense, DenseGrads, GradMode};
+use super::error::NnError;
+use super::gemm::Parallelism;
+use super::init::Init;
+use nalgebra::DMatrix;
+use rand::Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// A stack of dense layers, `features x batch` in and out.
+///
+/// ```
+/// use bicql_core::nn::{Activation, Init, Mlp, MlpTape};
+/// use nalgebra::DMatrix;
+/// use rand::SeedableRng;
+/// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+/// let q = Mlp::new(&[23, 256, 256, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
+/// let mut tape = MlpTape::default();
+/// let states_actions = DMatrix::<f32>::zeros(23, 256); // one sample per column
+/// let values = q.forward(&states_actions, &mut tape);
+/// assert_eq!(values.shape(), (1, 256));
+/// ```
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Mlp {
+    /// The layers, input side first.
+    pub layers: Vec<Dense>,
+    /// Applied after every layer but the last.
+    pub hidden_activation: Activation,
+    /// Applied after the last layer.
+    pub output_activation: Activation,
+}
+
+/// Gradients with the shapes of an [`Mlp`]'s parameters, layer by layer.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MlpGrads {
+    /// One entry per layer of the network.
+    pub layers: Vec<DenseGrads>,
+}
+
+/// Which input gradient a backward pass computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputGrad {
+    /// Parameters only (the usual case; saves the first layer's `Wᵀ δ` product).
+    Skip,
+    /// Also `dL/dx`, read afterwards with [`MlpTape::input_grad`] (e.g. `dQ/da` for the SAC actor loss).
+    Compute,
+}
+
+/// The buffers of one forward/backward pass of an [`Mlp`]: its input, every layer's output and gradient.
+#[derive(Clone, Debug, Default)]
+pub struct MlpTape {
+    input: DMatrix<f32>,
+    outputs: Vec<DMatrix<f32>>,
+    deltas: Vec<DMatrix<f32>>,
+    input_grad: DMatrix<f32>,
+    input_grad_valid: bool,
+    /// Partial weight gradients of the second, third, ... run of samples when the batch is split across threads.
+    scratch_grads: Vec<MlpGrads>,
+}
+
+impl MlpTape {
+    /// The input of the last forward pass, `input_dim x batch`.
+    pub fn input(&self) -> &DMatrix<f32> {
+        &self.input
+    }
+
+    /// The output of the last forward pass, `output_dim x batch`.
+    ///
+    /// # Panics
+    /// Before the first forward pass.
+    pub fn output(&self) -> &DMatrix<f32> {
+        self.outputs.last().expect("MlpTape::output before any forward pass")
+    }
+
+    /// `dL/dx` of the last backward pass run with [`InputGrad::Compute`], `input_dim x batch`.
+    pub fn input_grad(&self) -> Option<&DMatrix<f32>> {
+        self.input_grad_valid.then_some(&self.input_grad)
+    }
+
+    /// Resizes every buffer for `mlp` at `batch`; a no-op when they already fit.
+    fn fit(&mut self, mlp: &Mlp, batch: usize) {
+        resize(&mut self.input, mlp.input_dim(), batch);
+        self.outputs.resize_with(mlp.layers.len(), Default::default);
+        self.deltas.resize_with(mlp.layers.len(), Default::default);
+        for ((layer, out), delta) in mlp.layers.iter().zip(&mut self.outputs).zip(&mut self.deltas) {
+            resize(out, layer.fan_out(), batch);
+            resize(delta, layer.fan_out(), batch);
+        }
+        self.input_grad_valid = false;
+    }
+}
+
+fn resize(m: &mut DMatrix<f32>, rows: usize, cols: usize) {
+    if m.shape() != (rows, cols) {
+        *m = DMatrix::zeros(rows, cols);
+    }
+}
+
+impl Mlp {
+    /// A network with layer widths `sizes` (input first, output last), e.g. `[23, 256, 256, 1]`.
+    ///
+    /// Layers are initialised in order, input side first, each weight then its bias, from `rng`.
+    pub fn new(
+        sizes: &[usize],
+        hidden_activation: Activation,
+        output_activation: Activation,
+        init: Init,
+        rng: &mut impl Rng,
+    ) -> Result<Self, NnError> {
+        if sizes.len() < 2 {
+            return Err(NnError::InvalidConfig(format!(
+                "an MLP needs at least an input and an output width, got {sizes:?}"
+            )));
+        }
+        if sizes.contains(&0) {
+            return Err(NnError::InvalidConfig(format!("layer widths must be positive, got {sizes:?}")));
+        }
+        let layers = sizes.windows(2).map(|w| Dense::new(w[0], w[1], init, rng)).collect();
+        Ok(Mlp { layers, hidden_activation, output_activation })
+    }
+
+    /// Width of the input.
+    pub fn input_dim(&self) -> usize {
+        self.layers[0].fan_in()
+    }
+
+    /// Width of the output.
+    pub fn output_dim(&self) -> usize {
+        self.layers[self.layers.len() - 1].fan_out()
+    }
+
+    /// The layer widths, input first (the `sizes` of [`Mlp::new`]).
+    pub fn sizes(&self) -> Vec<usize> {
+        std::iter::once(self.input_dim()).chain(self.layers.iter().map(Dense::fan_out)).collect()
+    }
+
+    /// The activation after layer `i`.
+    pub fn activation(&self, i: usize) -> Activation {
+        if i + 1 == self.layers.len() {
+            self.output_activation
+        } else {
+            self.hidden_activation
+        }
+    }
+
+    /// Number of scalar parameters.
+    pub fn num_params(&self) -> usize {
+        self.layers.iter().map(|l| l.weight.len() + l.bias.len()).sum()
+    }
+
+    /// Multiply-add flops (`2 m n k`, GEMMs only) of one forward pass over `batch` samples.
+    pub fn forward_flops(&self, batch: usize) -> f64 {
+        self.layers.iter().map(|l| super::gemm::flops(l.fan_out(), batch, l.fan_in())).sum()
+    }
+
+    /// GEMM flops of one backward pass: `δ xᵀ` for every layer, `Wᵀ δ` for all but the first unless `input_grad`.
+    pub fn backward_flops(&self, batch: usize, input_grad: InputGrad) -> f64 {
+        let forward = self.forward_flops(batch);
+        let first = super::gemm::flops(self.layers[0].fan_out(), batch, self.layers[0].fan_in());
+        2.0 * forward - if input_grad == InputGrad::Skip { first } else { 0.0 }
+    }
+
+    /// Zeroed gradients for this network.
+    pub fn zero_grads(&self) -> MlpGrads {
+        MlpGrads { layers: self.layers.iter().map(|l| DenseGrads::zeros(l.fan_in(), l.fan_out())).collect() }
+    }
+
+    /// Copies `x` (`input_dim x batch`) into `tape` and runs [`Mlp::forward_tape`].
+    ///
+    /// # Panics
+    /// If `x` does not have `input_dim` rows (a programmer error).
+    pub fn forward<'t>(&self, x: &DMatrix<f32>, tape: &'t mut MlpTape) -> &'t DMatrix<f32> {
+        assert_eq!(x.nrows(), self.input_dim(), "Mlp::forward: input rows");
+        self.input_mut(tape, x.ncols()).copy_from(x);
+        self.forward_tape(tape)
+    }
+
+    /// The tape's input buffer sized `input_dim x batch`, to be filled in place (e.g. with `[s; a]` columns) before
+    /// [`Mlp::forward_tape`]; saves a copy.
+    pub fn input_mut<'t>(&self, tape: &'t mut MlpTape, batch: usize) -> &'t mut DMatrix<f32> {
+        tape.fit(self, batch);
+        &mut tape.input
+    }
+
+    /// The forward pass on the input already in `tape`; returns the output (`output_dim x batch`).
+    pub fn forward_tape<'t>(&self, tape: &'t mut MlpTape) -> &'t DMatrix<f32> {
+        let batch = tape.input.ncols();
+        tape.fit(self, batch);
+        let (chunks, columns) = batch_split(batch);
+        if chunks == 1 {
+            let mut outputs: Vec<&mut [f32]> = tape.outputs.iter_mut().map(|m| m.as_mut_slice()).collect();
+            self.forward_chunk(tape.input.as_slice(), &mut outputs, Parallelism::Auto);
+        } else {
+            let inputs = tape.input.as_slice().chunks(self.input_dim() * columns);
+            let mut outputs = split_columns(&mut tape.outputs, columns, chunks);
+            inputs.zip(outputs.iter_mut()).collect::<Vec<_>>().into_par_iter().for_each(|(x, outs)| {
+                self.forward_chunk(x, outs, Parallelism::Serial);
+            });
+        }
+        tape.output()
+    }
+
+    /// The whole forward pass on one run of samples (columns `x.len() / input_dim`).
+    fn forward_chunk(&self, x: &[f32], outputs: &mut [&mut [f32]], par: Parallelism) {
+        for (i, layer) in self.layers.iter().enumerate() {
+            let (done, rest) = outputs.split_at_mut(i);
+            let input = if i == 0 { x } else { &*done[i - 1] };
+            layer.forward_block(input, rest[0], self.activation(i), par);
+        }
+    }
+
+    /// Backward pass of the last forward pass on `tape`, given `d_output = dL/d(output)` (`output_dim x batch`).
+    ///
+    /// Parameter gradients are written to (or, with [`GradMode::Accumulate`], added to) `grads`.
+    ///
+    /// # Panics
+    /// If `d_output`'s shape differs from the tape's output, or `grads` is not this network's (programmer errors).
+    pub fn backward(
+        &self,
+        tape: &mut MlpTape,
+        d_output: &DMatrix<f32>,
+        grads: &mut MlpGrads,
+        mode: GradMode,
+        input_grad: InputGrad,
+    ) {
+        assert_eq!(d_output.shape(), tape.output().shape(), "Mlp::backward: d_output shape");
+        tape.deltas.last_mut().unwrap().copy_from(d_output);
+        self.backward_tape(tape, grads, mode, input_grad);
+    }
+
+    /// [`Mlp::backward`] with `dL/d(output)` already written into [`Mlp::output_grad_mut`].
+    ///
+    /// With several threads the batch is cut into one run of samples per thread: each thread backpropagates its
+    /// run through the whole network and computes partial weight gradients (the first into `grads`, the others
+    /// into scratch buffers of the tape), which are then summed. One fork-join per pass instead of one per GEMM.
+    pub fn backward_tape(&self, tape: &mut MlpTape, grads: &mut MlpGrads, mode: GradMode, input_grad: InputGrad) {
+        assert_eq!(grads.layers.len(), self.layers.len(), "Mlp::backward: grads of another network");
+        for (g, l) in grads.layers.iter().zip(&self.layers) {
+            assert_eq!(g.weight.shape(), l.weight.shape(), "Mlp::backward: grads of another network");
+        }
+        let batch = tape.input.ncols();
+        if input_grad == InputGrad::Compute {
+            resize(&mut tape.input_grad, self.input_dim(), batch);
+        }
+        let (chunks, columns) = batch_split(batch);
+        let outputs: Vec<&[f32]> = tape.outputs.iter().map(|m| m.as_slice()).collect();
+        if chunks == 1 {
+            let mut deltas: Vec<&mut [f32]> = tape.deltas.iter_mut().map(|m| m.as_mut_slice()).collect();
+            let dx = (input_grad == InputGrad::Compute).then(|| tape.input_grad.as_mut_slice());
+            self.backward_chunk(tape.input.as_slice(), &outputs, &mut deltas, dx, grads, mode, Parallelism::Auto);
+        } else {
+            tape.scratch_grads.resize_with(chunks - 1, || self.zero_grads());
+            if tape.scratch_grads.iter().any(|g| !same_shapes(g, grads)) {
+                tape.scratch_grads = vec![self.zero_grads(); chunks - 1];
+            }
+            let inputs = tape.input.as_slice().chunks(self.input_dim() * columns);
+            let mut out_chunks: Vec<Vec<&[f32]>> = vec![Vec::with_capacity(outputs.len()); chunks];
+            for (m, rows) in outputs.iter().zip(self.layers.iter().map(Dense::fan_out)) {
+                for (c, part) in m.chunks(rows * columns).enumerate() {
+                    out_chunks[c].push(part);
+                }
+            }
+            let mut delta_chunks = split_columns(&mut tape.deltas, columns, chunks);
+            let mut dx_chunks: Vec<Option<&mut [f32]>> = match input_grad {
+                InputGrad::Compute => {
+                    tape.input_grad.as_mut_slice().chunks_mut(self.input_dim() * columns).map(Some).collect()
+                }
+                InputGrad::Skip => (0..chunks).map(|_| None).collect(),
+            };
+            let grad_targets = std::iter::once((&mut *grads, mode))
+                .chain(tape.scratch_grads.iter_mut().map(|g| (g, GradMode::Overwrite)));
+            let work: Vec<_> = inputs
+                .zip(out_chunks.iter())
+                .zip(delta_chunks.iter_mut())
+                .zip(dx_chunks.iter_mut())
+                .zip(grad_targets)
+                .collect();
+            work.into_par_iter().for_each(|((((x, outs), deltas), dx), (g, mode))| {
+                self.backward_chunk(x, outs, deltas, dx.take(), g, mode, Parallelism::Serial);
+            });
+        }
+        if chunks > 1 {
+            sum_into(grads, &tape.scratch_grads);
+        }
+        tape.input_grad_valid = input_grad == InputGrad::Compute;
+    }
+
+    /// The whole backward pass on one run of samples; `deltas` hold `dL/dy` of the last layer on entry.
+    #[allow(clippy::too_many_arguments)]
+    fn backward_chunk(
+        &self,
+        x: &[f32],
+        outputs: &[&[f32]],
+        deltas: &mut [&mut [f32]],
+        mut input_grad: Option<&mut [f32]>,
+        grads: &mut MlpGrads,
+        mode: GradMode,
+        par: Parallelism,
+    ) {
+        for i in (0..self.layers.len()).rev() {
+            let input = if i == 0 { x } else { outputs[i - 1] };
+            let (lower, upper) = deltas.split_at_mut(i);
+            let dx = if i == 0 { input_grad.take() } else { Some(&mut *lower[i - 1]) };
+            self.layers[i].backward_block(
+                input,
+                outputs[i],
+                self.activation(i),
+                upper[0],
+                &mut grads.layers[i],
+                mode,
+                dx,
+                par,
+            );
+        }
+    }
+
+    /// The tape's `dL/d(output)` buffer (`output_dim x batch`), to be filled in place before
+    /// [`Mlp::backward_tape`].
+    pub fn output_grad_mut<'t>(&self, tape: &'t mut MlpTape) -> &'t mut DMatrix<f32> {
+        tape.deltas.last_mut().expect("Mlp::output_grad_mut before any forward pass")
+    }
+}
+
+/// Samples below which a run is not worth a thread of its own (its GEMMs get too thin to run at full speed).
+const MIN_COLUMNS_PER_THREAD: usize = 32;
+
+/// `(runs, columns per run)` to cut a batch into: one run per thread of the ambient pool, fewer for small batches;
+/// every run but the last has exactly `columns` samples, and `runs * columns >= batch > (runs - 1) * columns`.
+fn batch_split(batch: usize) -> (usize, usize) {
+    let wanted = rayon::current_num_threads().min(batch / MIN_COLUMNS_PER_THREAD).max(1);
+    let columns = batch.div_ceil(wanted).max(1);
+    (batch.div_ceil(columns).max(1), columns)
+}
+
+/// Each matrix's columns cut into runs of `columns` samples, regrouped by run: `result[c][l]` is run `c` of matrix `l`.
+fn split_columns(mats: &mut [DMatrix<f32>], columns: usize, chunks: usize) -> Vec<Vec<&mut [f32]>> {
+    let mut out: Vec<Vec<&mut [f32]>> = (0..chunks).map(|_| Vec::with_capacity(mats.len())).collect();
+    for m in mats.iter_mut() {
+        let rows = m.nrows();
+        for (c, part) in m.as_mut_slice().chunks_mut(rows * columns).enumerate() {
+            out[c].push(part);
+        }
+    }
+    out
+}
+
+fn same_shapes(a: &MlpGrads, b: &MlpGrads) -> bool {
+    a.layers.len() == b.layers.len()
+        && a.layers.iter().zip(&b.layers).all(|(x, y)| x.weight.shape() == y.weight.shape())
+}
+
+/// `grads += sum(parts)`, tensor by tensor.
+fn sum_into(grads: &mut MlpGrads, parts: &[MlpGrads]) {
+    super::simd::vectorized(
+        #[inline(always)]
+        || {
+            for part in parts {
+                for (g, p) in grads.tensors_mut().zip(part.tensors()) {
+                    g.iter_mut().zip(p).for_each(|(g, p)| *g += p);
+                }
+            }
+        },
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// Output, input gradient and parameter gradients of one forward/backward pass on a pool of `threads`.
+    fn pass(
+        net: &Mlp,
+        x: &DMatrix<f32>,
+        c: &DMatrix<f32>,
+        threads: usize,
+        mode: GradMode,
+    ) -> (DMatrix<f32>, DMatrix<f32>, Vec<f32>) {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut tape = MlpTape::default();
+            let mut grads = net.zero_grads();
+            grads.tensors_mut().for_each(|t| t.fill(0.5));
+            let y = net.forward(x, &mut tape).clone();
+            net.backward(&mut tape, c, &mut grads, mode, InputGrad::Compute);
+            (y, tape.input_grad().unwrap().clone(), grads.tensors().flatten().copied().collect())
+        })
+    }
+
+    #[test]
+    fn batch_split_across_threads_matches_one_thread() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let net = Mlp::new(&[7, 40, 33, 3], Activation::Relu, Activation::Tanh, Init::TorchDefault, &mut rng).unwrap();
+        for batch in [1, 31, 64, 100, 257] {
+            let x = DMatrix::from_fn(7, batch, |_, _| rng.gen_range(-1.0f32..1.0));
+            let c = DMatrix::from_fn(3, batch, |_, _| rng.gen_range(-1.0f32..1.0));
+            for mode in [GradMode::Overwrite, GradMode::Accumulate] {
+                let one = pass(&net, &x, &c, 1, mode);
+                for threads in [2, 3] {
+                    let many = pass(&net, &x, &c, threads, mode);
+                    assert!((&one.0 - &many.0).abs().max() < 1e-6, "outputs, batch {batch}");
+                    assert!((&one.1 - &many.1).abs().max() < 1e-6, "input grads, batch {batch}");
+                    for (a, b) in one.2.iter().zip(&many.2) {
+                        assert!(
+                            (a - b).abs() < 1e-5 * (1.0 + a.abs()),
+                            "param grads, batch {batch} {mode:?}: {a} vs {b}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn invalid_sizes_are_errors() {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        assert!(Mlp::new(&[3], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).is_err());
+        assert!(Mlp::new(&[3, 0, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).is_err());
+    }
+}

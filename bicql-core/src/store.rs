@@ -1,0 +1,190 @@
+//! Files that survive a kill: atomic writes, JSON, and safetensors tensor files.
+//!
+//! Every file bicql writes goes through [`write_atomic`]: the bytes go to a temporary file
+//! beside the target, are flushed to disk, and the temporary is renamed over the target, so
+//! a reader (or a resumed run) sees either the old file or the new one, never half of one.
+//! Tensors are stored as safetensors (readable from Python with `safetensors.numpy.load_file`),
+//! with string metadata in the file's header.
+
+use crate::nn::NamedTensor;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Why a file could not be written or read.
+#[derive(Debug, Error)]
+pub enum StoreError {
+    #[error("cannot {action} {path}")]
+    Io {
+        action: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path} is not valid JSON of the expected shape")]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("{path} is not a readable safetensors file: {message}")]
+    Tensors { path: PathBuf, message: String },
+}
+
+fn io_error<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> StoreError + 'a {
+    move |source| StoreError::Io { action, path: path.to_path_buf(), source }
+}
+
+/// Writes `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the folder).
+/// Creates the parent folder if needed.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&parent).map_err(io_error("create the folder", &parent))?;
+    let file_name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let temporary = parent.join(format!(".{file_name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let mut file = std::fs::File::create(&temporary).map_err(io_error("create", &temporary))?;
+        file.write_all(bytes).map_err(io_error("write", &temporary))?;
+        file.sync_all().map_err(io_error("flush", &temporary))?;
+        std::fs::rename(&temporary, path).map_err(io_error("rename a temporary file onto", path))?;
+        // The rename itself is durable once the folder is flushed (best effort: not every
+        // file system lets a folder be opened for that).
+        if let Ok(dir) = std::fs::File::open(&parent) {
+            let _ = dir.sync_all();
+        }
+        Ok(())
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&temporary);
+    }
+    result
+}
+
+/// Writes `value` as pretty JSON, atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), StoreError> {
+    let mut text = serde_json::to_vec_pretty(value).map_err(|source| StoreError::Json { path: path.into(), source })?;
+    text.push(b'\n');
+    write_atomic(path, &text)
+}
+
+/// Reads JSON of type `T`; the error names the file, and serde's message the field.
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, StoreError> {
+    let text = std::fs::read(path).map_err(io_error("read", path))?;
+    serde_json::from_slice(&text).map_err(|source| StoreError::Json { path: path.into(), source })
+}
+
+/// Writes f32 tensors and string metadata as a safetensors file, atomically.
+pub fn save_tensors(
+    path: &Path,
+    tensors: &[NamedTensor],
+    metadata: &BTreeMap<String, String>,
+) -> Result<(), StoreError> {
+    let bad = |message: String| StoreError::Tensors { path: path.into(), message };
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+        .iter()
+        .map(|t| {
+            let expected: usize = t.shape.iter().product();
+            if expected != t.data.len() {
+                return Err(bad(format!("tensor {} has {} values for shape {:?}", t.name, t.data.len(), t.shape)));
+            }
+            Ok((t.name.clone(), t.data.iter().flat_map(|x| x.to_le_bytes()).collect(), t.shape.clone()))
+        })
+        .collect::<Result<_, _>>()?;
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+        .iter()
+        .map(|(name, data, shape)| {
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), data)
+                .map(|view| (name.clone(), view))
+                .map_err(|e| bad(format!("tensor {name}: {e}")))
+        })
+        .collect::<Result<_, _>>()?;
+    let metadata: HashMap<String, String> = metadata.clone().into_iter().collect();
+    let serialized =
+        safetensors::serialize(views, Some(metadata)).map_err(|e| bad(format!("cannot serialise: {e}")))?;
+    write_atomic(path, &serialized)
+}
+
+/// Reads every tensor of a safetensors file (f32 only) and its metadata.
+pub fn load_tensors(path: &Path) -> Result<(Vec<NamedTensor>, BTreeMap<String, String>), StoreError> {
+    let bad = |message: String| StoreError::Tensors { path: path.into(), message };
+    let bytes = std::fs::read(path).map_err(io_error("read", path))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
+    let metadata: BTreeMap<String, String> = header.metadata().clone().unwrap_or_default().into_iter().collect();
+    let file = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+    let mut tensors = Vec::new();
+    for (name, view) in file.tensors() {
+        if view.dtype() != safetensors::Dtype::F32 {
+            return Err(bad(format!("tensor {name} is {:?}; bicql stores f32 tensors", view.dtype())));
+        }
+        let data = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        tensors.push(NamedTensor { name, shape: view.shape().to_vec(), data });
+    }
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok((tensors, metadata))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("bicql-store-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    #[test]
+    fn atomic_write_replaces_and_leaves_no_temporary() {
+        let dir = scratch("atomic");
+        let path = dir.join("sub/file.json");
+        write_json(&path, &vec![1, 2, 3]).unwrap();
+        write_json(&path, &vec![4, 5]).unwrap();
+        let back: Vec<i32> = read_json(&path).unwrap();
+        assert_eq!(back, vec![4, 5]);
+        let names: Vec<_> = std::fs::read_dir(dir.join("sub")).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("file.json")]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn tensors_round_trip_with_metadata() {
+        let dir = scratch("tensors");
+        let path = dir.join("net.safetensors");
+        let tensors = vec![
+            NamedTensor {
+                name: "a.weight".into(),
+                shape: vec![2, 3],
+                data: vec![1.0, -2.0, 3.5, 0.0, 1e-30, f32::MAX],
+            },
+            NamedTensor { name: "a.bias".into(), shape: vec![2], data: vec![0.25, -0.5] },
+        ];
+        let metadata = BTreeMap::from([("task".to_string(), "hopper".to_string())]);
+        save_tensors(&path, &tensors, &metadata).unwrap();
+        let (back, meta) = load_tensors(&path).unwrap();
+        assert_eq!(meta, metadata);
+        assert_eq!(back, vec![tensors[1].clone(), tensors[0].clone()]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn bad_files_name_themselves() {
+        let dir = scratch("bad");
+        let path = dir.join("broken.safetensors");
+        write_atomic(&path, b"definitely not safetensors").unwrap();
+        let err = load_tensors(&path).unwrap_err();
+        assert!(err.to_string().contains("broken.safetensors"), "{err}");
+        let err = read_json::<Vec<i32>>(&path).unwrap_err();
+        assert!(err.to_string().contains("broken.safetensors"), "{err}");
+        let err = load_tensors(&dir.join("missing.safetensors")).unwrap_err();
+        assert!(matches!(err, StoreError::Io { action: "read", .. }), "{err}");
+        let wrong = NamedTensor { name: "x".into(), shape: vec![3], data: vec![1.0] };
+        assert!(save_tensors(&path, &[wrong], &BTreeMap::new()).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
