@@ -29,7 +29,9 @@ use std::time::Instant;
 pub struct NnBenchConfig {
     /// Thread counts to measure, each on a fresh local rayon pool. Default: 1 and all available (if more).
     pub threads: Vec<usize>,
-    /// Side of the square peak GEMM.
+    /// Side of the largest square GEMM of the peak measurement; the peak is the best rate over
+    /// the sides 256, 512, ... up to this one (on one core the largest side can fall out of cache
+    /// and run slower than the middle ones, so no single size is the peak).
     pub peak_size: usize,
     /// Repetitions of each timed training step.
     pub step_repetitions: usize,
@@ -104,7 +106,9 @@ pub fn run(config: &NnBenchConfig) -> NnBenchReport {
         .map(|&threads| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("building a rayon pool");
             pool.install(|| {
-                let peak = gemm_peak(config.peak_size);
+                let sides = std::iter::successors(Some(config.peak_size.min(256)), |&n| Some(n * 2))
+                    .take_while(|&n| n <= config.peak_size);
+                let peak = sides.map(gemm_peak).fold(0.0, f64::max);
                 let sizes = [17 + 6, 256, 256, 1];
                 let train_step_256 = time_step(&sizes, 256, true, peak, config.step_repetitions);
                 let forward_backward_2560 = time_step(&sizes, 2560, false, peak, config.step_repetitions / 5 + 1);
