@@ -38,4 +38,4 @@ pub mod sim;
 pub mod tasks;
 
 pub use env::{BoxSpace, Env, EnvError, EnvSpec, Info, Step};
-pub use tasks::{LocomotionEnv, Task, TaskConfig};
+pub use tasks::{EnvSnapshot, LocomotionEnv, Task, TaskConfig};

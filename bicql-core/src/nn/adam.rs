@@ -102,7 +102,7 @@ impl Adam {
         // brings its own cache and bandwidth. About one piece per thread: finer pieces were measured to cost more
         // in scheduling than they gain (in a training step, median 101 us with 16 k pieces, 46-57 us with 36 k).
         let total: usize = grads.iter().map(|g| g.len()).sum();
-        let piece = total.div_ceil(rayon::current_num_threads()).max(MIN_ADAM_PIECE);
+        let piece = total.div_ceil(super::threads::available()).max(MIN_ADAM_PIECE);
         let mut pieces = Vec::new();
         for (((p, g), m), v) in params.iter_mut().zip(&grads).zip(&mut self.m).zip(&mut self.v) {
             let parts = p.chunks_mut(piece).zip(g.chunks(piece)).zip(m.chunks_mut(piece)).zip(v.chunks_mut(piece));

@@ -147,7 +147,7 @@ pub fn gemm_with<R1, C1, SA, R2, C2, SB, R3, C3, SC>(
     let (c_rs, c_cs) = c.strides();
     let flop = 2usize.saturating_mul(m).saturating_mul(n).saturating_mul(k);
     let par = match parallelism {
-        Parallelism::Auto if flop >= PARALLEL_MIN_FLOP && rayon::current_num_threads() > 1 => {
+        Parallelism::Auto if flop >= PARALLEL_MIN_FLOP && super::threads::available() > 1 => {
             gemm_crate::Parallelism::Rayon(0)
         }
         _ => gemm_crate::Parallelism::None,

@@ -348,7 +348,7 @@ const MIN_COLUMNS_PER_THREAD: usize = 32;
 /// `(runs, columns per run)` to cut a batch into: one run per thread of the ambient pool, fewer for small batches;
 /// every run but the last has exactly `columns` samples, and `runs * columns >= batch > (runs - 1) * columns`.
 fn batch_split(batch: usize) -> (usize, usize) {
-    let wanted = rayon::current_num_threads().min(batch / MIN_COLUMNS_PER_THREAD).max(1);
+    let wanted = super::threads::available().min(batch / MIN_COLUMNS_PER_THREAD).max(1);
     let columns = batch.div_ceil(wanted).max(1);
     (batch.div_ceil(columns).max(1), columns)
 }

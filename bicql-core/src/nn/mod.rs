@@ -33,6 +33,7 @@ pub mod init;
 pub mod mlp;
 pub mod params;
 pub mod policy;
+pub mod threads;
 mod simd;
 
 #[cfg(test)]
@@ -46,3 +47,4 @@ pub use init::Init;
 pub use mlp::{InputGrad, Mlp, MlpGrads, MlpTape};
 pub use params::{strip_prefix, with_prefix, NamedTensor};
 pub use policy::{PolicySample, SquashedGaussian};
+pub use threads::serial;

@@ -250,7 +250,7 @@ impl TaskConfig {
 }
 
 /// Why a [`LocomotionEnv`] cannot step right now.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 enum Phase {
     NeverReset,
     Running,
@@ -273,6 +273,27 @@ pub struct LocomotionEnv {
     phase: Phase,
     /// Whether steps must fill `cfrc_ext` (Ant with contact forces).
     needs_contact_forces: bool,
+    /// Where progress was measured at the end of the last step or reset: the next step's
+    /// "before" (for Ant the lagged xpos, which cannot be recomputed from the state).
+    last_position: [f64; 2],
+}
+
+/// Everything that determines how a [`LocomotionEnv`] goes on from here: the simulator state
+/// (with the solver's warm start), the episode's progress and the reset-noise stream. Restoring
+/// it continues bit for bit as the original env would.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvSnapshot {
+    pub task: Task,
+    pub qpos: Vec<f64>,
+    pub qvel: Vec<f64>,
+    pub act: Vec<f64>,
+    pub ctrl: Vec<f64>,
+    pub qacc_warmstart: Vec<f64>,
+    pub time: f64,
+    pub elapsed_steps: usize,
+    pub last_position: [f64; 2],
+    phase: Phase,
+    rng: ChaCha8Rng,
 }
 
 impl std::fmt::Debug for LocomotionEnv {
@@ -326,6 +347,7 @@ impl LocomotionEnv {
             elapsed_steps: 0,
             phase: Phase::NeverReset,
             needs_contact_forces,
+            last_position: [0.0; 2],
         })
     }
 
@@ -368,7 +390,73 @@ impl LocomotionEnv {
         self.data.forward()?;
         self.elapsed_steps = 0;
         self.phase = Phase::Running;
+        self.last_position = self.position();
         Ok(self.observation())
+    }
+
+    /// A snapshot of everything the env's future depends on (see [`EnvSnapshot`]).
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot {
+            task: self.task,
+            qpos: self.data.qpos().to_vec(),
+            qvel: self.data.qvel().to_vec(),
+            act: self.data.act().to_vec(),
+            ctrl: self.data.ctrl().to_vec(),
+            qacc_warmstart: self.data.qacc_warmstart().to_vec(),
+            time: self.data.time(),
+            elapsed_steps: self.elapsed_steps,
+            last_position: self.last_position,
+            phase: self.phase,
+            rng: self.rng.clone(),
+        }
+    }
+
+    /// Puts the env back to `snapshot` (taken from an env of the same task and model).
+    pub fn restore(&mut self, snapshot: &EnvSnapshot) -> Result<(), EnvError> {
+        if snapshot.task != self.task {
+            return Err(EnvError::InvalidConfig(format!(
+                "a snapshot of {} cannot be restored into {}",
+                snapshot.task.gym_id(),
+                self.task.gym_id()
+            )));
+        }
+        let model = self.data.model().clone();
+        for (what, got, expected) in [
+            ("qpos", snapshot.qpos.len(), model.nq()),
+            ("qvel", snapshot.qvel.len(), model.nv()),
+            ("act", snapshot.act.len(), model.na()),
+            ("ctrl", snapshot.ctrl.len(), model.nu()),
+            ("qacc_warmstart", snapshot.qacc_warmstart.len(), model.nv()),
+        ] {
+            if got != expected {
+                return Err(EnvError::StateShape { what, expected, got });
+            }
+        }
+        self.phase = Phase::Failed;
+        self.data.reset()?;
+        let write = |data: &mut Data| {
+            data.qpos_mut().copy_from_slice(&snapshot.qpos);
+            data.qvel_mut().copy_from_slice(&snapshot.qvel);
+            data.act_mut().copy_from_slice(&snapshot.act);
+            data.ctrl_mut().copy_from_slice(&snapshot.ctrl);
+            data.qacc_warmstart_mut().copy_from_slice(&snapshot.qacc_warmstart);
+            data.set_time(snapshot.time);
+        };
+        write(&mut self.data);
+        // Derived quantities (positions, contacts) for readers of data(); then the state again,
+        // exactly, because mj_forward re-normalises quaternions (an ulp can move).
+        self.data.forward()?;
+        write(&mut self.data);
+        self.elapsed_steps = snapshot.elapsed_steps;
+        self.last_position = snapshot.last_position;
+        self.rng = snapshot.rng.clone();
+        self.phase = snapshot.phase;
+        Ok(())
+    }
+
+    /// The observation of the current state.
+    pub fn current_observation(&self) -> Vec<f64> {
+        self.observation()
     }
 
     fn observation(&self) -> Vec<f64> {
@@ -433,7 +521,7 @@ impl Env for LocomotionEnv {
         }
         self.check_action(action)?;
         let rules = self.task.rules();
-        let before = self.position();
+        let before = self.last_position;
         self.data.ctrl_mut().copy_from_slice(action);
         let stepped = if self.needs_contact_forces {
             self.data.step_with_contact_forces(rules.frame_skip)
@@ -445,6 +533,7 @@ impl Env for LocomotionEnv {
             return Err(e.into());
         }
         let motion = Motion { before, after: self.position(), dt: self.spec.dt };
+        self.last_position = motion.after;
         let outcome = (rules.outcome)(&self.config, &self.data, action, &motion);
         self.elapsed_steps += 1;
         let truncated = self.elapsed_steps >= self.config.max_episode_steps;
