@@ -2,9 +2,16 @@
 //!
 //! * [`nn`]: f32 MLPs with hand-written backward passes at the machine's GEMM speed, Adam,
 //!   the tanh-squashed Gaussian policy head, named parameters.
+//! * [`sac`]: Soft Actor-Critic, one file top to bottom, with exact checkpoints.
+//! * [`policy`]: a saved policy (safetensors + JSON card); [`eval`]: true returns of a policy.
+//! * [`reward`]: where a learner's reward comes from (the task's, or a learned model).
 //! * [`replay_buffer`]: the ring of transitions off-policy learners sample from.
 //! * [`store`]: atomic file writes, JSON and safetensors tensor files.
 
+pub mod eval;
 pub mod nn;
+pub mod policy;
 pub mod replay_buffer;
+pub mod reward;
+pub mod sac;
 pub mod store;

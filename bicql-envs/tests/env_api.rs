@@ -195,8 +195,9 @@ fn ant_contact_forces_option_extends_observation_and_costs() {
 #[test]
 fn a_restored_snapshot_continues_bit_for_bit() {
     for task in Task::ALL {
-        let actions: Vec<Vec<f64>> =
-            (0..120).map(|t| (0..task.action_dim()).map(|i| 0.2 * ((t * 7 + i * 3) as f64 * 0.37).sin()).collect()).collect();
+        let actions: Vec<Vec<f64>> = (0..120)
+            .map(|t| (0..task.action_dim()).map(|i| 0.2 * ((t * 7 + i * 3) as f64 * 0.37).sin()).collect())
+            .collect();
         let mut original = task.make().unwrap();
         original.reset(Some(5)).unwrap();
         let mut snapshot = None;
@@ -214,7 +215,8 @@ fn a_restored_snapshot_continues_bit_for_bit() {
         let live = tail.iter().filter(|s| s.as_ref().is_ok_and(|s| !s.done())).count();
         assert!(live >= 25, "{task}: only {live} steps after the snapshot were live");
         // Through JSON, as a checkpoint stores it.
-        let snapshot: bicql_envs::EnvSnapshot = serde_json::from_str(&serde_json::to_string(&snapshot).unwrap()).unwrap();
+        let snapshot: bicql_envs::EnvSnapshot =
+            serde_json::from_str(&serde_json::to_string(&snapshot).unwrap()).unwrap();
         let mut resumed = task.make().unwrap();
         resumed.restore(&snapshot).unwrap();
         for (a, expected) in actions[30..].iter().zip(tail) {

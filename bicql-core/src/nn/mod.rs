@@ -33,8 +33,8 @@ pub mod init;
 pub mod mlp;
 pub mod params;
 pub mod policy;
-pub mod threads;
 mod simd;
+pub mod threads;
 
 #[cfg(test)]
 mod gradcheck;

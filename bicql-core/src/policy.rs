@@ -1,0 +1,175 @@
+//! A saved, reloadable policy: SAC's actor, a tanh-squashed Gaussian MLP.
+//!
+//! On disk a policy is a folder with two files:
+//! * `policy.safetensors`: the actor's tensors, `actor.layers.{i}.weight` (`[out, in]`,
+//!   row-major, as PyTorch stores it) and `actor.layers.{i}.bias`; readable from Python with
+//!   `safetensors.numpy.load_file`;
+//! * `policy.json`: a [`PolicyCard`] — task, sizes, activation, head constants, observation
+//!   normalisation (none for SAC), and how it was trained.
+
+use crate::nn::{strip_prefix, with_prefix, Activation, Init, Mlp, MlpTape, NnError, SquashedGaussian};
+use crate::store::{self, StoreError};
+use nalgebra::DMatrix;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// The name of the weights file in a policy folder.
+pub const WEIGHTS_FILE: &str = "policy.safetensors";
+/// The name of the description file in a policy folder.
+pub const CARD_FILE: &str = "policy.json";
+
+/// What a policy is and where it came from (the JSON sidecar of the weights).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyCard {
+    /// Always `"squashed_gaussian_mlp"`.
+    pub kind: String,
+    /// The task's short name, e.g. `hopper`.
+    pub task: String,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Layer widths, input first: `[obs_dim, 256, 256, 2 * act_dim]`.
+    pub sizes: Vec<usize>,
+    pub hidden_activation: Activation,
+    pub log_std_min: f32,
+    pub log_std_max: f32,
+    /// Mean and std per observation entry, applied before the network; `None`: raw observations.
+    pub obs_normalization: Option<(Vec<f32>, Vec<f32>)>,
+    /// Free-form facts of the training run (algorithm, env steps, seed, command, ...).
+    #[serde(default)]
+    pub training: BTreeMap<String, serde_json::Value>,
+}
+
+/// Why a policy cannot be loaded or used.
+#[derive(Debug, Error)]
+pub enum PolicyError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("{path}: {source}")]
+    Weights {
+        path: PathBuf,
+        #[source]
+        source: NnError,
+    },
+}
+
+/// A tanh-squashed Gaussian policy over `[-1, 1]^act_dim`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Policy {
+    /// Observation → `[mean; raw log-std]` (`2 act_dim` outputs).
+    pub net: Mlp,
+    pub head: SquashedGaussian,
+    pub card: PolicyCard,
+}
+
+impl Policy {
+    /// A freshly initialised policy (PyTorch's default init) with ReLU hidden layers `hidden`.
+    pub fn new(
+        task: &str,
+        obs_dim: usize,
+        act_dim: usize,
+        hidden: &[usize],
+        rng: &mut impl Rng,
+    ) -> Result<Policy, NnError> {
+        let head = SquashedGaussian::new(act_dim);
+        let sizes: Vec<usize> =
+            std::iter::once(obs_dim).chain(hidden.iter().copied()).chain([head.head_dim()]).collect();
+        let net = Mlp::new(&sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, rng)?;
+        let card = PolicyCard {
+            kind: "squashed_gaussian_mlp".into(),
+            task: task.into(),
+            obs_dim,
+            act_dim,
+            sizes,
+            hidden_activation: Activation::Relu,
+            log_std_min: head.log_std_min,
+            log_std_max: head.log_std_max,
+            obs_normalization: None,
+            training: BTreeMap::new(),
+        };
+        Ok(Policy { net, head, card })
+    }
+
+    /// The deterministic action `tanh(mean)` for each column of `obs` (`obs_dim × batch`).
+    pub fn act_deterministic_batch(&self, obs: &DMatrix<f32>, tape: &mut MlpTape, actions: &mut DMatrix<f32>) {
+        let head = self.net.forward(obs, tape);
+        self.head.deterministic(head, actions);
+    }
+
+    /// The deterministic action for one observation.
+    pub fn act_deterministic(&self, obs: &[f64], tape: &mut MlpTape) -> Vec<f64> {
+        let x = DMatrix::from_iterator(obs.len(), 1, obs.iter().map(|&v| v as f32));
+        let mut action = DMatrix::zeros(self.card.act_dim, 1);
+        self.act_deterministic_batch(&x, tape, &mut action);
+        action.iter().map(|&a| a as f64).collect()
+    }
+
+    /// Writes `DIR/policy.safetensors` and `DIR/policy.json` (each atomically).
+    pub fn save(&self, dir: &Path) -> Result<(), StoreError> {
+        let metadata = BTreeMap::from([("format".to_string(), "bicql policy".to_string())]);
+        store::save_tensors(&dir.join(WEIGHTS_FILE), &with_prefix("actor", self.net.named_tensors()), &metadata)?;
+        store::write_json(&dir.join(CARD_FILE), &self.card)
+    }
+
+    /// Loads a policy folder (or the path of its `policy.safetensors` or `policy.json`).
+    pub fn load(path: &Path) -> Result<Policy, PolicyError> {
+        let dir =
+            if path.is_dir() { path.to_path_buf() } else { path.parent().unwrap_or(Path::new(".")).to_path_buf() };
+        let card_path = dir.join(CARD_FILE);
+        let card: PolicyCard = store::read_json(&card_path)?;
+        let invalid = |message: String| PolicyError::Invalid { path: card_path.clone(), message };
+        if card.kind != "squashed_gaussian_mlp" {
+            return Err(invalid(format!("field `kind` is {:?}; bicql knows \"squashed_gaussian_mlp\"", card.kind)));
+        }
+        if card.sizes.len() < 2 || card.sizes[0] != card.obs_dim || card.sizes.last() != Some(&(2 * card.act_dim)) {
+            return Err(invalid(format!(
+                "field `sizes` {:?} does not fit obs_dim {} and act_dim {} (expected [obs_dim, ..., 2 act_dim])",
+                card.sizes, card.obs_dim, card.act_dim
+            )));
+        }
+        let weights_path = dir.join(WEIGHTS_FILE);
+        let (tensors, _) = store::load_tensors(&weights_path)?;
+        // Shapes come from the card; every value is then overwritten by the file.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let mut net = Mlp::new(&card.sizes, card.hidden_activation, Activation::Identity, Init::TorchDefault, &mut rng)
+            .map_err(|e| invalid(e.to_string()))?;
+        net.load_named_tensors(&strip_prefix("actor", &tensors))
+            .map_err(|source| PolicyError::Weights { path: weights_path.clone(), source })?;
+        let head =
+            SquashedGaussian { action_dim: card.act_dim, log_std_min: card.log_std_min, log_std_max: card.log_std_max };
+        Ok(Policy { net, head, card })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn save_and_load_round_trip() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut policy = Policy::new("hopper", 11, 3, &[16, 16], &mut rng).unwrap();
+        policy.card.training.insert("env_steps".into(), serde_json::json!(1234));
+        let dir = std::env::temp_dir().join(format!("bicql-policy-{}", std::process::id()));
+        policy.save(&dir).unwrap();
+        let back = Policy::load(&dir).unwrap();
+        assert_eq!(back, policy);
+        let back = Policy::load(&dir.join(WEIGHTS_FILE)).unwrap();
+        let obs = [0.1; 11];
+        let (mut t1, mut t2) = (MlpTape::default(), MlpTape::default());
+        let a = back.act_deterministic(&obs, &mut t1);
+        assert_eq!(a, policy.act_deterministic(&obs, &mut t2));
+        assert!(a.iter().all(|x| x.abs() < 1.0));
+        // A card that contradicts itself is refused with the file and field named.
+        let mut card = policy.card.clone();
+        card.obs_dim = 12;
+        store::write_json(&dir.join(CARD_FILE), &card).unwrap();
+        let err = Policy::load(&dir).unwrap_err().to_string();
+        assert!(err.contains("policy.json") && err.contains("sizes"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,934 @@
+//! Soft Actor-Critic (Haarnoja et al. 2018), as Stable-Baselines3 and CleanRL run it on MuJoCo.
+//!
+//! One file, top to bottom: the configuration, the learner (twin critics with Polyak target
+//! networks, a tanh-squashed Gaussian actor, automatic entropy tuning toward −|A|), one gradient
+//! update, and the training loop with evaluation, logs and exact checkpoints.
+//!
+//! The update, for a batch (s, a, r, s', d) with r from the [`RewardSource`]:
+//! ```text
+//! ã ~ π(·|s), α = exp(log α)                           (one actor pass, used twice below)
+//! L(log α) = −log α · mean(log π(ã|s) + H_target)       (H_target = −|A|)
+//! y  = r + γ (1 − d) [ min_k Q̄_k(s', ã') − α log π(ã'|s') ],  ã' ~ π(·|s')
+//! L(Q_k) = ½ mean (Q_k(s, a) − y)²,  k = 1, 2
+//! L(π) = mean( α log π(ã|s) − min_k Q_k(s, ã) )         (with the critics just updated)
+//! Q̄_k ← τ Q_k + (1 − τ) Q̄_k
+//! ```
+//! Threads: the two critics are independent, so each runs on its own core
+//! (`rayon::join` of [`serial`] work); the actor's passes split their batch across the pool.
+//!
+//! Checkpoints hold every network, every Adam state, the replay buffer, the env's full state
+//! and every random stream, so `--resume` after a `kill -9` continues exactly as the
+//! uninterrupted run would (same thread count). They are written as a new folder, then a
+//! pointer file is replaced atomically; the previous checkpoint is deleted only after.
+
+use crate::eval::{evaluate_summary, EVAL_SEED_BASE};
+use crate::nn::{
+    serial, soft_update, strip_prefix, with_prefix, Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp,
+    MlpGrads, MlpTape, NnError, PolicySample,
+};
+use crate::policy::Policy;
+use crate::replay_buffer::{Batch, BufferCursor, ReplayBuffer};
+use crate::reward::RewardSource;
+use crate::store::{self, StoreError};
+use bicql_envs::{Env, EnvError, EnvSnapshot, LocomotionEnv, Task};
+use nalgebra::DMatrix;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use thiserror::Error;
+
+// ---------------------------------------------------------------------------------------------
+// Configuration
+// ---------------------------------------------------------------------------------------------
+
+/// Every hyperparameter of a SAC run, with SB3 / RL Zoo defaults for MuJoCo.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SacConfig {
+    /// Env steps to train for (one gradient update per env step once learning starts).
+    pub total_steps: u64,
+    /// Env steps of uniform random actions before the first update.
+    pub learning_starts: u64,
+    /// Replay buffer capacity, in transitions.
+    pub buffer_size: usize,
+    /// Transitions per gradient update.
+    pub batch_size: usize,
+    /// Discount factor γ.
+    pub gamma: f64,
+    /// Polyak coefficient τ of the target critics.
+    pub tau: f64,
+    /// Adam learning rate of the actor.
+    pub actor_lr: f64,
+    /// Adam learning rate of the critics.
+    pub critic_lr: f64,
+    /// Adam learning rate of log α.
+    pub alpha_lr: f64,
+    /// Hidden layer widths of actor and critics.
+    pub hidden: Vec<usize>,
+    /// Tune α toward the target entropy (else α stays `initial_alpha`).
+    pub autotune_alpha: bool,
+    /// α at the start.
+    pub initial_alpha: f64,
+    /// Target entropy; `None`: −|A| (SB3's "auto").
+    pub target_entropy: Option<f64>,
+    /// Evaluate the deterministic policy every this many env steps (0: never).
+    pub eval_every: u64,
+    /// Episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Write a checkpoint every this many env steps (0: only at the end).
+    pub checkpoint_every: u64,
+    /// Write a training-statistics row every this many env steps.
+    pub log_every: u64,
+    /// Seed of every random stream of the run.
+    pub seed: u64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        SacConfig {
+            total_steps: 1_000_000,
+            learning_starts: 10_000,
+            buffer_size: 1_000_000,
+            batch_size: 256,
+            gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            alpha_lr: 3e-4,
+            hidden: vec![256, 256],
+            autotune_alpha: true,
+            initial_alpha: 1.0,
+            target_entropy: None,
+            eval_every: 10_000,
+            eval_episodes: 10,
+            checkpoint_every: 50_000,
+            log_every: 1_000,
+            seed: 0,
+        }
+    }
+}
+
+impl SacConfig {
+    /// RL Zoo's SAC settings for a task (its MuJoCo entries are SB3's defaults with
+    /// `learning_starts` 10,000, which is what [`SacConfig::default`] holds for all four).
+    pub fn preset(task: Task) -> SacConfig {
+        match task {
+            Task::HalfCheetah | Task::Hopper | Task::Walker2d | Task::Ant => SacConfig::default(),
+        }
+    }
+
+    /// Checks the values make sense, naming the field that does not.
+    pub fn validate(&self) -> Result<(), SacError> {
+        let bad = |field: &str, why: &str| Err(SacError::Config(format!("{field}: {why}")));
+        if self.total_steps == 0 {
+            return bad("total_steps", "must be at least 1");
+        }
+        if self.batch_size == 0 || self.buffer_size == 0 {
+            return bad("batch_size/buffer_size", "must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad("gamma", "must lie in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.tau) {
+            return bad("tau", "must lie in [0, 1]");
+        }
+        for (field, lr) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr), ("alpha_lr", self.alpha_lr)] {
+            if !(lr.is_finite() && lr > 0.0) {
+                return bad(field, "must be a positive number");
+            }
+        }
+        if !(self.initial_alpha.is_finite() && self.initial_alpha > 0.0) {
+            return bad("initial_alpha", "must be a positive number");
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("hidden", "needs at least one layer, each at least 1 wide");
+        }
+        if self.eval_every > 0 && self.eval_episodes == 0 {
+            return bad("eval_episodes", "must be at least 1 when eval_every > 0");
+        }
+        if self.log_every == 0 {
+            return bad("log_every", "must be at least 1");
+        }
+        Ok(())
+    }
+}
+
+/// Why a SAC run stopped.
+#[derive(Debug, Error)]
+pub enum SacError {
+    #[error("invalid SAC configuration: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Nn(#[from] NnError),
+    #[error("training diverged at env step {step}: {what} is not finite; the last good checkpoint is {checkpoint}")]
+    Diverged { step: u64, what: String, checkpoint: String },
+    #[error("cannot resume from {dir}: {why}")]
+    Resume { dir: PathBuf, why: String },
+}
+
+// ---------------------------------------------------------------------------------------------
+// The learner
+// ---------------------------------------------------------------------------------------------
+
+/// One critic with its target, optimiser and the buffers of its passes.
+#[derive(Debug, Clone)]
+struct Critic {
+    net: Mlp,
+    target: Mlp,
+    adam: Adam,
+    tape: MlpTape,
+    target_tape: MlpTape,
+    grads: MlpGrads,
+}
+
+impl Critic {
+    fn new(sizes: &[usize], lr: f64, rng: &mut ChaCha8Rng) -> Result<Critic, NnError> {
+        let net = Mlp::new(sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, rng)?;
+        Ok(Critic {
+            target: net.clone(),
+            grads: net.zero_grads(),
+            net,
+            adam: Adam::new(AdamConfig { lr, ..AdamConfig::default() }),
+            tape: MlpTape::default(),
+            target_tape: MlpTape::default(),
+        })
+    }
+}
+
+/// Runs `f` on both critics, each on its own thread with serial nn work.
+fn both<R: Send>(critics: &mut [Critic; 2], f: impl Fn(&mut Critic) -> R + Sync) -> [R; 2] {
+    let [c1, c2] = critics;
+    let (r1, r2) = rayon::join(|| serial(|| f(c1)), || serial(|| f(c2)));
+    [r1, r2]
+}
+
+/// Writes `[obs; actions]` column by column into a critic's input buffer.
+fn fill_state_action(input: &mut DMatrix<f32>, obs: &DMatrix<f32>, actions: &DMatrix<f32>) {
+    let o = obs.nrows();
+    input.rows_mut(0, o).copy_from(obs);
+    input.rows_mut(o, actions.nrows()).copy_from(actions);
+}
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// ½ mean (Q_k − y)², summed over the two critics.
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    pub alpha: f64,
+    /// −mean log π(ã|s).
+    pub entropy: f64,
+    /// mean Q_1(s, a) on the batch.
+    pub q_mean: f64,
+}
+
+/// SAC's networks, optimisers and scratch buffers.
+#[derive(Debug, Clone)]
+pub struct SacLearner {
+    pub actor: Policy,
+    actor_adam: Adam,
+    critics: [Critic; 2],
+    log_alpha: f32,
+    alpha_adam: Adam,
+    target_entropy: f64,
+    gamma: f32,
+    tau: f32,
+    autotune: bool,
+    // Scratch, reused every update.
+    actor_tape: MlpTape,
+    actor_next_tape: MlpTape,
+    actor_grads: MlpGrads,
+    sample: PolicySample,
+    next_sample: PolicySample,
+    targets: DMatrix<f32>,
+    d_head: DMatrix<f32>,
+    d_action: DMatrix<f32>,
+    d_log_prob: DMatrix<f32>,
+}
+
+impl SacLearner {
+    /// Fresh networks for `obs_dim`/`act_dim`, initialised from `seed` (actor first, then the
+    /// two critics).
+    pub fn new(
+        task: &str,
+        obs_dim: usize,
+        act_dim: usize,
+        config: &SacConfig,
+        seed: u64,
+    ) -> Result<SacLearner, NnError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let actor = Policy::new(task, obs_dim, act_dim, &config.hidden, &mut rng)?;
+        let critic_sizes: Vec<usize> =
+            std::iter::once(obs_dim + act_dim).chain(config.hidden.iter().copied()).chain([1]).collect();
+        let critics = [
+            Critic::new(&critic_sizes, config.critic_lr, &mut rng)?,
+            Critic::new(&critic_sizes, config.critic_lr, &mut rng)?,
+        ];
+        Ok(SacLearner {
+            actor_grads: actor.net.zero_grads(),
+            actor,
+            actor_adam: Adam::new(AdamConfig { lr: config.actor_lr, ..AdamConfig::default() }),
+            critics,
+            log_alpha: config.initial_alpha.ln() as f32,
+            alpha_adam: Adam::new(AdamConfig { lr: config.alpha_lr, ..AdamConfig::default() }),
+            target_entropy: config.target_entropy.unwrap_or(-(act_dim as f64)),
+            gamma: config.gamma as f32,
+            tau: config.tau as f32,
+            autotune: config.autotune_alpha,
+            actor_tape: MlpTape::default(),
+            actor_next_tape: MlpTape::default(),
+            sample: PolicySample::default(),
+            next_sample: PolicySample::default(),
+            targets: DMatrix::zeros(1, 0),
+            d_head: DMatrix::zeros(0, 0),
+            d_action: DMatrix::zeros(0, 0),
+            d_log_prob: DMatrix::zeros(0, 0),
+        })
+    }
+
+    /// The entropy coefficient α.
+    pub fn alpha(&self) -> f64 {
+        (self.log_alpha as f64).exp()
+    }
+
+    /// Multiply-add flops (×2) of one update at `batch`, counting only the GEMMs.
+    pub fn update_flops(&self, batch: usize) -> f64 {
+        let actor = &self.actor.net;
+        let q = &self.critics[0].net;
+        let actor_passes = 2.0 * actor.forward_flops(batch) + actor.backward_flops(batch, InputGrad::Skip);
+        let critic_passes = 2.0
+            * (q.forward_flops(batch) * 3.0 // target, critic step, actor step
+                + q.backward_flops(batch, InputGrad::Skip)
+                + q.backward_flops(batch, InputGrad::Compute));
+        actor_passes + critic_passes
+    }
+
+    /// One gradient update on `batch` (its `rewards` row is the reward learned from).
+    pub fn update(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<UpdateStats, NnError> {
+        let n = batch.len();
+        let inv_n = 1.0 / n as f32;
+        let (o, a) = (batch.obs.nrows(), batch.actions.nrows());
+
+        // ã ~ π(·|s): one pass, used by the α loss and (after the critic step) the actor loss.
+        let head = self.actor.net.forward(&batch.obs, &mut self.actor_tape);
+        self.actor.head.sample(head, rng, &mut self.sample);
+        let mean_log_prob = self.sample.log_prob.iter().map(|&l| l as f64).sum::<f64>() / n as f64;
+        let alpha = self.log_alpha.exp();
+
+        // L(log α) = −log α · mean(log π + H_target): d/dlog α = −mean(log π + H_target).
+        if self.autotune {
+            let grad = [-(mean_log_prob + self.target_entropy) as f32];
+            self.alpha_adam.step([std::slice::from_mut(&mut self.log_alpha)], [grad.as_slice()])?;
+        }
+
+        // y = r + γ (1 − d) [min_k Q̄_k(s', ã') − α log π(ã'|s')].
+        let next_head = self.actor.net.forward(&batch.next_obs, &mut self.actor_next_tape);
+        self.actor.head.sample(next_head, rng, &mut self.next_sample);
+        let next_actions = &self.next_sample.action;
+        let next_q = both(&mut self.critics, |c| {
+            fill_state_action(c.target.input_mut(&mut c.target_tape, n), &batch.next_obs, next_actions);
+            c.target.forward_tape(&mut c.target_tape).clone()
+        });
+        self.targets = DMatrix::from_fn(1, n, |_, j| {
+            let soft_value = next_q[0][j].min(next_q[1][j]) - alpha * self.next_sample.log_prob[j];
+            batch.rewards[j] + self.gamma * (1.0 - batch.terminals[j]) * soft_value
+        });
+
+        // L(Q_k) = ½ mean (Q_k(s, a) − y)²: dL/dQ_k = (Q_k − y)/n.
+        let targets = &self.targets;
+        let losses = both(&mut self.critics, |c| -> Result<(f64, f64), NnError> {
+            fill_state_action(c.net.input_mut(&mut c.tape, n), &batch.obs, &batch.actions);
+            let q = c.net.forward_tape(&mut c.tape);
+            let q_mean = q.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+            let loss =
+                q.iter().zip(targets.iter()).map(|(&q, &y)| 0.5 * ((q - y) as f64).powi(2)).sum::<f64>() / n as f64;
+            let d_q = (q - targets) * inv_n;
+            c.net.output_grad_mut(&mut c.tape).copy_from(&d_q);
+            c.net.backward_tape(&mut c.tape, &mut c.grads, GradMode::Overwrite, InputGrad::Skip);
+            c.adam.step_mlp(&mut c.net, &c.grads)?;
+            Ok((loss, q_mean))
+        });
+        let [first, second] = losses;
+        let ((loss1, q_mean), (loss2, _)) = (first?, second?);
+
+        // L(π) = mean(α log π(ã|s) − min_k Q_k(s, ã)), through the updated critics.
+        let actions = &self.sample.action;
+        let q_pi = both(&mut self.critics, |c| {
+            fill_state_action(c.net.input_mut(&mut c.tape, n), &batch.obs, actions);
+            c.net.forward_tape(&mut c.tape).clone()
+        });
+        let first_is_min: Vec<bool> = (0..n).map(|j| q_pi[0][j] <= q_pi[1][j]).collect();
+        let actor_loss =
+            (0..n).map(|j| (alpha * self.sample.log_prob[j] - q_pi[0][j].min(q_pi[1][j])) as f64).sum::<f64>()
+                / n as f64;
+        // dL/dQ_k = −1/n where critic k is the minimum; the gradient reaches ã through its input.
+        let [c1, c2] = &mut self.critics;
+        let mask = &first_is_min;
+        let (g1, g2) = rayon::join(
+            || serial(|| critic_action_grad(c1, mask, true, o, a, inv_n)),
+            || serial(|| critic_action_grad(c2, mask, false, o, a, inv_n)),
+        );
+        self.d_action = g1 + g2;
+        self.d_log_prob = DMatrix::from_element(1, n, alpha * inv_n);
+        self.d_head = DMatrix::zeros(self.actor.head.head_dim(), n);
+        self.actor.head.backward(&self.sample, &self.d_action, &self.d_log_prob, &mut self.d_head);
+        self.actor.net.backward(
+            &mut self.actor_tape,
+            &self.d_head,
+            &mut self.actor_grads,
+            GradMode::Overwrite,
+            InputGrad::Skip,
+        );
+        self.actor_adam.step_mlp(&mut self.actor.net, &self.actor_grads)?;
+
+        // Q̄_k ← τ Q_k + (1 − τ) Q̄_k.
+        let tau = self.tau;
+        both(&mut self.critics, |c| soft_update(&mut c.target, &c.net, tau));
+
+        Ok(UpdateStats { critic_loss: loss1 + loss2, actor_loss, alpha: alpha as f64, entropy: -mean_log_prob, q_mean })
+    }
+
+    /// Whether every parameter is finite.
+    pub fn is_finite(&self) -> bool {
+        let nets = [
+            &self.actor.net,
+            &self.critics[0].net,
+            &self.critics[1].net,
+            &self.critics[0].target,
+            &self.critics[1].target,
+        ];
+        self.log_alpha.is_finite() && nets.iter().all(|net| net.params().all(|p| p.iter().all(|x| x.is_finite())))
+    }
+
+    /// Every network's tensors under stable names: `actor.`, `q1.`, `q2.`, `q1_target.`, `q2_target.`.
+    fn named_tensors(&self) -> Vec<crate::nn::NamedTensor> {
+        let mut out = with_prefix("actor", self.actor.net.named_tensors());
+        for (k, c) in self.critics.iter().enumerate() {
+            out.extend(with_prefix(&format!("q{}", k + 1), c.net.named_tensors()));
+            out.extend(with_prefix(&format!("q{}_target", k + 1), c.target.named_tensors()));
+        }
+        out
+    }
+
+    fn load_named_tensors(&mut self, tensors: &[crate::nn::NamedTensor]) -> Result<(), NnError> {
+        self.actor.net.load_named_tensors(&strip_prefix("actor", tensors))?;
+        for (k, c) in self.critics.iter_mut().enumerate() {
+            c.net.load_named_tensors(&strip_prefix(&format!("q{}", k + 1), tensors))?;
+            c.target.load_named_tensors(&strip_prefix(&format!("q{}_target", k + 1), tensors))?;
+        }
+        Ok(())
+    }
+}
+
+/// Backward of the actor loss through one critic: its share of `dL/dã` (`act_dim × n`).
+fn critic_action_grad(
+    c: &mut Critic,
+    first_is_min: &[bool],
+    is_first: bool,
+    o: usize,
+    a: usize,
+    inv_n: f32,
+) -> DMatrix<f32> {
+    let n = first_is_min.len();
+    let d_q = DMatrix::from_fn(1, n, |_, j| if first_is_min[j] == is_first { -inv_n } else { 0.0 });
+    c.net.output_grad_mut(&mut c.tape).copy_from(&d_q);
+    // The critic's parameter gradients are computed but not applied: the actor step moves π only.
+    c.net.backward_tape(&mut c.tape, &mut c.grads, GradMode::Overwrite, InputGrad::Compute);
+    c.tape.input_grad().expect("input gradient was requested").rows(o, a).into_owned()
+}
+
+// ---------------------------------------------------------------------------------------------
+// The training loop
+// ---------------------------------------------------------------------------------------------
+
+/// How [`train`] is to run.
+#[derive(Debug, Clone, Default)]
+pub struct TrainOptions {
+    /// Continue from the latest checkpoint in the output folder.
+    pub resume: bool,
+    /// Stop (as if killed) after this env step, having written whatever falls due at it.
+    pub stop_at: Option<u64>,
+}
+
+/// A snapshot of the run, passed to the progress callback every 100 env steps.
+#[derive(Debug, Clone, Serialize)]
+pub struct Progress {
+    pub step: u64,
+    pub total_steps: u64,
+    pub episodes: u64,
+    /// Mean true return of the last 10 training episodes.
+    pub recent_return: Option<f64>,
+    /// The latest evaluation's mean true return.
+    pub last_eval: Option<f64>,
+    pub updates_per_s: f64,
+    pub stats: UpdateStats,
+}
+
+/// What a finished (or stopped) run reports.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SacSummary {
+    pub task: String,
+    pub reward: String,
+    pub env_steps: u64,
+    pub episodes: u64,
+    /// (env step, mean, std) of the last evaluation.
+    pub last_eval: Option<(u64, f64, f64)>,
+    /// (env step, mean, std) of the best evaluation.
+    pub best_eval: Option<(u64, f64, f64)>,
+    pub wall_s: f64,
+    pub updates_per_s: f64,
+    pub finished: bool,
+}
+
+/// Version of the checkpoint layout; a checkpoint of another version is refused.
+const CHECKPOINT_FORMAT: u32 = 1;
+
+/// Everything but the tensors that the run's future depends on.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct LoopState {
+    format: u32,
+    task: Task,
+    config: SacConfig,
+    reward: String,
+    step: u64,
+    episodes: u64,
+    obs: Vec<f64>,
+    episode_return: f64,
+    episode_learned_return: f64,
+    episode_length: u64,
+    recent_returns: Vec<f64>,
+    env: EnvSnapshot,
+    explore_rng: ChaCha8Rng,
+    update_rng: ChaCha8Rng,
+    replay_rng: ChaCha8Rng,
+    buffer: BufferCursor,
+    actor_adam: Adam,
+    critic_adams: [Adam; 2],
+    alpha_adam: Adam,
+    log_alpha: f32,
+    last_eval: Option<(u64, f64, f64)>,
+    best_eval: Option<(u64, f64, f64)>,
+    wall_s: f64,
+}
+
+/// The run's output folder.
+struct RunFiles {
+    dir: PathBuf,
+}
+
+impl RunFiles {
+    fn checkpoints(&self) -> PathBuf {
+        self.dir.join("checkpoints")
+    }
+
+    fn latest_checkpoint(&self) -> Result<Option<PathBuf>, SacError> {
+        let pointer = self.checkpoints().join("LATEST");
+        match std::fs::read_to_string(&pointer) {
+            Ok(name) => Ok(Some(self.checkpoints().join(name.trim()))),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(source) => Err(StoreError::Io { action: "read", path: pointer, source }.into()),
+        }
+    }
+
+    /// Appends one line to a log file, creating it with `header` first.
+    fn append(&self, file: &str, header: &str, line: &str) -> Result<(), SacError> {
+        let path = self.dir.join(file);
+        let io = |source| StoreError::Io { action: "append to", path: path.clone(), source };
+        let new = !path.exists();
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&path).map_err(io)?;
+        if new && !header.is_empty() {
+            writeln!(f, "{header}").map_err(io)?;
+        }
+        writeln!(f, "{line}").map_err(io)?;
+        Ok(())
+    }
+
+    /// Drops log rows written after `step` (by a run killed after its last checkpoint), and a
+    /// torn last line.
+    fn truncate_logs(&self, step: u64) -> Result<(), SacError> {
+        for (file, header) in [("train.csv", true), ("evals.csv", true), ("episodes.csv", true), ("log.jsonl", false)] {
+            let path = self.dir.join(file);
+            let Ok(text) = std::fs::read_to_string(&path) else { continue };
+            let keep: Vec<&str> = text
+                .lines()
+                .enumerate()
+                .filter(|(i, line)| {
+                    if header && *i == 0 {
+                        return true;
+                    }
+                    let field = if header {
+                        line.split(',').next().and_then(|s| s.parse::<u64>().ok())
+                    } else {
+                        serde_json::from_str::<serde_json::Value>(line).ok().and_then(|v| v["step"].as_u64())
+                    };
+                    field.is_some_and(|s| s <= step)
+                })
+                .map(|(_, l)| l)
+                .collect();
+            let mut out = keep.join("\n");
+            out.push('\n');
+            store::write_atomic(&path, out.as_bytes())?;
+        }
+        Ok(())
+    }
+}
+
+const TRAIN_HEADER: &str =
+    "step,episodes,recent_return,critic_loss,actor_loss,alpha,entropy,q_mean,updates_per_s,env_steps_per_s,wall_s";
+const EVAL_HEADER: &str = "step,mean_return,std_return,mean_length,episodes,wall_s";
+const EPISODE_HEADER: &str = "step,episode,true_return,learned_return,length,terminated";
+
+/// Trains SAC on `task` with the reward from `reward`, writing logs, evaluations, policy
+/// snapshots and checkpoints to `out`:
+///
+/// * `config.json` — the configuration; `train.csv`, `evals.csv`, `episodes.csv`, `log.jsonl`;
+/// * `policies/step_NNNNNNNNNN/` — the policy at every evaluation; `policy/` — the final one;
+/// * `checkpoints/` — the latest checkpoint (`--resume` continues from it);
+/// * `summary.json` — what [`SacSummary`] says, at the end.
+pub fn train(
+    task: Task,
+    config: &SacConfig,
+    reward: &mut dyn RewardSource,
+    out: &Path,
+    options: &TrainOptions,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<SacSummary, SacError> {
+    config.validate()?;
+    let files = RunFiles { dir: out.to_path_buf() };
+    let mut env = task.make()?;
+    let (obs_dim, act_dim) = (env.spec().observation_space.dim(), env.spec().action_space.dim());
+    let mut learner = SacLearner::new(task.name(), obs_dim, act_dim, config, config.seed)?;
+    let mut buffer = ReplayBuffer::new(obs_dim, act_dim, config.buffer_size);
+
+    let mut state = match (options.resume, files.latest_checkpoint()?) {
+        (true, Some(checkpoint)) => {
+            let state = load_checkpoint(&checkpoint, task, config, &mut learner, &mut buffer, &mut env)?;
+            files.truncate_logs(state.step)?;
+            log::info!("resumed from {} at env step {}", checkpoint.display(), state.step);
+            state
+        }
+        (true, None) => {
+            return Err(SacError::Resume { dir: out.into(), why: "it holds no checkpoint (checkpoints/LATEST)".into() })
+        }
+        (false, _) => {
+            if files.latest_checkpoint()?.is_some() {
+                return Err(SacError::Resume {
+                    dir: out.into(),
+                    why: "it already holds a run; resume it (--resume) or choose another --out".into(),
+                });
+            }
+            let obs = env.reset(Some(config.seed))?;
+            store::write_json(
+                &out.join("config.json"),
+                &serde_json::json!({ "algorithm": "SAC", "task": task.gym_id(), "reward": reward.describe(), "config": config }),
+            )?;
+            LoopState {
+                format: CHECKPOINT_FORMAT,
+                task,
+                config: config.clone(),
+                reward: reward.describe(),
+                step: 0,
+                episodes: 0,
+                obs,
+                episode_return: 0.0,
+                episode_learned_return: 0.0,
+                episode_length: 0,
+                recent_returns: Vec::new(),
+                env: env.snapshot(),
+                explore_rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(1)),
+                update_rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(2)),
+                replay_rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(3)),
+                buffer: buffer.to_tensors().1,
+                actor_adam: learner.actor_adam.clone(),
+                critic_adams: [learner.critics[0].adam.clone(), learner.critics[1].adam.clone()],
+                alpha_adam: learner.alpha_adam.clone(),
+                log_alpha: learner.log_alpha,
+                last_eval: None,
+                best_eval: None,
+                wall_s: 0.0,
+            }
+        }
+    };
+
+    let mut batch = Batch::zeros(obs_dim, act_dim, config.batch_size);
+    let mut explore_tape = MlpTape::default();
+    let mut explore_sample = PolicySample::default();
+    let mut stats = UpdateStats::default();
+    let started = Instant::now();
+    let wall_before = state.wall_s;
+    let (mut window_start, mut window_updates, mut window_steps) = (Instant::now(), 0u64, 0u64);
+    let mut updates_per_s = 0.0;
+    let stop = options.stop_at.unwrap_or(config.total_steps).min(config.total_steps);
+
+    while state.step < stop {
+        // Act: uniform random before learning starts, then a sample of the current policy.
+        let action: Vec<f64> = if state.step < config.learning_starts {
+            (0..act_dim).map(|_| state.explore_rng.gen_range(-1.0..1.0)).collect()
+        } else {
+            let x = DMatrix::from_iterator(obs_dim, 1, state.obs.iter().map(|&v| v as f32));
+            let head = learner.actor.net.forward(&x, &mut explore_tape);
+            learner.actor.head.sample(head, &mut state.explore_rng, &mut explore_sample);
+            explore_sample.action.iter().map(|&a| a as f64).collect()
+        };
+        let step = env.step(&action)?;
+        let r = reward.reward(&state.obs, &action, &step.obs, step.reward);
+        // Time-outs are not terminal: the target bootstraps through them.
+        buffer.push(&state.obs, &action, r, &step.obs, step.terminated);
+        state.episode_return += step.reward;
+        state.episode_learned_return += r;
+        state.episode_length += 1;
+        state.step += 1;
+        window_steps += 1;
+        if step.done() {
+            state.episodes += 1;
+            files.append(
+                "episodes.csv",
+                EPISODE_HEADER,
+                &format!(
+                    "{},{},{},{},{},{}",
+                    state.step,
+                    state.episodes,
+                    state.episode_return,
+                    state.episode_learned_return,
+                    state.episode_length,
+                    step.terminated
+                ),
+            )?;
+            state.recent_returns.push(state.episode_return);
+            if state.recent_returns.len() > 10 {
+                state.recent_returns.remove(0);
+            }
+            state.obs = env.reset(None)?;
+            (state.episode_return, state.episode_learned_return, state.episode_length) = (0.0, 0.0, 0);
+        } else {
+            state.obs = step.obs;
+        }
+
+        // Learn: one update per env step once past learning_starts (SB3's `>`).
+        if state.step > config.learning_starts {
+            buffer.sample_into(&mut state.replay_rng, &mut batch);
+            stats = learner.update(&batch, &mut state.update_rng)?;
+            window_updates += 1;
+            let values = [stats.critic_loss, stats.actor_loss, stats.alpha, stats.q_mean];
+            if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
+                let what = ["critic loss", "actor loss", "alpha", "Q"][bad].to_string();
+                return Err(diverged(&files, state.step, what)?);
+            }
+        }
+
+        let now_wall = wall_before + started.elapsed().as_secs_f64();
+        if state.step % config.log_every == 0 {
+            let seconds = window_start.elapsed().as_secs_f64().max(1e-9);
+            updates_per_s = window_updates as f64 / seconds;
+            let env_steps_per_s = window_steps as f64 / seconds;
+            (window_start, window_updates, window_steps) = (Instant::now(), 0, 0);
+            if !learner.is_finite() {
+                return Err(diverged(&files, state.step, "a network weight".into())?);
+            }
+            let recent = mean(&state.recent_returns);
+            files.append(
+                "train.csv",
+                TRAIN_HEADER,
+                &format!(
+                    "{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1}",
+                    state.step,
+                    state.episodes,
+                    recent.map_or(String::new(), |r| r.to_string()),
+                    stats.critic_loss,
+                    stats.actor_loss,
+                    stats.alpha,
+                    stats.entropy,
+                    stats.q_mean,
+                    updates_per_s,
+                    env_steps_per_s,
+                    now_wall
+                ),
+            )?;
+            files.append(
+                "log.jsonl",
+                "",
+                &serde_json::json!({"kind": "train", "step": state.step, "episodes": state.episodes, "recent_return": recent,
+                    "stats": stats, "updates_per_s": updates_per_s, "env_steps_per_s": env_steps_per_s, "wall_s": now_wall})
+                .to_string(),
+            )?;
+        }
+        if config.eval_every > 0 && state.step % config.eval_every == 0 {
+            let summary = evaluate_summary(&learner.actor, task, config.eval_episodes, EVAL_SEED_BASE)?;
+            let entry = (state.step, summary.mean_return, summary.std_return);
+            state.last_eval = Some(entry);
+            if state.best_eval.is_none_or(|b| summary.mean_return > b.1) {
+                state.best_eval = Some(entry);
+            }
+            files.append(
+                "evals.csv",
+                EVAL_HEADER,
+                &format!(
+                    "{},{},{},{},{},{:.1}",
+                    state.step,
+                    summary.mean_return,
+                    summary.std_return,
+                    summary.mean_length,
+                    summary.episodes,
+                    now_wall
+                ),
+            )?;
+            files.append(
+                "log.jsonl",
+                "",
+                &serde_json::json!({"kind": "eval", "step": state.step, "summary": summary, "wall_s": now_wall})
+                    .to_string(),
+            )?;
+            let mut snapshot = learner.actor.clone();
+            annotate(&mut snapshot, &state, config, Some(&summary));
+            snapshot.save(&out.join("policies").join(format!("step_{:010}", state.step)))?;
+        }
+        if state.step % 100 == 0 {
+            progress(&Progress {
+                step: state.step,
+                total_steps: config.total_steps,
+                episodes: state.episodes,
+                recent_return: mean(&state.recent_returns),
+                last_eval: state.last_eval.map(|e| e.1),
+                updates_per_s,
+                stats,
+            });
+        }
+        let checkpoint_due = config.checkpoint_every > 0 && state.step % config.checkpoint_every == 0;
+        if checkpoint_due || state.step == config.total_steps {
+            state.wall_s = now_wall;
+            save_checkpoint(&files, &mut state, &learner, &buffer, &env)?;
+        }
+    }
+
+    state.wall_s = wall_before + started.elapsed().as_secs_f64();
+    let finished = state.step >= config.total_steps;
+    if finished {
+        let mut last = learner.actor.clone();
+        annotate(&mut last, &state, config, None);
+        last.save(&out.join("policy"))?;
+    }
+    let summary = SacSummary {
+        task: task.gym_id().into(),
+        reward: state.reward.clone(),
+        env_steps: state.step,
+        episodes: state.episodes,
+        last_eval: state.last_eval,
+        best_eval: state.best_eval,
+        wall_s: state.wall_s,
+        updates_per_s,
+        finished,
+    };
+    if finished {
+        store::write_json(&out.join("summary.json"), &summary)?;
+    }
+    Ok(summary)
+}
+
+fn mean(values: &[f64]) -> Option<f64> {
+    (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
+}
+
+/// Facts of the run written into a saved policy's card.
+fn annotate(
+    policy: &mut Policy,
+    state: &LoopState,
+    config: &SacConfig,
+    eval: Option<&bicql_envs::rollout::ReturnSummary>,
+) {
+    let t = &mut policy.card.training;
+    t.insert("algorithm".into(), "SAC".into());
+    t.insert("task".into(), state.task.gym_id().into());
+    t.insert("reward".into(), state.reward.clone().into());
+    t.insert("env_steps".into(), state.step.into());
+    t.insert("seed".into(), config.seed.into());
+    t.insert("wall_s".into(), serde_json::json!(state.wall_s));
+    if let Some(e) = eval {
+        t.insert("eval_mean_return".into(), serde_json::json!(e.mean_return));
+        t.insert("eval_std_return".into(), serde_json::json!(e.std_return));
+        t.insert("eval_episodes".into(), e.episodes.into());
+    }
+}
+
+fn diverged(files: &RunFiles, step: u64, what: String) -> Result<SacError, SacError> {
+    let checkpoint = files
+        .latest_checkpoint()?
+        .map_or("none (no checkpoint was written yet)".to_string(), |p| p.display().to_string());
+    Ok(SacError::Diverged { step, what, checkpoint })
+}
+
+fn save_checkpoint(
+    files: &RunFiles,
+    state: &mut LoopState,
+    learner: &SacLearner,
+    buffer: &ReplayBuffer,
+    env: &LocomotionEnv,
+) -> Result<(), SacError> {
+    state.env = env.snapshot();
+    let (buffer_tensors, cursor) = buffer.to_tensors();
+    state.buffer = cursor;
+    state.actor_adam = learner.actor_adam.clone();
+    state.critic_adams = [learner.critics[0].adam.clone(), learner.critics[1].adam.clone()];
+    state.alpha_adam = learner.alpha_adam.clone();
+    state.log_alpha = learner.log_alpha;
+    let name = format!("step_{:010}", state.step);
+    let dir = files.checkpoints().join(&name);
+    let mut tensors = learner.named_tensors();
+    tensors.extend(buffer_tensors);
+    let metadata = BTreeMap::from([("format".to_string(), format!("bicql SAC checkpoint v{CHECKPOINT_FORMAT}"))]);
+    store::save_tensors(&dir.join("tensors.safetensors"), &tensors, &metadata)?;
+    store::write_json(&dir.join("state.json"), state)?;
+    // The pointer flips atomically to the complete new checkpoint; only then go the old ones.
+    store::write_atomic(&files.checkpoints().join("LATEST"), name.as_bytes())?;
+    if let Ok(entries) = std::fs::read_dir(files.checkpoints()) {
+        for entry in entries.flatten() {
+            let file_name = entry.file_name().to_string_lossy().into_owned();
+            if file_name.starts_with("step_") && file_name != name {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+    }
+    Ok(())
+}
+
+fn load_checkpoint(
+    dir: &Path,
+    task: Task,
+    config: &SacConfig,
+    learner: &mut SacLearner,
+    buffer: &mut ReplayBuffer,
+    env: &mut LocomotionEnv,
+) -> Result<LoopState, SacError> {
+    let refuse = |why: String| SacError::Resume { dir: dir.into(), why };
+    let state: LoopState = store::read_json(&dir.join("state.json"))?;
+    if state.format != CHECKPOINT_FORMAT {
+        return Err(refuse(format!("checkpoint format {} (this bicql reads {CHECKPOINT_FORMAT})", state.format)));
+    }
+    if state.task != task {
+        return Err(refuse(format!("it is a run of {}, not {}", state.task.gym_id(), task.gym_id())));
+    }
+    let mut same = state.config.clone();
+    same.total_steps = config.total_steps;
+    if &same != config {
+        return Err(refuse("the configuration differs from the run's (only total_steps may change on resume)".into()));
+    }
+    let (tensors, _) = store::load_tensors(&dir.join("tensors.safetensors"))?;
+    learner.load_named_tensors(&tensors).map_err(|e| refuse(e.to_string()))?;
+    learner.actor_adam = state.actor_adam.clone();
+    learner.critics[0].adam = state.critic_adams[0].clone();
+    learner.critics[1].adam = state.critic_adams[1].clone();
+    learner.alpha_adam = state.alpha_adam.clone();
+    learner.log_alpha = state.log_alpha;
+    let (obs_dim, act_dim) = (env.spec().observation_space.dim(), env.spec().action_space.dim());
+    *buffer =
+        ReplayBuffer::from_tensors(obs_dim, act_dim, &tensors, state.buffer).map_err(|e| refuse(e.to_string()))?;
+    env.restore(&state.env)?;
+    Ok(state)
+}

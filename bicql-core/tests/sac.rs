@@ -1,0 +1,149 @@
+//! SAC: the update learns, α tunes itself, and a run stopped at any step resumes exactly.
+
+use bicql_core::replay_buffer::{Batch, ReplayBuffer};
+use bicql_core::reward::EnvReward;
+use bicql_core::sac::{train, SacConfig, SacLearner, TrainOptions};
+use bicql_envs::Task;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+
+fn tiny_config() -> SacConfig {
+    SacConfig {
+        total_steps: 1_200,
+        learning_starts: 200,
+        buffer_size: 5_000,
+        batch_size: 32,
+        hidden: vec![32, 32],
+        eval_every: 600,
+        eval_episodes: 2,
+        checkpoint_every: 400,
+        log_every: 100,
+        seed: 7,
+        ..SacConfig::default()
+    }
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("bicql-sac-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn random_batch(obs_dim: usize, act_dim: usize, n: usize, seed: u64) -> Batch {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut buffer = ReplayBuffer::new(obs_dim, act_dim, n);
+    for _ in 0..n {
+        let obs: Vec<f64> = (0..obs_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let next: Vec<f64> = (0..obs_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let action: Vec<f64> = (0..act_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let reward = obs[0] + action[0];
+        buffer.push(&obs, &action, reward, &next, false);
+    }
+    let mut batch = Batch::zeros(obs_dim, act_dim, n);
+    buffer.sample_into(&mut rng, &mut batch);
+    batch
+}
+
+#[test]
+fn critic_fits_the_reward_and_alpha_falls_toward_the_target_entropy() {
+    let config = SacConfig { gamma: 0.0, hidden: vec![64, 64], critic_lr: 1e-3, ..SacConfig::default() };
+    let mut learner = SacLearner::new("test", 5, 2, &config, 0).unwrap();
+    let batch = random_batch(5, 2, 128, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let first = learner.update(&batch, &mut rng).unwrap();
+    let mut last = first;
+    for _ in 0..300 {
+        last = learner.update(&batch, &mut rng).unwrap();
+    }
+    // With γ = 0 the critics regress r = s₀ + a₀, a function they can fit.
+    assert!(last.critic_loss < 0.1 * first.critic_loss, "critic loss {} → {}", first.critic_loss, last.critic_loss);
+    // The initial policy's entropy is far above −|A| = −2, so α must have fallen.
+    assert!(first.entropy > -2.0 && learner.alpha() < 0.95, "alpha {}", learner.alpha());
+    assert!(learner.is_finite());
+}
+
+#[test]
+fn the_actor_climbs_the_critic() {
+    // Q learns r = a₀ (γ = 0); the actor should then push a₀ toward +1.
+    let config = SacConfig {
+        gamma: 0.0,
+        hidden: vec![64, 64],
+        initial_alpha: 0.01,
+        autotune_alpha: false,
+        ..SacConfig::default()
+    };
+    let mut learner = SacLearner::new("test", 3, 2, &config, 0).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut buffer = ReplayBuffer::new(3, 2, 4096);
+    for _ in 0..4096 {
+        let obs: Vec<f64> = (0..3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let action: Vec<f64> = (0..2).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        buffer.push(&obs, &action, action[0], &obs, true);
+    }
+    let mut batch = Batch::zeros(3, 2, 256);
+    for _ in 0..1500 {
+        buffer.sample_into(&mut rng, &mut batch);
+        learner.update(&batch, &mut rng).unwrap();
+    }
+    let mut tape = bicql_core::nn::MlpTape::default();
+    let mean_a0: f64 = (0..20)
+        .map(|i| learner.actor.act_deterministic(&[i as f64 / 20.0 - 0.5, 0.1, -0.2], &mut tape)[0])
+        .sum::<f64>()
+        / 20.0;
+    assert!(mean_a0 > 0.8, "the actor did not learn to maximise Q: mean a₀ = {mean_a0}");
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A CSV without its timing columns (the last `timing` ones), which differ between runs.
+fn without_timing(text: &str, timing: usize) -> Vec<String> {
+    text.lines()
+        .map(|l| {
+            let fields: Vec<&str> = l.split(',').collect();
+            fields[..fields.len() - timing].join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn a_run_stopped_anywhere_resumes_exactly() {
+    let task = Task::Hopper;
+    let config = tiny_config();
+    let whole = scratch("whole");
+    let summary = train(task, &config, &mut EnvReward, &whole, &TrainOptions::default(), &mut |_| {}).unwrap();
+    assert!(summary.finished && summary.env_steps == 1_200 && summary.episodes > 5);
+    assert_eq!(summary.last_eval.unwrap().0, 1_200);
+
+    // Killed at step 1000: the last checkpoint is at 800, and logs up to 1000 were written.
+    let parted = scratch("parted");
+    let stopped = TrainOptions { resume: false, stop_at: Some(1_000) };
+    let partial = train(task, &config, &mut EnvReward, &parted, &stopped, &mut |_| {}).unwrap();
+    assert!(!partial.finished && partial.env_steps == 1_000);
+    assert!(!parted.join("policy").exists());
+    let resumed = TrainOptions { resume: true, stop_at: None };
+    let summary2 = train(task, &config, &mut EnvReward, &parted, &resumed, &mut |_| {}).unwrap();
+    assert!(summary2.finished);
+    assert_eq!(summary2.last_eval, summary.last_eval);
+    assert_eq!(summary2.best_eval, summary.best_eval);
+    assert_eq!(
+        std::fs::read(whole.join("policy/policy.safetensors")).unwrap(),
+        std::fs::read(parted.join("policy/policy.safetensors")).unwrap()
+    );
+    assert_eq!(read(&whole.join("episodes.csv")), read(&parted.join("episodes.csv")));
+    assert_eq!(without_timing(&read(&whole.join("evals.csv")), 1), without_timing(&read(&parted.join("evals.csv")), 1));
+    assert_eq!(without_timing(&read(&whole.join("train.csv")), 3), without_timing(&read(&parted.join("train.csv")), 3));
+    let checkpoint = read(&parted.join("checkpoints/LATEST"));
+    assert_eq!(checkpoint.trim(), "step_0000001200");
+
+    // A second start into a used folder is refused; a resume with another config too.
+    let err = train(task, &config, &mut EnvReward, &parted, &TrainOptions::default(), &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("--resume"), "{err}");
+    let other = SacConfig { batch_size: 64, ..config.clone() };
+    let err = train(task, &other, &mut EnvReward, &parted, &resumed, &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("configuration differs"), "{err}");
+    std::fs::remove_dir_all(&whole).unwrap();
+    std::fs::remove_dir_all(&parted).unwrap();
+}
