@@ -1,5 +1,6 @@
 //! `bicql bench ...`: speed measurements, each printed as a table or one JSON object.
 
+use bicql_core::bench::bench_sac;
 use bicql_core::nn::bench::{run as bench_nn, NnBenchConfig};
 use bicql_envs::bench::{bench_envs, EnvBenchConfig, TaskBench};
 use bicql_envs::Task;
@@ -29,6 +30,23 @@ enum BenchWhat {
         /// Batch sizes of envs stepped in parallel on the thread pool.
         #[arg(long = "parallel-envs", value_delimiter = ',', default_values_t = [2, 8])]
         parallel_envs: Vec<usize>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// SAC updates/s for each task's dimensions (batch 256, 256×256 nets) on 1 thread, on all
+    /// threads, and as independent 1-thread runs side by side; GFLOP/s and the fraction of the
+    /// GEMM peak measured in the same run.
+    Sac {
+        /// Tasks to measure (default: all four).
+        #[arg(long = "task")]
+        tasks: Vec<Task>,
+        /// Updates per timed window.
+        #[arg(long, default_value_t = 200)]
+        updates: usize,
+        /// Timed windows; the best is kept.
+        #[arg(long, default_value_t = 3)]
+        windows: usize,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -74,6 +92,35 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
                     print_row(t);
                 }
             })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchWhat::Sac { tasks, updates, windows, json } => {
+            anyhow::ensure!(updates > 0 && windows > 0, "--updates and --windows must be at least 1");
+            let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
+            if !json {
+                println!(
+                    "{:<15} {:<28} {:>10} {:>9} {:>9} {:>8}",
+                    "task", "setting", "updates/s", "GFLOP/s", "peak", "of peak"
+                );
+            }
+            let report = bench_sac(&tasks, updates, windows, |r| {
+                if json {
+                    eprintln!("measured {} ({})", r.task, r.setting);
+                } else {
+                    println!(
+                        "{:<15} {:<28} {:>10.1} {:>9.1} {:>9.1} {:>7.0}%",
+                        r.task,
+                        r.setting,
+                        r.updates_per_s,
+                        r.gflops,
+                        r.peak_gflops,
+                        100.0 * r.fraction_of_peak
+                    );
+                }
+            });
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             }

@@ -5,7 +5,9 @@
 
 mod bench;
 mod envs;
+mod eval;
 mod rollout;
+mod sac;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -32,7 +34,11 @@ enum Command {
     Envs(envs::EnvsArgs),
     /// Run episodes of a task under the uniform random policy and print their returns.
     Rollout(rollout::RolloutArgs),
-    /// Measure speed (env steps against bare mj_step, ...).
+    /// Train SAC on a task's true reward (experts), with evaluations and exact checkpoints.
+    Sac(sac::SacArgs),
+    /// The true return of a saved policy over deterministic episodes.
+    Eval(eval::EvalArgs),
+    /// Measure speed (env steps against bare mj_step, training steps against the GEMM peak).
     Bench(bench::BenchArgs),
 }
 
@@ -40,15 +46,22 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     // Warnings (MuJoCo's among them) go to stderr; RUST_LOG=info or debug shows more.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
-    if let Err(e) = init_thread_pool(cli.threads) {
-        eprintln!("error: {e:#}");
-        return ExitCode::from(2);
-    }
-    let result = match cli.command {
+    let pool = match thread_pool(cli.threads) {
+        Ok(pool) => pool,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
+    // The command runs on a worker of the pool, so the nn code's fork-joins start there
+    // directly (from a non-pool thread every join would be a hand-off between threads).
+    let result = pool.install(|| match cli.command {
         Command::Envs(args) => envs::run(args),
         Command::Rollout(args) => rollout::run(args),
+        Command::Sac(args) => sac::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Bench(args) => bench::run(args),
-    };
+    });
     match result {
         Ok(code) => code,
         Err(e) => {
@@ -58,7 +71,8 @@ fn main() -> ExitCode {
     }
 }
 
-fn init_thread_pool(threads: Option<usize>) -> anyhow::Result<()> {
+/// The one thread pool of the run.
+fn thread_pool(threads: Option<usize>) -> anyhow::Result<rayon::ThreadPool> {
     let threads = match threads {
         Some(0) => anyhow::bail!("--threads (or BICQL_THREADS) must be at least 1"),
         Some(n) => n,
@@ -66,6 +80,7 @@ fn init_thread_pool(threads: Option<usize>) -> anyhow::Result<()> {
     };
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
-        .build_global()
+        .thread_name(|i| format!("bicql-worker-{i}"))
+        .build()
         .map_err(|e| anyhow::anyhow!("cannot start {threads} worker threads: {e}"))
 }

@@ -8,6 +8,7 @@
 //! * [`replay_buffer`]: the ring of transitions off-policy learners sample from.
 //! * [`store`]: atomic file writes, JSON and safetensors tensor files.
 
+pub mod bench;
 pub mod eval;
 pub mod nn;
 pub mod policy;

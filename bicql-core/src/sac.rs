@@ -47,7 +47,8 @@ use thiserror::Error;
 
 /// Every hyperparameter of a SAC run, with SB3 / RL Zoo defaults for MuJoCo.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// In JSON every field may be left out (it takes its default); an unknown field is an error.
+#[serde(default, deny_unknown_fields)]
 pub struct SacConfig {
     /// Env steps to train for (one gradient update per env step once learning starts).
     pub total_steps: u64,

@@ -106,9 +106,7 @@ pub fn run(config: &NnBenchConfig) -> NnBenchReport {
         .map(|&threads| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("building a rayon pool");
             pool.install(|| {
-                let sides = std::iter::successors(Some(config.peak_size.min(256)), |&n| Some(n * 2))
-                    .take_while(|&n| n <= config.peak_size);
-                let peak = sides.map(gemm_peak).fold(0.0, f64::max);
+                let peak = measure_gemm_peak(config.peak_size);
                 let sizes = [17 + 6, 256, 256, 1];
                 let train_step_256 = time_step(&sizes, 256, true, peak, config.step_repetitions);
                 let forward_backward_2560 = time_step(&sizes, 2560, false, peak, config.step_repetitions / 5 + 1);
@@ -119,8 +117,16 @@ pub fn run(config: &NnBenchConfig) -> NnBenchReport {
     NnBenchReport { simd: simd_level().to_string(), runs }
 }
 
+/// The f32 GEMM peak of the current pool in GFLOP/s: the best rate of square products of sides
+/// 256, 512, ... up to `max_side` (on one core the largest can fall out of cache and run slower
+/// than the middle ones, so no single size is the peak).
+pub fn measure_gemm_peak(max_side: usize) -> f64 {
+    let sides = std::iter::successors(Some(max_side.min(256)), |&n| Some(n * 2)).take_while(|&n| n <= max_side);
+    sides.map(gemm_peak).fold(0.0, f64::max)
+}
+
 /// The best kernel family the CPU offers to the `gemm` crate's runtime dispatch.
-fn simd_level() -> &'static str {
+pub fn simd_level() -> &'static str {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {

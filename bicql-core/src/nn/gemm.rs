@@ -153,6 +153,7 @@ pub fn gemm_with<R1, C1, SA, R2, C2, SB, R3, C3, SC>(
         _ => gemm_crate::Parallelism::None,
     };
     let c_ptr = c.as_mut_ptr();
+    let _flush = FlushDenormals::new();
     // SAFETY: the pointers and strides come from live nalgebra matrices whose shapes were checked above to give an
     // `m x k` op(A), a `k x n` op(B) and an `m x n` C, so every element the kernel reads or writes lies inside its
     // matrix's storage. `c` is borrowed mutably, so it cannot alias `a` or `b` (borrowed shared), and nalgebra
@@ -316,5 +317,73 @@ mod tests {
         let b = DMatrix::<f32>::zeros(5, 2);
         let mut c = DMatrix::<f32>::zeros(3, 2);
         gemm(1.0, &a, Op::Id, &b, Op::Id, 0.0, &mut c);
+    }
+}
+
+/// While alive, the calling thread's SSE control register flushes denormal results to zero and
+/// treats denormal inputs as zero (MXCSR FTZ | DAZ); the previous mode comes back on drop.
+///
+/// Why: Adam's moment estimates of parameters whose gradient is zero (dead ReLU units) decay
+/// geometrically through the denormal range, where every operation takes a microcode assist;
+/// measured on a Hopper SAC run, updates fell from 185/s to 120/s by 20k env steps and the
+/// element-wise loops went from 3 % to 27 % of the time. The nn code enters this mode only
+/// around its own loops and products, so MuJoCo (which runs on the same threads) never sees
+/// it, and the bit-exact conformance of the tasks is untouched. The values flushed are below
+/// 1.2e-38, far under anything that moves a network's output.
+pub(crate) struct FlushDenormals {
+    #[cfg(target_arch = "x86_64")]
+    saved: u32,
+}
+
+#[cfg(target_arch = "x86_64")]
+const FTZ_DAZ: u32 = 0x8040;
+
+impl FlushDenormals {
+    #[inline(always)]
+    pub(crate) fn new() -> FlushDenormals {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let mut saved: u32 = 0;
+            // SAFETY: stmxcsr/ldmxcsr read and write this thread's SSE control register, which
+            // every x86-64 CPU has; setting FTZ and DAZ changes only how denormals are rounded.
+            unsafe {
+                std::arch::asm!("stmxcsr [{}]", in(reg) &mut saved, options(nostack, preserves_flags));
+                let flushed = saved | FTZ_DAZ;
+                if flushed != saved {
+                    std::arch::asm!("ldmxcsr [{}]", in(reg) &flushed, options(nostack, preserves_flags));
+                }
+            }
+            FlushDenormals { saved }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        FlushDenormals {}
+    }
+}
+
+impl Drop for FlushDenormals {
+    #[inline(always)]
+    fn drop(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        if self.saved & FTZ_DAZ != FTZ_DAZ {
+            // SAFETY: restores the value read from this thread's register in `new`.
+            unsafe { std::arch::asm!("ldmxcsr [{}]", in(reg) &self.saved, options(nostack, preserves_flags)) };
+        }
+    }
+}
+
+#[cfg(test)]
+mod denormal_tests {
+    use super::FlushDenormals;
+
+    #[test]
+    fn denormals_flush_inside_the_guard_only() {
+        let tiny = std::hint::black_box(f32::MIN_POSITIVE);
+        let half = std::hint::black_box(0.5f32);
+        assert!(tiny * half > 0.0, "outside: gradual underflow");
+        {
+            let _guard = FlushDenormals::new();
+            assert_eq!(std::hint::black_box(tiny) * std::hint::black_box(half), 0.0, "inside: flushed to zero");
+        }
+        assert!(std::hint::black_box(tiny) * std::hint::black_box(half) > 0.0, "restored");
     }
 }

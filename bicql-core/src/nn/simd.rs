@@ -10,8 +10,10 @@
 //! memory-bound (four streams per parameter), so the real gain comes from running it on both cores (24 us), see
 //! `adam.rs`. The ReLU backward pass over a 256×256 block takes 10 us, its forward pass 5 us.
 
-/// Runs `f` compiled for the CPU's best SIMD level.
+/// Runs `f` compiled for the CPU's best SIMD level, with denormals flushed to zero (see
+/// `gemm::FlushDenormals` for why).
 #[inline(always)]
 pub(crate) fn vectorized<R>(f: impl FnOnce() -> R) -> R {
+    let _flush = super::gemm::FlushDenormals::new();
     pulp::Arch::new().dispatch(f)
 }

@@ -1,0 +1,118 @@
+//! `bicql sac`: train SAC on a task's true reward, with evaluations, logs and checkpoints.
+
+use anyhow::Context;
+use bicql_core::reward::EnvReward;
+use bicql_core::sac::{train, SacConfig, TrainOptions};
+use bicql_core::store;
+use bicql_envs::Task;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct SacArgs {
+    /// The task: halfcheetah, hopper, walker2d or ant.
+    #[arg(long, default_value = "hopper")]
+    task: Task,
+    /// Env steps to train for (default: the preset's 1,000,000).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Seed of every random stream.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Output folder (logs, evaluations, policies, checkpoints).
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run in --out from its latest checkpoint (its configuration is reused;
+    /// --steps may extend it).
+    #[arg(long)]
+    resume: bool,
+    /// A JSON file of SacConfig fields to override the task's preset (the rest keep defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Evaluate every N env steps (10 deterministic episodes by default).
+    #[arg(long)]
+    eval_every: Option<u64>,
+    /// Write a checkpoint every N env steps.
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// Stop after this env step as if interrupted (resume later with --resume).
+    #[arg(long)]
+    stop_at: Option<u64>,
+    /// No progress bar (logs still go to the files).
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
+    let mut config = if args.resume {
+        let path = args.out.join("config.json");
+        let saved: serde_json::Value = store::read_json(&path)?;
+        serde_json::from_value(saved["config"].clone())
+            .with_context(|| format!("{}: field `config`", path.display()))?
+    } else {
+        match &args.config {
+            Some(path) => store::read_json::<SacConfig>(path)?,
+            None => SacConfig::preset(args.task),
+        }
+    };
+    if let Some(steps) = args.steps {
+        config.total_steps = steps;
+    }
+    if !args.resume {
+        if let Some(seed) = args.seed {
+            config.seed = seed;
+        }
+        if let Some(n) = args.eval_every {
+            config.eval_every = n;
+        }
+        if let Some(n) = args.checkpoint_every {
+            config.checkpoint_every = n;
+        }
+    } else if args.seed.is_some()
+        || args.eval_every.is_some()
+        || args.checkpoint_every.is_some()
+        || args.config.is_some()
+    {
+        anyhow::bail!("--resume continues the run's own configuration; only --steps may change it");
+    }
+    Ok(config)
+}
+
+pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
+    let config = config_for(&args)?;
+    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(config.total_steps) };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let options = TrainOptions { resume: args.resume, stop_at: args.stop_at };
+    let summary = train(args.task, &config, &mut EnvReward, &args.out, &options, &mut |p| {
+        bar.set_position(p.step);
+        let fmt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.0}"));
+        bar.set_message(format!(
+            "| return {} | eval {} | {:.0} updates/s | α {:.3}",
+            fmt(p.recent_return),
+            fmt(p.last_eval),
+            p.updates_per_s,
+            p.stats.alpha
+        ));
+    })?;
+    bar.finish_and_clear();
+    let eval =
+        |e: Option<(u64, f64, f64)>| e.map_or("none".into(), |(s, m, sd)| format!("{m:.1} ± {sd:.1} at step {s}"));
+    println!(
+        "{} SAC on {}: {} env steps, {} episodes, {:.0} s",
+        if summary.finished { "finished" } else { "stopped" },
+        summary.task,
+        summary.env_steps,
+        summary.episodes,
+        summary.wall_s
+    );
+    println!("last evaluation: {}", eval(summary.last_eval));
+    println!("best evaluation: {}", eval(summary.best_eval));
+    println!("outputs in {}", args.out.display());
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,132 @@
+//! Training-step speed of the learners against the machine's GEMM peak, measured in one run.
+//!
+//! For each task's dimensions, SAC updates on a random batch of 256 are timed (best of several
+//! windows) on 1 thread and on all threads, and two independent 1-thread learners are run side
+//! by side (the case of a sweep: two runs on two cores). GFLOP/s counts the update's GEMM
+//! flops ([`SacLearner::update_flops`]); the peak is [`measure_gemm_peak`] on the same pool.
+
+use crate::nn::bench::{measure_gemm_peak, simd_level};
+use crate::replay_buffer::{Batch, ReplayBuffer};
+use crate::sac::{SacConfig, SacLearner};
+use bicql_envs::Task;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::time::Instant;
+
+/// One task at one thread setting.
+#[derive(Debug, Clone, Serialize)]
+pub struct SacBench {
+    pub task: String,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// `"1 thread"`, `"2 threads"`, or `"2 × 1 thread side by side"`.
+    pub setting: String,
+    pub threads: usize,
+    /// Updates per second (summed over the runs side by side).
+    pub updates_per_s: f64,
+    pub gflop_per_update: f64,
+    pub gflops: f64,
+    /// GEMM peak of the threads used, measured in this run.
+    pub peak_gflops: f64,
+    pub fraction_of_peak: f64,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, Serialize)]
+pub struct SacBenchReport {
+    pub simd: String,
+    pub batch: usize,
+    pub hidden: Vec<usize>,
+    pub results: Vec<SacBench>,
+}
+
+fn learner_and_batch(task: Task, config: &SacConfig, seed: u64) -> (SacLearner, Batch) {
+    let (o, a) = (task.observation_dim(), task.action_dim());
+    let learner = SacLearner::new(task.name(), o, a, config, seed).expect("benchmark sizes are valid");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut buffer = ReplayBuffer::new(o, a, 4096);
+    for _ in 0..4096 {
+        let obs: Vec<f64> = (0..o).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let action: Vec<f64> = (0..a).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        buffer.push(&obs, &action, rng.gen_range(-1.0..1.0), &obs, rng.gen_bool(0.01));
+    }
+    let mut batch = Batch::zeros(o, a, config.batch_size);
+    buffer.sample_into(&mut rng, &mut batch);
+    (learner, batch)
+}
+
+/// Updates per second of one learner: the best of `windows` windows of `updates` updates.
+fn updates_per_s(learner: &mut SacLearner, batch: &Batch, updates: usize, windows: usize) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for _ in 0..updates.min(20) {
+        learner.update(batch, &mut rng).expect("benchmark update");
+    }
+    (0..windows)
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..updates {
+                learner.update(batch, &mut rng).expect("benchmark update");
+            }
+            updates as f64 / t.elapsed().as_secs_f64()
+        })
+        .fold(0.0, f64::max)
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("building a benchmark pool")
+}
+
+/// Measures SAC updates for `tasks`, calling `progress` after each result.
+pub fn bench_sac(
+    tasks: &[Task],
+    updates: usize,
+    windows: usize,
+    mut progress: impl FnMut(&SacBench),
+) -> SacBenchReport {
+    let config = SacConfig::default();
+    let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let one = pool(1);
+    let peak_1 = one.install(|| measure_gemm_peak(1024));
+    let peak_all = if all > 1 { pool(all).install(|| measure_gemm_peak(2048)) } else { peak_1 };
+    let mut results = Vec::new();
+    for &task in tasks {
+        let (learner, batch) = learner_and_batch(task, &config, 0);
+        let gflop = learner.update_flops(config.batch_size) / 1e9;
+        let row = |setting: String, threads: usize, ups: f64, peak: f64| SacBench {
+            task: task.gym_id().into(),
+            obs_dim: task.observation_dim(),
+            act_dim: task.action_dim(),
+            setting,
+            threads,
+            updates_per_s: ups,
+            gflop_per_update: gflop,
+            gflops: ups * gflop,
+            peak_gflops: peak,
+            fraction_of_peak: ups * gflop / peak,
+        };
+        let mut l = learner.clone();
+        let single = one.install(|| updates_per_s(&mut l, &batch, updates, windows));
+        results.push(row("1 thread".into(), 1, single, peak_1));
+        progress(results.last().unwrap());
+        if all > 1 {
+            let mut l = learner.clone();
+            let shared = pool(all).install(|| updates_per_s(&mut l, &batch, updates, windows));
+            results.push(row(format!("{all} threads"), all, shared, peak_all));
+            progress(results.last().unwrap());
+            // Independent runs, one per core, each on its own 1-thread pool.
+            let side_by_side: f64 = std::thread::scope(|s| {
+                let handles: Vec<_> = (0..all)
+                    .map(|i| {
+                        let (mut l, b) = learner_and_batch(task, &config, i as u64);
+                        s.spawn(move || pool(1).install(|| updates_per_s(&mut l, &b, updates, windows)))
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().expect("benchmark thread")).sum()
+            });
+            results.push(row(format!("{all} × 1 thread side by side"), all, side_by_side, peak_all));
+            progress(results.last().unwrap());
+        }
+    }
+    SacBenchReport { simd: simd_level().into(), batch: config.batch_size, hidden: config.hidden, results }
+}
