@@ -124,3 +124,82 @@ fn bench_env_prints_one_json_object() {
     }
     assert_eq!(task["parallel"][0]["envs"], 2);
 }
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("bicql-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn sac_killed_with_sigkill_resumes_to_the_same_result() {
+    let dir = scratch("sac-kill");
+    let config = dir.join("tiny.json");
+    std::fs::write(
+        &config,
+        r#"{"total_steps": 4000, "learning_starts": 300, "buffer_size": 10000, "batch_size": 32,
+            "hidden": [32, 32], "eval_every": 1000, "eval_episodes": 2, "checkpoint_every": 500,
+            "log_every": 100, "seed": 3}"#,
+    )
+    .unwrap();
+    let (whole, killed) = (dir.join("whole"), dir.join("killed"));
+    let args = |out: &PathBuf| {
+        ["--threads", "2", "sac", "--task", "hopper", "--quiet", "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()]
+            .map(String::from)
+            .to_vec()
+    };
+    let out = Command::new(env!("CARGO_BIN_EXE_bicql")).args(args(&whole)).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("finished SAC on Hopper-v4: 4000 env steps"), "{}", stdout(&out));
+
+    // Kill -9 somewhere after the second checkpoint, then resume.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bicql")).args(args(&killed)).spawn().unwrap();
+    let latest = killed.join("checkpoints/LATEST");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while std::fs::read_to_string(&latest).map_or(true, |s| s.trim() < "step_0000001000") {
+        assert!(std::time::Instant::now() < deadline, "no checkpoint at step 1000 within 2 minutes");
+        if child.try_wait().unwrap().is_some() {
+            break; // finished before we could kill it: the comparison below still holds
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().ok(); // SIGKILL
+    child.wait().unwrap();
+    let out = bicql(&["sac", "--task", "hopper", "--quiet", "--resume", "--out", killed.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    for file in ["policy/policy.safetensors", "episodes.csv"] {
+        assert_eq!(std::fs::read(whole.join(file)).unwrap(), std::fs::read(killed.join(file)).unwrap(), "{file} differs");
+    }
+
+    // Resuming a finished run's folder with another config is refused; eval reads the policy.
+    let out = bicql(&["sac", "--task", "hopper", "--resume", "--seed", "1", "--out", killed.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("only --steps"), "{}", stderr(&out));
+    let out = bicql(&["eval", "--policy", whole.join("policy").to_str().unwrap(), "--episodes", "3", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(json["task"], "Hopper-v4");
+    assert_eq!(json["episodes"].as_array().unwrap().len(), 3);
+    let out = bicql(&["eval", "--policy", whole.join("policy").to_str().unwrap(), "--task", "ant"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("Ant-v4"), "{}", stderr(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn sac_config_errors_name_the_field() {
+    let dir = scratch("sac-config");
+    let config = dir.join("bad.json");
+    std::fs::write(&config, r#"{"total_steps": 100, "batch_sise": 32}"#).unwrap();
+    let out = bicql(&["sac", "--config", config.to_str().unwrap(), "--out", dir.join("run").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(err.contains("bad.json") && err.contains("batch_sise"), "{err}");
+    std::fs::write(&config, r#"{"gamma": 1.5}"#).unwrap();
+    let out = bicql(&["sac", "--config", config.to_str().unwrap(), "--out", dir.join("run").to_str().unwrap()]);
+    assert!(stderr(&out).contains("gamma"), "{}", stderr(&out));
+    let out = bicql(&["sac", "--resume", "--out", dir.join("nothing-here").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
