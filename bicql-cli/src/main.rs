@@ -6,6 +6,7 @@
 mod bench;
 mod envs;
 mod eval;
+mod experts;
 mod rollout;
 mod sac;
 
@@ -38,6 +39,8 @@ enum Command {
     Sac(sac::SacArgs),
     /// The true return of a saved policy over deterministic episodes.
     Eval(eval::EvalArgs),
+    /// Choose, measure and ship the expert and medium policies of a SAC run.
+    Experts(experts::ExpertsArgs),
     /// Measure speed (env steps against bare mj_step, training steps against the GEMM peak).
     Bench(bench::BenchArgs),
 }
@@ -60,6 +63,7 @@ fn main() -> ExitCode {
         Command::Rollout(args) => rollout::run(args),
         Command::Sac(args) => sac::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Experts(args) => experts::run(args),
         Command::Bench(args) => bench::run(args),
     });
     match result {

@@ -4,12 +4,14 @@
 //!   the tanh-squashed Gaussian policy head, named parameters.
 //! * [`sac`]: Soft Actor-Critic, one file top to bottom, with exact checkpoints.
 //! * [`policy`]: a saved policy (safetensors + JSON card); [`eval`]: true returns of a policy.
+//! * [`experts`]: the expert and medium policies chosen from a SAC run, measured and shipped.
 //! * [`reward`]: where a learner's reward comes from (the task's, or a learned model).
 //! * [`replay_buffer`]: the ring of transitions off-policy learners sample from.
 //! * [`store`]: atomic file writes, JSON and safetensors tensor files.
 
 pub mod bench;
 pub mod eval;
+pub mod experts;
 pub mod nn;
 pub mod policy;
 pub mod replay_buffer;

@@ -135,6 +135,15 @@ fn a_run_stopped_anywhere_resumes_exactly() {
     assert_eq!(read(&whole.join("episodes.csv")), read(&parted.join("episodes.csv")));
     assert_eq!(without_timing(&read(&whole.join("evals.csv")), 1), without_timing(&read(&parted.join("evals.csv")), 1));
     assert_eq!(without_timing(&read(&whole.join("train.csv")), 3), without_timing(&read(&parted.join("train.csv")), 3));
+    // Experts and medium policies are picked from the snapshots and measured afresh.
+    let shipped_dir = whole.join("shipped");
+    let shipped = bicql_core::experts::ship(&whole, task, 2, &shipped_dir, vec!["test".into()]).unwrap();
+    assert_eq!(shipped.expert.env_steps, summary.best_eval.unwrap().0);
+    assert!(shipped.medium.env_steps <= shipped.expert.env_steps);
+    assert_eq!(bicql_core::experts::load_returns(&shipped_dir).unwrap().expert.mean_return, shipped.expert.mean_return);
+    let expert = bicql_core::policy::Policy::load(&shipped_dir.join("expert")).unwrap();
+    let again = bicql_core::eval::evaluate_summary(&expert, task, 2, bicql_core::experts::SHIP_SEED_BASE).unwrap();
+    assert_eq!(again.mean_return, shipped.expert.mean_return, "the shipped number is reproducible");
     let checkpoint = read(&parted.join("checkpoints/LATEST"));
     assert_eq!(checkpoint.trim(), "step_0000001200");
 

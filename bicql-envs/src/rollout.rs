@@ -5,10 +5,10 @@ use crate::tasks::Task;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// What one episode gave.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeStats {
     /// The seed the episode's reset (and, for random policies, actions) used.
     pub seed: u64,
@@ -21,7 +21,7 @@ pub struct EpisodeStats {
 }
 
 /// Mean and (population) standard deviation of the returns of several episodes.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReturnSummary {
     pub episodes: usize,
     pub mean_return: f64,

@@ -1,0 +1,166 @@
+//! Choosing and shipping the expert and "medium" policies of a SAC run.
+//!
+//! From a run folder of [`crate::sac::train`] (policy snapshots at every evaluation):
+//! * the **expert** is the snapshot with the best evaluation;
+//! * the **medium** policy is the snapshot whose evaluation is closest to a third of the
+//!   expert's return (D4RL's "medium");
+//!
+//! and both, plus the uniform random policy, are re-measured on `episodes` fresh deterministic
+//! episodes (seeds that no evaluation of the run used), so the shipped numbers are not the
+//! maximum the selection picked.
+
+use crate::eval::evaluate;
+use crate::policy::Policy;
+use crate::store::{self, StoreError};
+use bicql_envs::rollout::{random_policy_episodes, ReturnSummary};
+use bicql_envs::{EnvError, Task};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Seeds of the shipping measurement start here (evaluations during training use 1e9 + i).
+pub const SHIP_SEED_BASE: u64 = 2_000_000_000;
+
+/// Why experts could not be chosen.
+#[derive(Debug, Error)]
+pub enum ExpertsError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Policy(#[from] crate::policy::PolicyError),
+    #[error("{path}: {why}")]
+    Run { path: PathBuf, why: String },
+}
+
+/// One shipped policy's measured return.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ShippedPolicy {
+    /// Folder (relative to the returns file) holding `policy.safetensors` and `policy.json`.
+    pub path: String,
+    /// Env steps the snapshot had trained for.
+    pub env_steps: u64,
+    /// Its evaluation during training (10 episodes).
+    pub training_eval: f64,
+    pub mean_return: f64,
+    pub std_return: f64,
+    pub episodes: usize,
+    pub first_seed: u64,
+}
+
+/// The `returns.json` of a shipped task.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ShippedReturns {
+    pub task: String,
+    pub expert: ShippedPolicy,
+    pub medium: ShippedPolicy,
+    /// The uniform random policy (for normalised scores).
+    pub random: ReturnSummary,
+    /// Env steps and wall time of the whole training run.
+    pub run_env_steps: u64,
+    pub run_wall_s: f64,
+    pub run_seed: u64,
+    /// The commands that made these files.
+    pub commands: Vec<String>,
+}
+
+/// A snapshot of the run: folder, env step, evaluation.
+struct Snapshot {
+    dir: PathBuf,
+    step: u64,
+    eval: f64,
+}
+
+fn snapshots(run: &Path) -> Result<Vec<Snapshot>, ExpertsError> {
+    let evals = run.join("evals.csv");
+    let text = std::fs::read_to_string(&evals)
+        .map_err(|e| ExpertsError::Run { path: evals.clone(), why: format!("cannot read it ({e}); is this a SAC run folder?") })?;
+    let mut out = Vec::new();
+    for line in text.lines().skip(1) {
+        let fields: Vec<&str> = line.split(',').collect();
+        let (Some(step), Some(mean)) = (fields.first().and_then(|s| s.parse().ok()), fields.get(1).and_then(|s| s.parse().ok()))
+        else {
+            continue;
+        };
+        let dir = run.join("policies").join(format!("step_{step:010}"));
+        if dir.join(crate::policy::WEIGHTS_FILE).exists() {
+            out.push(Snapshot { dir, step, eval: mean });
+        }
+    }
+    if out.is_empty() {
+        return Err(ExpertsError::Run { path: evals, why: "no evaluated policy snapshot found".into() });
+    }
+    Ok(out)
+}
+
+fn measure(policy: &Policy, task: Task, episodes: usize) -> Result<ReturnSummary, EnvError> {
+    Ok(ReturnSummary::of(&evaluate(policy, task, episodes, SHIP_SEED_BASE)?))
+}
+
+/// Picks, measures and copies the expert and medium policies of `run` into `out`
+/// (`out/expert/`, `out/medium/`, `out/returns.json`).
+pub fn ship(run: &Path, task: Task, episodes: usize, out: &Path, commands: Vec<String>) -> Result<ShippedReturns, ExpertsError> {
+    let snaps = snapshots(run)?;
+    let best = snaps.iter().max_by(|a, b| a.eval.total_cmp(&b.eval)).expect("not empty");
+    let expert = Policy::load(&best.dir)?;
+    let expert_return = measure(&expert, task, episodes)?;
+    let random = ReturnSummary::of(&random_policy_episodes(task, episodes, SHIP_SEED_BASE)?);
+    let target = random.mean_return + (expert_return.mean_return - random.mean_return) / 3.0;
+    let medium_snap = snaps
+        .iter()
+        .filter(|s| s.step <= best.step)
+        .min_by(|a, b| (a.eval - target).abs().total_cmp(&(b.eval - target).abs()))
+        .expect("the best snapshot itself qualifies");
+    let medium = Policy::load(&medium_snap.dir)?;
+    let medium_return = measure(&medium, task, episodes)?;
+    expert.save(&out.join("expert"))?;
+    medium.save(&out.join("medium"))?;
+    let config: serde_json::Value = store::read_json(&run.join("config.json"))?;
+    let seed = config["config"]["seed"].as_u64().unwrap_or(0);
+    let (run_env_steps, run_wall_s) = last_train_row(run);
+    let shipped = |path: &str, snap: &Snapshot, r: &ReturnSummary| ShippedPolicy {
+        path: path.into(),
+        env_steps: snap.step,
+        training_eval: snap.eval,
+        mean_return: r.mean_return,
+        std_return: r.std_return,
+        episodes: r.episodes,
+        first_seed: SHIP_SEED_BASE,
+    };
+    let returns = ShippedReturns {
+        task: task.gym_id().into(),
+        expert: shipped("expert", best, &expert_return),
+        medium: shipped("medium", medium_snap, &medium_return),
+        random,
+        run_env_steps,
+        run_wall_s,
+        run_seed: seed,
+        commands,
+    };
+    store::write_json(&out.join("returns.json"), &returns)?;
+    Ok(returns)
+}
+
+/// Env steps and wall seconds of the last row of the run's `train.csv`.
+fn last_train_row(run: &Path) -> (u64, f64) {
+    let text = std::fs::read_to_string(run.join("train.csv")).unwrap_or_default();
+    let last = text.lines().skip(1).last().unwrap_or("");
+    let fields: Vec<&str> = last.split(',').collect();
+    let step = fields.first().and_then(|s| s.parse().ok()).unwrap_or(0);
+    let wall = fields.last().and_then(|s| s.parse().ok()).unwrap_or(0.0);
+    (step, wall)
+}
+
+/// The task a run folder trained on (from its `config.json`).
+pub fn run_task(run: &Path) -> Result<Task, ExpertsError> {
+    let path = run.join("config.json");
+    let config: serde_json::Value = store::read_json(&path)?;
+    let id = config["task"].as_str().unwrap_or_default();
+    id.parse().map_err(|_| ExpertsError::Run { path, why: format!("field `task` is {id:?}, not a known task") })
+}
+
+/// Reads a shipped task's `returns.json`.
+pub fn load_returns(dir: &Path) -> Result<ShippedReturns, StoreError> {
+    store::read_json(&dir.join("returns.json"))
+}
