@@ -3,10 +3,11 @@
 # does nothing when they are already installed. Needs root (or sudo) only to install.
 #   libmujoco-dev  MuJoCo 2.2.2, the simulator (headers + libmujoco.so)
 #   libclang-dev   only for regenerating the MuJoCo bindings (mujoco-sys feature `bindgen`)
+#   libhdf5-dev    HDF5 1.10, for datasets in D4RL's layout
 #   build-essential, pkg-config  a C compiler for the error-guard shim
 set -euo pipefail
 
-packages=(libmujoco-dev libclang-dev build-essential pkg-config)
+packages=(libmujoco-dev libclang-dev libhdf5-dev build-essential pkg-config)
 
 missing=()
 for p in "${packages[@]}"; do

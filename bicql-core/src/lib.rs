@@ -1,5 +1,6 @@
 //! Learning for bicql: neural networks, replay buffers, SAC and BiCQL-ML.
 //!
+//! * [`dataset`]: offline datasets in D4RL's HDF5 layout, generated from the shipped policies.
 //! * [`nn`]: f32 MLPs with hand-written backward passes at the machine's GEMM speed, Adam,
 //!   the tanh-squashed Gaussian policy head, named parameters.
 //! * [`sac`]: Soft Actor-Critic, one file top to bottom, with exact checkpoints.
@@ -10,6 +11,7 @@
 //! * [`store`]: atomic file writes, JSON and safetensors tensor files.
 
 pub mod bench;
+pub mod dataset;
 pub mod eval;
 pub mod experts;
 pub mod nn;

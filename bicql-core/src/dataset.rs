@@ -1,0 +1,473 @@
+//! Offline datasets in D4RL's HDF5 layout, and their generation from the shipped policies.
+//!
+//! A file holds, for N transitions (row i is transition i, episodes one after another):
+//!
+//! | dataset | shape | type | meaning |
+//! |---|---|---|---|
+//! | `observations` | N × obs_dim | f32 | s |
+//! | `actions` | N × act_dim | f32 | a |
+//! | `rewards` | N | f32 | the task's reward (never used for learning) |
+//! | `next_observations` | N × obs_dim | f32 | s' |
+//! | `terminals` | N | bool | s' is terminal |
+//! | `timeouts` | N | bool | the episode was truncated after this step |
+//! | `infos/is_expert` | N | bool | bicql: the transition belongs to D_E (absent: every row is) |
+//! | `metadata/bicql` | scalar | string | bicql: JSON [`DatasetMetadata`] (task, policy, seed, returns) |
+//!
+//! so a D4RL file is read as it is (a file without `infos/is_expert` is all demonstrations,
+//! D = D_E) and ours open in h5py. Files are written to a temporary name and renamed.
+
+use crate::eval::EVAL_SEED_BASE;
+use crate::nn::MlpTape;
+use crate::policy::Policy;
+use bicql_envs::{Env, EnvError, Task};
+use nalgebra::DMatrix;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Facts about how a dataset was made.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMetadata {
+    /// Short task name (`hopper`), if known.
+    pub task: Option<String>,
+    /// `expert`, `mixed`, or where the data came from.
+    pub kind: String,
+    pub seed: Option<u64>,
+    /// Per episode: which policy made it (`expert`, `medium`, `random`) and its true return.
+    pub episodes: Vec<EpisodeInfo>,
+    /// Free-form provenance (policy files, command).
+    #[serde(default)]
+    pub source: serde_json::Value,
+}
+
+/// One generated episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeInfo {
+    pub policy: String,
+    pub episode_return: f64,
+    pub length: usize,
+}
+
+/// An offline dataset; row-major f32 arrays, one row per transition.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub observations: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub next_observations: Vec<f32>,
+    pub terminals: Vec<bool>,
+    pub timeouts: Vec<bool>,
+    /// Membership in the demonstrations D_E.
+    pub is_expert: Vec<bool>,
+    pub metadata: DatasetMetadata,
+}
+
+/// Why a dataset cannot be read, written or used.
+#[derive(Debug, Error)]
+pub enum DatasetError {
+    #[error("{path} is not a readable HDF5 file: {message}")]
+    NotHdf5 { path: PathBuf, message: String },
+    #[error("{path}: dataset `{name}` {problem}")]
+    Field { path: PathBuf, name: String, problem: String },
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("cannot write {path}: {message}")]
+    Write { path: PathBuf, message: String },
+    #[error(transparent)]
+    Env(#[from] EnvError),
+}
+
+impl Dataset {
+    /// Transitions held.
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// Whether no transition is held.
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// Row `i` of the observations.
+    pub fn obs(&self, i: usize) -> &[f32] {
+        &self.observations[i * self.obs_dim..(i + 1) * self.obs_dim]
+    }
+
+    /// Row `i` of the actions.
+    pub fn action(&self, i: usize) -> &[f32] {
+        &self.actions[i * self.act_dim..(i + 1) * self.act_dim]
+    }
+
+    /// Row `i` of the next observations.
+    pub fn next_obs(&self, i: usize) -> &[f32] {
+        &self.next_observations[i * self.obs_dim..(i + 1) * self.obs_dim]
+    }
+
+    /// Indices of the demonstrations D_E.
+    pub fn expert_indices(&self) -> Vec<usize> {
+        (0..self.len()).filter(|&i| self.is_expert[i]).collect()
+    }
+
+    /// Episodes as row ranges: an episode ends at a terminal or a time-out (or the file's end).
+    pub fn episodes(&self) -> Vec<Range<usize>> {
+        let mut out = Vec::new();
+        let mut start = 0;
+        for i in 0..self.len() {
+            if self.terminals[i] || self.timeouts[i] || i + 1 == self.len() {
+                out.push(start..i + 1);
+                start = i + 1;
+            }
+        }
+        out
+    }
+
+    /// Checks the dataset fits `task` (observation and action sizes) and holds only finite numbers.
+    pub fn check(&self, path: &Path, task: Option<Task>) -> Result<(), DatasetError> {
+        let invalid = |message: String| DatasetError::Invalid { path: path.into(), message };
+        if self.is_empty() {
+            return Err(invalid("it holds no transition".into()));
+        }
+        if let Some(task) = task {
+            if (self.obs_dim, self.act_dim) != (task.observation_dim(), task.action_dim()) {
+                return Err(invalid(format!(
+                    "observations have {} entries and actions {}, but {} has {} and {}",
+                    self.obs_dim,
+                    self.act_dim,
+                    task.gym_id(),
+                    task.observation_dim(),
+                    task.action_dim()
+                )));
+            }
+        }
+        for (name, values, width) in [
+            ("observations", &self.observations, self.obs_dim),
+            ("actions", &self.actions, self.act_dim),
+            ("rewards", &self.rewards, 1),
+            ("next_observations", &self.next_observations, self.obs_dim),
+        ] {
+            if let Some(k) = values.iter().position(|v| !v.is_finite()) {
+                return Err(DatasetError::Field {
+                    path: path.into(),
+                    name: name.into(),
+                    problem: format!("holds {} at row {}: only finite numbers can be learned from", values[k], k / width),
+                });
+            }
+        }
+        if !self.is_expert.iter().any(|&e| e) {
+            return Err(invalid("no transition is marked as expert (infos/is_expert)".into()));
+        }
+        Ok(())
+    }
+
+    /// Writes the dataset as HDF5 in D4RL's layout, atomically.
+    pub fn write_hdf5(&self, path: &Path) -> Result<(), DatasetError> {
+        let fail = |e: hdf5::Error| DatasetError::Write { path: path.into(), message: e.to_string() };
+        let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        std::fs::create_dir_all(parent).map_err(|e| DatasetError::Write { path: path.into(), message: e.to_string() })?;
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let temporary = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+        let result = (|| -> Result<(), hdf5::Error> {
+            let file = hdf5::File::create(&temporary)?;
+            let n = self.len();
+            fn matrix(data: &[f32], rows: usize, width: usize) -> ndarray::ArrayView2<'_, f32> {
+                ndarray::ArrayView2::from_shape((rows, width), data).expect("row-major data of n rows")
+            }
+            file.new_dataset_builder().with_data(matrix(&self.observations, n, self.obs_dim)).create("observations")?;
+            file.new_dataset_builder().with_data(matrix(&self.actions, n, self.act_dim)).create("actions")?;
+            file.new_dataset_builder().with_data(self.rewards.as_slice()).create("rewards")?;
+            file.new_dataset_builder()
+                .with_data(matrix(&self.next_observations, n, self.obs_dim))
+                .create("next_observations")?;
+            file.new_dataset_builder().with_data(self.terminals.as_slice()).create("terminals")?;
+            file.new_dataset_builder().with_data(self.timeouts.as_slice()).create("timeouts")?;
+            let infos = file.create_group("infos")?;
+            infos.new_dataset_builder().with_data(self.is_expert.as_slice()).create("is_expert")?;
+            let metadata = file.create_group("metadata")?;
+            let json = serde_json::to_string(&self.metadata).expect("metadata serialises");
+            let text: hdf5::types::VarLenUnicode = json.parse().expect("JSON has no NUL byte");
+            metadata.new_dataset::<hdf5::types::VarLenUnicode>().create("bicql")?.write_scalar(&text)?;
+            file.flush()?;
+            Ok(())
+        })();
+        if let Err(e) = result {
+            let _ = std::fs::remove_file(&temporary);
+            return Err(fail(e));
+        }
+        std::fs::rename(&temporary, path).map_err(|e| DatasetError::Write { path: path.into(), message: e.to_string() })
+    }
+
+    /// Reads a dataset in D4RL's layout (ours, or D4RL's own files).
+    pub fn read_hdf5(path: &Path) -> Result<Dataset, DatasetError> {
+        if !path.is_file() {
+            return Err(DatasetError::NotHdf5 { path: path.into(), message: "no such file".into() });
+        }
+        let file = hdf5::File::open(path)
+            .map_err(|e| DatasetError::NotHdf5 { path: path.into(), message: e.to_string() })?;
+        let field = |name: &str, problem: String| DatasetError::Field { path: path.into(), name: name.into(), problem };
+        let matrix = |name: &str| -> Result<(Vec<f32>, usize, usize), DatasetError> {
+            let ds = file.dataset(name).map_err(|_| field(name, "is missing (a D4RL file has it)".into()))?;
+            let shape = ds.shape();
+            let (rows, cols) = match shape.as_slice() {
+                [r, c] => (*r, *c),
+                [r] => (*r, 1),
+                other => return Err(field(name, format!("has shape {other:?}, expected N × width"))),
+            };
+            let data = ds.read_raw::<f32>().map_err(|e| field(name, format!("cannot be read as numbers: {e}")))?;
+            Ok((data, rows, cols))
+        };
+        let flags = |name: &str, n: usize, default: Option<bool>| -> Result<Vec<bool>, DatasetError> {
+            let Ok(ds) = file.dataset(name) else {
+                return default.map(|d| vec![d; n]).ok_or_else(|| field(name, "is missing (a D4RL file has it)".into()));
+            };
+            let values = match ds.read_raw::<bool>() {
+                Ok(v) => v,
+                Err(_) => ds
+                    .read_raw::<f32>()
+                    .map_err(|e| field(name, format!("is neither booleans nor numbers: {e}")))?
+                    .into_iter()
+                    .map(|x| x != 0.0)
+                    .collect(),
+            };
+            if values.len() != n {
+                return Err(field(name, format!("has {} rows, the observations {n}", values.len())));
+            }
+            Ok(values)
+        };
+        let (observations, n, obs_dim) = matrix("observations")?;
+        let rows_of = |name: &str| -> Result<(Vec<f32>, usize), DatasetError> {
+            let (data, rows, cols) = matrix(name)?;
+            if rows != n {
+                return Err(field(name, format!("has {rows} rows, the observations {n} (a truncated file?)")));
+            }
+            Ok((data, cols))
+        };
+        let (actions, act_dim) = rows_of("actions")?;
+        let (rewards, _) = rows_of("rewards")?;
+        let (next_observations, next_dim) = rows_of("next_observations")?;
+        if next_dim != obs_dim {
+            return Err(field("next_observations", format!("has {next_dim} columns, the observations {obs_dim}")));
+        }
+        let terminals = flags("terminals", n, None)?;
+        let timeouts = flags("timeouts", n, Some(false))?;
+        let is_expert = flags("infos/is_expert", n, Some(true))?;
+        let metadata = match file.dataset("metadata/bicql") {
+            Ok(ds) => {
+                let text: hdf5::types::VarLenUnicode =
+                    ds.read_scalar().map_err(|e| field("metadata/bicql", format!("cannot be read: {e}")))?;
+                serde_json::from_str(text.as_str()).map_err(|e| field("metadata/bicql", format!("is not bicql's JSON: {e}")))?
+            }
+            Err(_) => DatasetMetadata { kind: "external (D4RL layout)".into(), ..DatasetMetadata::default() },
+        };
+        Ok(Dataset { obs_dim, act_dim, observations, actions, rewards, next_observations, terminals, timeouts, is_expert, metadata })
+    }
+}
+
+/// Which episodes a generated dataset holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DatasetKind {
+    /// `episodes` expert episodes: D = D_E (the GAIL setting).
+    Expert,
+    /// `episodes` each of random, medium and expert episodes; the expert ones are D_E.
+    Mixed,
+}
+
+impl std::str::FromStr for DatasetKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "expert" => Ok(DatasetKind::Expert),
+            "mixed" => Ok(DatasetKind::Mixed),
+            other => Err(format!("unknown dataset kind {other:?}: expert or mixed")),
+        }
+    }
+}
+
+/// A policy to generate data with.
+pub enum Behaviour<'a> {
+    /// Actions sampled from a squashed-Gaussian policy (as D4RL's datasets are).
+    Policy { name: &'a str, policy: &'a Policy },
+    /// Uniform random actions.
+    Random,
+}
+
+/// One episode's transitions.
+struct Episode {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    next_obs: Vec<f32>,
+    terminals: Vec<bool>,
+    timeouts: Vec<bool>,
+    info: EpisodeInfo,
+}
+
+fn run_episode(task: Task, behaviour: &Behaviour<'_>, seed: u64) -> Result<Episode, EnvError> {
+    let mut env = task.make()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xda7a_5e7_0000_0000);
+    let mut obs = env.reset(Some(seed))?;
+    let a_dim = task.action_dim();
+    let mut tape = MlpTape::default();
+    let mut sample = crate::nn::PolicySample::default();
+    let mut ep = Episode {
+        obs: vec![],
+        actions: vec![],
+        rewards: vec![],
+        next_obs: vec![],
+        terminals: vec![],
+        timeouts: vec![],
+        info: EpisodeInfo { policy: String::new(), episode_return: 0.0, length: 0 },
+    };
+    ep.info.policy = match behaviour {
+        Behaviour::Policy { name, .. } => name.to_string(),
+        Behaviour::Random => "random".into(),
+    };
+    loop {
+        let action: Vec<f64> = match behaviour {
+            Behaviour::Policy { policy, .. } => crate::nn::serial(|| {
+                let x = DMatrix::from_iterator(obs.len(), 1, obs.iter().map(|&v| v as f32));
+                let head = policy.net.forward(&x, &mut tape);
+                policy.head.sample(head, &mut rng, &mut sample);
+                sample.action.iter().map(|&a| a as f64).collect()
+            }),
+            Behaviour::Random => (0..a_dim).map(|_| rng.gen_range(-1.0..1.0)).collect(),
+        };
+        let step = env.step(&action)?;
+        ep.obs.extend(obs.iter().map(|&v| v as f32));
+        ep.actions.extend(action.iter().map(|&v| v as f32));
+        ep.rewards.push(step.reward as f32);
+        ep.next_obs.extend(step.obs.iter().map(|&v| v as f32));
+        ep.terminals.push(step.terminated);
+        ep.timeouts.push(step.truncated && !step.terminated);
+        ep.info.episode_return += step.reward;
+        ep.info.length += 1;
+        if step.done() {
+            return Ok(ep);
+        }
+        obs = step.obs;
+    }
+}
+
+/// Generates `episodes` episodes of each behaviour in order (episode `i` of behaviour `b`
+/// resets with a seed derived from `seed`, `b` and `i`), in parallel; `expert` says which
+/// behaviours form D_E. The result does not depend on the thread count.
+pub fn generate(
+    task: Task,
+    behaviours: &[(Behaviour<'_>, bool)],
+    episodes: usize,
+    seed: u64,
+    kind: &str,
+) -> Result<Dataset, DatasetError> {
+    let jobs: Vec<(usize, usize)> = (0..behaviours.len()).flat_map(|b| (0..episodes).map(move |i| (b, i))).collect();
+    let runs: Vec<Episode> = jobs
+        .par_iter()
+        .map(|&(b, i)| {
+            // Seeds far from the evaluation seeds, distinct per behaviour and episode.
+            let episode_seed = seed.wrapping_mul(1_000_003).wrapping_add((b * 100_000 + i) as u64) % EVAL_SEED_BASE;
+            run_episode(task, &behaviours[b].0, episode_seed)
+        })
+        .collect::<Result<_, _>>()?;
+    let (o, a) = (task.observation_dim(), task.action_dim());
+    let mut d = Dataset {
+        obs_dim: o,
+        act_dim: a,
+        observations: vec![],
+        actions: vec![],
+        rewards: vec![],
+        next_observations: vec![],
+        terminals: vec![],
+        timeouts: vec![],
+        is_expert: vec![],
+        metadata: DatasetMetadata { task: Some(task.name().into()), kind: kind.into(), seed: Some(seed), ..Default::default() },
+    };
+    for (run, &(b, _)) in runs.into_iter().zip(&jobs) {
+        let n = run.rewards.len();
+        d.observations.extend(run.obs);
+        d.actions.extend(run.actions);
+        d.rewards.extend(run.rewards);
+        d.next_observations.extend(run.next_obs);
+        d.terminals.extend(run.terminals);
+        d.timeouts.extend(run.timeouts);
+        d.is_expert.extend(std::iter::repeat_n(behaviours[b].1, n));
+        d.metadata.episodes.push(run.info);
+    }
+    Ok(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small(task: Task) -> Dataset {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let policy = Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[16], &mut rng).unwrap();
+        let behaviours = [(Behaviour::Random, false), (Behaviour::Policy { name: "expert", policy: &policy }, true)];
+        generate(task, &behaviours, 2, 5, "mixed").unwrap()
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        std::env::temp_dir().join(format!("bicql-dataset-{}-{name}.hdf5", std::process::id()))
+    }
+
+    #[test]
+    fn generated_data_is_consistent_and_round_trips_through_hdf5() {
+        let d = small(Task::Hopper);
+        assert_eq!(d.metadata.episodes.len(), 4);
+        assert_eq!(d.episodes().len(), 4);
+        let lengths: Vec<usize> = d.episodes().iter().map(|r| r.len()).collect();
+        assert_eq!(lengths, d.metadata.episodes.iter().map(|e| e.length).collect::<Vec<_>>());
+        // Within an episode, s' of one row is s of the next.
+        for r in d.episodes() {
+            for i in r.start..r.end - 1 {
+                assert_eq!(d.next_obs(i), d.obs(i + 1));
+            }
+            assert!(d.terminals[r.end - 1] || d.timeouts[r.end - 1]);
+        }
+        let expert_rows = d.expert_indices().len();
+        assert_eq!(expert_rows, d.metadata.episodes[2].length + d.metadata.episodes[3].length);
+        let path = scratch("roundtrip");
+        d.write_hdf5(&path).unwrap();
+        let back = Dataset::read_hdf5(&path).unwrap();
+        assert_eq!(back, d);
+        back.check(&path, Some(Task::Hopper)).unwrap();
+        let err = back.check(&path, Some(Task::Ant)).unwrap_err().to_string();
+        assert!(err.contains("Ant-v4") && err.contains("11"), "{err}");
+        std::fs::remove_file(&path).unwrap();
+        // Generation is seeded.
+        assert_eq!(small(Task::Hopper), d);
+    }
+
+    #[test]
+    fn bad_files_are_clear_errors() {
+        let path = scratch("not-hdf5");
+        std::fs::write(&path, b"this is not HDF5").unwrap();
+        let err = Dataset::read_hdf5(&path).unwrap_err().to_string();
+        assert!(err.contains("not a readable HDF5 file") && err.contains("not-hdf5"), "{err}");
+        // Truncated: a valid HDF5 prefix only.
+        let d = small(Task::Hopper);
+        d.write_hdf5(&path).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        assert!(Dataset::read_hdf5(&path).is_err());
+        // NaN in the data.
+        let mut bad = d.clone();
+        bad.actions[7] = f32::NAN;
+        bad.write_hdf5(&path).unwrap();
+        let err = Dataset::read_hdf5(&path).unwrap().check(&path, Some(Task::Hopper)).unwrap_err().to_string();
+        assert!(err.contains("`actions`") && err.contains("NaN") && err.contains("row 2"), "{err}");
+        // Rows that do not agree.
+        let file = hdf5::File::create(&path).unwrap();
+        file.new_dataset_builder().with_data(ndarray::ArrayView2::from_shape((3, 2), &[0.0f32; 6]).unwrap()).create("observations").unwrap();
+        file.new_dataset_builder().with_data(ndarray::ArrayView2::from_shape((2, 1), &[0.0f32; 2]).unwrap()).create("actions").unwrap();
+        drop(file);
+        let err = Dataset::read_hdf5(&path).unwrap_err().to_string();
+        assert!(err.contains("`actions` has 2 rows"), "{err}");
+        std::fs::remove_file(&path).unwrap();
+    }
+}
