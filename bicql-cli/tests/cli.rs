@@ -145,9 +145,20 @@ fn sac_killed_with_sigkill_resumes_to_the_same_result() {
     .unwrap();
     let (whole, killed) = (dir.join("whole"), dir.join("killed"));
     let args = |out: &PathBuf| {
-        ["--threads", "2", "sac", "--task", "hopper", "--quiet", "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()]
-            .map(String::from)
-            .to_vec()
+        [
+            "--threads",
+            "2",
+            "sac",
+            "--task",
+            "hopper",
+            "--quiet",
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .map(String::from)
+        .to_vec()
     };
     let out = Command::new(env!("CARGO_BIN_EXE_bicql")).args(args(&whole)).output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
@@ -169,7 +180,11 @@ fn sac_killed_with_sigkill_resumes_to_the_same_result() {
     let out = bicql(&["sac", "--task", "hopper", "--quiet", "--resume", "--out", killed.to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));
     for file in ["policy/policy.safetensors", "episodes.csv"] {
-        assert_eq!(std::fs::read(whole.join(file)).unwrap(), std::fs::read(killed.join(file)).unwrap(), "{file} differs");
+        assert_eq!(
+            std::fs::read(whole.join(file)).unwrap(),
+            std::fs::read(killed.join(file)).unwrap(),
+            "{file} differs"
+        );
     }
 
     // Resuming a finished run's folder with another config is refused; eval reads the policy.

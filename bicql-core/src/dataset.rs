@@ -155,7 +155,11 @@ impl Dataset {
                 return Err(DatasetError::Field {
                     path: path.into(),
                     name: name.into(),
-                    problem: format!("holds {} at row {}: only finite numbers can be learned from", values[k], k / width),
+                    problem: format!(
+                        "holds {} at row {}: only finite numbers can be learned from",
+                        values[k],
+                        k / width
+                    ),
                 });
             }
         }
@@ -169,7 +173,8 @@ impl Dataset {
     pub fn write_hdf5(&self, path: &Path) -> Result<(), DatasetError> {
         let fail = |e: hdf5::Error| DatasetError::Write { path: path.into(), message: e.to_string() };
         let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        std::fs::create_dir_all(parent).map_err(|e| DatasetError::Write { path: path.into(), message: e.to_string() })?;
+        std::fs::create_dir_all(parent)
+            .map_err(|e| DatasetError::Write { path: path.into(), message: e.to_string() })?;
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let temporary = parent.join(format!(".{name}.tmp-{}", std::process::id()));
         let result = (|| -> Result<(), hdf5::Error> {
@@ -207,8 +212,8 @@ impl Dataset {
         if !path.is_file() {
             return Err(DatasetError::NotHdf5 { path: path.into(), message: "no such file".into() });
         }
-        let file = hdf5::File::open(path)
-            .map_err(|e| DatasetError::NotHdf5 { path: path.into(), message: e.to_string() })?;
+        let file =
+            hdf5::File::open(path).map_err(|e| DatasetError::NotHdf5 { path: path.into(), message: e.to_string() })?;
         let field = |name: &str, problem: String| DatasetError::Field { path: path.into(), name: name.into(), problem };
         let matrix = |name: &str| -> Result<(Vec<f32>, usize, usize), DatasetError> {
             let ds = file.dataset(name).map_err(|_| field(name, "is missing (a D4RL file has it)".into()))?;
@@ -223,7 +228,9 @@ impl Dataset {
         };
         let flags = |name: &str, n: usize, default: Option<bool>| -> Result<Vec<bool>, DatasetError> {
             let Ok(ds) = file.dataset(name) else {
-                return default.map(|d| vec![d; n]).ok_or_else(|| field(name, "is missing (a D4RL file has it)".into()));
+                return default
+                    .map(|d| vec![d; n])
+                    .ok_or_else(|| field(name, "is missing (a D4RL file has it)".into()));
             };
             let values = match ds.read_raw::<bool>() {
                 Ok(v) => v,
@@ -260,11 +267,23 @@ impl Dataset {
             Ok(ds) => {
                 let text: hdf5::types::VarLenUnicode =
                     ds.read_scalar().map_err(|e| field("metadata/bicql", format!("cannot be read: {e}")))?;
-                serde_json::from_str(text.as_str()).map_err(|e| field("metadata/bicql", format!("is not bicql's JSON: {e}")))?
+                serde_json::from_str(text.as_str())
+                    .map_err(|e| field("metadata/bicql", format!("is not bicql's JSON: {e}")))?
             }
             Err(_) => DatasetMetadata { kind: "external (D4RL layout)".into(), ..DatasetMetadata::default() },
         };
-        Ok(Dataset { obs_dim, act_dim, observations, actions, rewards, next_observations, terminals, timeouts, is_expert, metadata })
+        Ok(Dataset {
+            obs_dim,
+            act_dim,
+            observations,
+            actions,
+            rewards,
+            next_observations,
+            terminals,
+            timeouts,
+            is_expert,
+            metadata,
+        })
     }
 }
 
@@ -384,7 +403,12 @@ pub fn generate(
         terminals: vec![],
         timeouts: vec![],
         is_expert: vec![],
-        metadata: DatasetMetadata { task: Some(task.name().into()), kind: kind.into(), seed: Some(seed), ..Default::default() },
+        metadata: DatasetMetadata {
+            task: Some(task.name().into()),
+            kind: kind.into(),
+            seed: Some(seed),
+            ..Default::default()
+        },
     };
     for (run, &(b, _)) in runs.into_iter().zip(&jobs) {
         let n = run.rewards.len();
@@ -463,8 +487,14 @@ mod tests {
         assert!(err.contains("`actions`") && err.contains("NaN") && err.contains("row 2"), "{err}");
         // Rows that do not agree.
         let file = hdf5::File::create(&path).unwrap();
-        file.new_dataset_builder().with_data(ndarray::ArrayView2::from_shape((3, 2), &[0.0f32; 6]).unwrap()).create("observations").unwrap();
-        file.new_dataset_builder().with_data(ndarray::ArrayView2::from_shape((2, 1), &[0.0f32; 2]).unwrap()).create("actions").unwrap();
+        file.new_dataset_builder()
+            .with_data(ndarray::ArrayView2::from_shape((3, 2), &[0.0f32; 6]).unwrap())
+            .create("observations")
+            .unwrap();
+        file.new_dataset_builder()
+            .with_data(ndarray::ArrayView2::from_shape((2, 1), &[0.0f32; 2]).unwrap())
+            .create("actions")
+            .unwrap();
         drop(file);
         let err = Dataset::read_hdf5(&path).unwrap_err().to_string();
         assert!(err.contains("`actions` has 2 rows"), "{err}");

@@ -74,12 +74,15 @@ struct Snapshot {
 
 fn snapshots(run: &Path) -> Result<Vec<Snapshot>, ExpertsError> {
     let evals = run.join("evals.csv");
-    let text = std::fs::read_to_string(&evals)
-        .map_err(|e| ExpertsError::Run { path: evals.clone(), why: format!("cannot read it ({e}); is this a SAC run folder?") })?;
+    let text = std::fs::read_to_string(&evals).map_err(|e| ExpertsError::Run {
+        path: evals.clone(),
+        why: format!("cannot read it ({e}); is this a SAC run folder?"),
+    })?;
     let mut out = Vec::new();
     for line in text.lines().skip(1) {
         let fields: Vec<&str> = line.split(',').collect();
-        let (Some(step), Some(mean)) = (fields.first().and_then(|s| s.parse().ok()), fields.get(1).and_then(|s| s.parse().ok()))
+        let (Some(step), Some(mean)) =
+            (fields.first().and_then(|s| s.parse().ok()), fields.get(1).and_then(|s| s.parse().ok()))
         else {
             continue;
         };
@@ -100,7 +103,13 @@ fn measure(policy: &Policy, task: Task, episodes: usize) -> Result<ReturnSummary
 
 /// Picks, measures and copies the expert and medium policies of `run` into `out`
 /// (`out/expert/`, `out/medium/`, `out/returns.json`).
-pub fn ship(run: &Path, task: Task, episodes: usize, out: &Path, commands: Vec<String>) -> Result<ShippedReturns, ExpertsError> {
+pub fn ship(
+    run: &Path,
+    task: Task,
+    episodes: usize,
+    out: &Path,
+    commands: Vec<String>,
+) -> Result<ShippedReturns, ExpertsError> {
     let snaps = snapshots(run)?;
     let best = snaps.iter().max_by(|a, b| a.eval.total_cmp(&b.eval)).expect("not empty");
     let expert = Policy::load(&best.dir)?;

@@ -3,6 +3,8 @@
 //! * [`dataset`]: offline datasets in D4RL's HDF5 layout, generated from the shipped policies.
 //! * [`nn`]: f32 MLPs with hand-written backward passes at the machine's GEMM speed, Adam,
 //!   the tanh-squashed Gaussian policy head, named parameters.
+//! * [`bicql`]: BiCQL-ML, the bi-level reward learner, and the saved [`bicql::RewardModel`].
+//! * [`soft_value`]: the importance-sampled soft value over the action box.
 //! * [`sac`]: Soft Actor-Critic, one file top to bottom, with exact checkpoints.
 //! * [`policy`]: a saved policy (safetensors + JSON card); [`eval`]: true returns of a policy.
 //! * [`experts`]: the expert and medium policies chosen from a SAC run, measured and shipped.
@@ -11,6 +13,7 @@
 //! * [`store`]: atomic file writes, JSON and safetensors tensor files.
 
 pub mod bench;
+pub mod bicql;
 pub mod dataset;
 pub mod eval;
 pub mod experts;
@@ -19,4 +22,5 @@ pub mod policy;
 pub mod replay_buffer;
 pub mod reward;
 pub mod sac;
+pub mod soft_value;
 pub mod store;

@@ -526,17 +526,12 @@ struct RunFiles {
 }
 
 impl RunFiles {
-    fn checkpoints(&self) -> PathBuf {
-        self.dir.join("checkpoints")
+    fn checkpoints(&self) -> store::Checkpoints {
+        store::Checkpoints::new(self.dir.join("checkpoints"))
     }
 
     fn latest_checkpoint(&self) -> Result<Option<PathBuf>, SacError> {
-        let pointer = self.checkpoints().join("LATEST");
-        match std::fs::read_to_string(&pointer) {
-            Ok(name) => Ok(Some(self.checkpoints().join(name.trim()))),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-            Err(source) => Err(StoreError::Io { action: "read", path: pointer, source }.into()),
-        }
+        Ok(self.checkpoints().latest()?)
     }
 
     /// Appends one line to a log file, creating it with `header` first.
@@ -879,23 +874,10 @@ fn save_checkpoint(
     state.critic_adams = [learner.critics[0].adam.clone(), learner.critics[1].adam.clone()];
     state.alpha_adam = learner.alpha_adam.clone();
     state.log_alpha = learner.log_alpha;
-    let name = format!("step_{:010}", state.step);
-    let dir = files.checkpoints().join(&name);
     let mut tensors = learner.named_tensors();
     tensors.extend(buffer_tensors);
     let metadata = BTreeMap::from([("format".to_string(), format!("bicql SAC checkpoint v{CHECKPOINT_FORMAT}"))]);
-    store::save_tensors(&dir.join("tensors.safetensors"), &tensors, &metadata)?;
-    store::write_json(&dir.join("state.json"), state)?;
-    // The pointer flips atomically to the complete new checkpoint; only then go the old ones.
-    store::write_atomic(&files.checkpoints().join("LATEST"), name.as_bytes())?;
-    if let Ok(entries) = std::fs::read_dir(files.checkpoints()) {
-        for entry in entries.flatten() {
-            let file_name = entry.file_name().to_string_lossy().into_owned();
-            if file_name.starts_with("step_") && file_name != name {
-                let _ = std::fs::remove_dir_all(entry.path());
-            }
-        }
-    }
+    files.checkpoints().save(state.step, &tensors, &metadata, state)?;
     Ok(())
 }
 
@@ -908,7 +890,7 @@ fn load_checkpoint(
     env: &mut LocomotionEnv,
 ) -> Result<LoopState, SacError> {
     let refuse = |why: String| SacError::Resume { dir: dir.into(), why };
-    let state: LoopState = store::read_json(&dir.join("state.json"))?;
+    let (tensors, state): (_, LoopState) = store::Checkpoints::load(dir)?;
     if state.format != CHECKPOINT_FORMAT {
         return Err(refuse(format!("checkpoint format {} (this bicql reads {CHECKPOINT_FORMAT})", state.format)));
     }
@@ -920,7 +902,6 @@ fn load_checkpoint(
     if &same != config {
         return Err(refuse("the configuration differs from the run's (only total_steps may change on resume)".into()));
     }
-    let (tensors, _) = store::load_tensors(&dir.join("tensors.safetensors"))?;
     learner.load_named_tensors(&tensors).map_err(|e| refuse(e.to_string()))?;
     learner.actor_adam = state.actor_adam.clone();
     learner.critics[0].adam = state.critic_adams[0].clone();

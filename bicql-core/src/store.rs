@@ -188,3 +188,59 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+/// A folder of checkpoints, `step_*/{tensors.safetensors, state.json}`, with a `LATEST` pointer
+/// that is replaced atomically once a new checkpoint is complete; older ones are then removed.
+/// A run killed at any moment finds the last complete checkpoint.
+#[derive(Debug, Clone)]
+pub struct Checkpoints {
+    root: PathBuf,
+}
+
+impl Checkpoints {
+    /// Checkpoints kept in `root`.
+    pub fn new(root: impl Into<PathBuf>) -> Checkpoints {
+        Checkpoints { root: root.into() }
+    }
+
+    /// The latest complete checkpoint, if any.
+    pub fn latest(&self) -> Result<Option<PathBuf>, StoreError> {
+        let pointer = self.root.join("LATEST");
+        match std::fs::read_to_string(&pointer) {
+            Ok(name) => Ok(Some(self.root.join(name.trim()))),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(source) => Err(StoreError::Io { action: "read", path: pointer, source }),
+        }
+    }
+
+    /// Writes checkpoint `step_{step}` and makes it the latest.
+    pub fn save<T: Serialize>(
+        &self,
+        step: u64,
+        tensors: &[NamedTensor],
+        metadata: &BTreeMap<String, String>,
+        state: &T,
+    ) -> Result<PathBuf, StoreError> {
+        let name = format!("step_{step:010}");
+        let dir = self.root.join(&name);
+        save_tensors(&dir.join("tensors.safetensors"), tensors, metadata)?;
+        write_json(&dir.join("state.json"), state)?;
+        write_atomic(&self.root.join("LATEST"), name.as_bytes())?;
+        if let Ok(entries) = std::fs::read_dir(&self.root) {
+            for entry in entries.flatten() {
+                let file_name = entry.file_name().to_string_lossy().into_owned();
+                if file_name.starts_with("step_") && file_name != name {
+                    let _ = std::fs::remove_dir_all(entry.path());
+                }
+            }
+        }
+        Ok(dir)
+    }
+
+    /// Reads a checkpoint written by [`Checkpoints::save`].
+    pub fn load<T: DeserializeOwned>(dir: &Path) -> Result<(Vec<NamedTensor>, T), StoreError> {
+        let state = read_json(&dir.join("state.json"))?;
+        let (tensors, _) = load_tensors(&dir.join("tensors.safetensors"))?;
+        Ok((tensors, state))
+    }
+}

@@ -1,0 +1,960 @@
+//! BiCQL-ML: a reward from demonstrations by bi-level Conservative Q-Learning (the paper's
+//! Algorithm 1, on continuous actions as `shared/design/algorithm.md` defines it).
+//!
+//! One file, top to bottom: the configuration, the learner and its two levels, the per-iteration
+//! diagnostics, the training loop with checkpoints, and the saved reward ([`RewardModel`]).
+//!
+//! ```text
+//! V̂_φ(s) = τ [ logsumexp_i (Q_φ(s, a_i)/τ − log q(a_i)) − log M ],  a_i ~ q = U([-1, 1]^d)
+//!
+//! lower level, K_Q steps on batches of D:
+//!   y      = r_θ(s, a) + γ (1 − d) V̂_φ̄(s')                    (time-outs are not terminal)
+//!   L(φ)   = ½ mean (Q_φ(s, a) − y)²  +  α mean (V̂_φ(s) − Q_φ(s, a))
+//! upper level, K_R steps on batches of D_E (or D):
+//!   t      = Q_φ(s, a) − γ (1 − d) V̂_φ(s')                    (no gradient into φ)
+//!   L(θ)   = mean (r_θ(s, a) − t)²
+//! ```
+//! The target critic φ̄ is synchronised every `target_sync_every` Q steps (or Polyak-averaged).
+//! With `adaptive_alpha`, α is tuned toward a target conservative gap, as Lagrangian CQL does.
+
+use crate::dataset::Dataset;
+use crate::nn::{
+    soft_update, strip_prefix, with_prefix, Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp, MlpGrads,
+    MlpTape, NamedTensor, NnError,
+};
+use crate::reward::RewardSource;
+use crate::soft_value::{self, Proposal};
+use crate::store::{self, StoreError};
+use nalgebra::DMatrix;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+// ---------------------------------------------------------------------------------------------
+// Configuration
+// ---------------------------------------------------------------------------------------------
+
+/// How the target critic follows the critic.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum TargetUpdate {
+    /// Copy the critic every `every` Q steps (the paper).
+    Periodic { every: usize },
+    /// φ̄ ← τ φ + (1 − τ) φ̄ after every Q step.
+    Polyak { tau: f64 },
+}
+
+/// Which transitions the reward regresses on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardData {
+    /// The demonstrations D_E (Algorithm 1).
+    Expert,
+    /// All of D (eq. 8).
+    All,
+}
+
+/// α tuned toward a target conservative gap `mean(V̂(s) − Q(s, a))` (Lagrangian CQL).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AdaptiveAlpha {
+    pub target_gap: f64,
+    /// Adam learning rate of log α.
+    pub lr: f64,
+}
+
+/// Every hyperparameter of BiCQL-ML. In JSON any field may be left out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BiCqlConfig {
+    /// Outer iterations (each: K_Q critic steps, then K_R reward steps).
+    pub outer_iterations: usize,
+    /// Critic steps per outer iteration, K_Q.
+    pub q_steps: usize,
+    /// Reward steps per outer iteration, K_R.
+    pub reward_steps: usize,
+    /// Transitions per step.
+    pub batch_size: usize,
+    /// Discount factor γ.
+    pub gamma: f64,
+    /// Temperature τ of the Boltzmann policy (the paper: 1).
+    pub temperature: f64,
+    /// Weight α of the conservative penalty (the start value when adaptive).
+    pub alpha: f64,
+    pub adaptive_alpha: Option<AdaptiveAlpha>,
+    /// Actions sampled per state for V̂, M.
+    pub num_samples: usize,
+    pub proposal: Proposal,
+    pub target_update: TargetUpdate,
+    pub reward_data: RewardData,
+    pub q_lr: f64,
+    pub reward_lr: f64,
+    /// Hidden widths of the critic and the reward nets.
+    pub hidden: Vec<usize>,
+    /// Fraction of D's transitions held out of training, for the reward–true-reward correlation.
+    pub held_out_fraction: f64,
+    /// Transitions of the fixed probe set on which the reward change is measured.
+    pub probe_size: usize,
+    pub seed: u64,
+}
+
+impl Default for BiCqlConfig {
+    fn default() -> Self {
+        BiCqlConfig {
+            outer_iterations: 20,
+            q_steps: 1000,
+            reward_steps: 200,
+            batch_size: 256,
+            gamma: 0.99,
+            temperature: 1.0,
+            // α = 1 left the demonstrations' likelihood near the uniform policy's in a probe
+            // (examples/irl_probe.rs); α = 5 (CQL's usual MuJoCo value) made it rise.
+            alpha: 5.0,
+            adaptive_alpha: None,
+            num_samples: 10,
+            proposal: Proposal::Uniform,
+            target_update: TargetUpdate::Periodic { every: 1000 },
+            reward_data: RewardData::Expert,
+            q_lr: 3e-4,
+            reward_lr: 3e-4,
+            hidden: vec![256, 256],
+            held_out_fraction: 0.05,
+            probe_size: 1024,
+            seed: 0,
+        }
+    }
+}
+
+impl BiCqlConfig {
+    /// Checks the values, naming the field that is off.
+    pub fn validate(&self) -> Result<(), BiCqlError> {
+        let bad = |field: &str, why: &str| Err(BiCqlError::Config(format!("{field}: {why}")));
+        if self.outer_iterations == 0 || self.q_steps == 0 || self.batch_size == 0 || self.num_samples == 0 {
+            return bad("outer_iterations/q_steps/batch_size/num_samples", "must be at least 1");
+        }
+        if !(0.0..1.0).contains(&self.gamma) {
+            return bad("gamma", "must lie in [0, 1)");
+        }
+        if !(self.temperature.is_finite() && self.temperature > 0.0) {
+            return bad("temperature", "must be a positive number");
+        }
+        if !(self.alpha.is_finite() && self.alpha >= 0.0) {
+            return bad("alpha", "must be a number ≥ 0");
+        }
+        if !(0.0..0.5).contains(&self.held_out_fraction) {
+            return bad("held_out_fraction", "must lie in [0, 0.5)");
+        }
+        for (field, lr) in [("q_lr", self.q_lr), ("reward_lr", self.reward_lr)] {
+            if !(lr.is_finite() && lr > 0.0) {
+                return bad(field, "must be a positive number");
+            }
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("hidden", "needs at least one layer, each at least 1 wide");
+        }
+        if let TargetUpdate::Periodic { every: 0 } = self.target_update {
+            return bad("target_update.every", "must be at least 1");
+        }
+        Ok(())
+    }
+}
+
+/// Why BiCQL-ML stopped.
+#[derive(Debug, Error)]
+pub enum BiCqlError {
+    #[error("invalid BiCQL-ML configuration: {0}")]
+    Config(String),
+    #[error("{0}")]
+    Data(String),
+    #[error(transparent)]
+    Nn(#[from] NnError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("BiCQL-ML diverged in outer iteration {iteration}: {what} is not finite; the last good checkpoint is {checkpoint}")]
+    Diverged { iteration: usize, what: String, checkpoint: String },
+    #[error("cannot resume from {dir}: {why}")]
+    Resume { dir: PathBuf, why: String },
+}
+
+// ---------------------------------------------------------------------------------------------
+// Data: D, D_E, held-out rows, the probe set
+// ---------------------------------------------------------------------------------------------
+
+/// One batch as critic inputs: `[s; a]`, `s'`, and `1 − d`.
+#[derive(Debug, Clone)]
+struct Batch {
+    state_actions: DMatrix<f32>,
+    next_obs: DMatrix<f32>,
+    not_done: DMatrix<f32>,
+}
+
+/// The dataset split for training.
+#[derive(Debug, Clone)]
+struct Splits {
+    train: Vec<usize>,
+    train_expert: Vec<usize>,
+    held_out: Vec<usize>,
+    probe: Vec<usize>,
+}
+
+fn splits(data: &Dataset, config: &BiCqlConfig) -> Result<Splits, BiCqlError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x5917_0000);
+    let mut rows: Vec<usize> = (0..data.len()).collect();
+    rows.shuffle(&mut rng);
+    let held = ((data.len() as f64 * config.held_out_fraction) as usize).min(data.len().saturating_sub(1));
+    let held_out: Vec<usize> = rows[..held].to_vec();
+    let mut train: Vec<usize> = rows[held..].to_vec();
+    train.sort_unstable();
+    let train_expert: Vec<usize> = train.iter().copied().filter(|&i| data.is_expert[i]).collect();
+    if train_expert.is_empty() {
+        return Err(BiCqlError::Data("no expert transition is left for training (infos/is_expert)".into()));
+    }
+    let probe: Vec<usize> =
+        (0..config.probe_size.min(data.len())).map(|_| rows[rng.gen_range(0..rows.len())]).collect();
+    Ok(Splits { train, train_expert, held_out, probe })
+}
+
+fn batch_of(data: &Dataset, rows: &[usize]) -> Batch {
+    let (o, a, n) = (data.obs_dim, data.act_dim, rows.len());
+    let mut state_actions = DMatrix::zeros(o + a, n);
+    let mut next_obs = DMatrix::zeros(o, n);
+    let mut not_done = DMatrix::zeros(1, n);
+    for (j, &i) in rows.iter().enumerate() {
+        let mut column = state_actions.column_mut(j);
+        column.rows_mut(0, o).copy_from_slice(data.obs(i));
+        column.rows_mut(o, a).copy_from_slice(data.action(i));
+        next_obs.column_mut(j).copy_from_slice(data.next_obs(i));
+        not_done[j] = if data.terminals[i] { 0.0 } else { 1.0 };
+    }
+    Batch { state_actions, next_obs, not_done }
+}
+
+fn sample_rows(rows: &[usize], n: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
+    (0..n).map(|_| rows[rng.gen_range(0..rows.len())]).collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// The learner
+// ---------------------------------------------------------------------------------------------
+
+/// What one outer iteration measured (one row of `iterations.csv`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterationStats {
+    pub iteration: usize,
+    /// mean over D_E of (Q(s, a) − V̂(s))/τ: the demonstrations' log-likelihood under π_Q.
+    pub expert_log_likelihood: f64,
+    /// mean |r_k − r_{k−1}| on the probe set (the fixed point of Theorem 1 makes it 0); none
+    /// at the first iteration.
+    pub reward_change: Option<f64>,
+    pub reward_mean_expert: f64,
+    pub reward_std_expert: f64,
+    /// Over non-expert transitions of D (none when D = D_E).
+    pub reward_mean_other: Option<f64>,
+    pub reward_std_other: Option<f64>,
+    /// Pearson and Spearman correlation of r_θ with the true reward on held-out transitions
+    /// (none without held-out transitions).
+    pub pearson_true_reward: Option<f64>,
+    pub spearman_true_reward: Option<f64>,
+    /// ½ mean (Q − y)² of the last critic batch.
+    pub bellman_error: f64,
+    /// mean (V̂(s) − Q(s, a)) of the last critic batch.
+    pub cql_gap: f64,
+    /// mean |Q(s, a)| of the last critic batch.
+    pub q_scale: f64,
+    pub alpha: f64,
+    /// mean V̂ on expert states with M = 10, 50 and 500 samples.
+    pub soft_value_m10: f64,
+    pub soft_value_m50: f64,
+    pub soft_value_m500: f64,
+    pub reward_loss: Option<f64>,
+}
+
+/// The critic, its target, the reward net and their optimisers.
+#[derive(Debug, Clone)]
+pub struct BiCqlLearner {
+    pub q: Mlp,
+    pub q_target: Mlp,
+    pub reward: Mlp,
+    q_adam: Adam,
+    reward_adam: Adam,
+    log_alpha: f32,
+    alpha_adam: Adam,
+    config: BiCqlConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    q_steps_done: u64,
+    // Scratch.
+    tapes: [MlpTape; 4],
+    q_grads: MlpGrads,
+    reward_grads: MlpGrads,
+}
+
+/// What one critic step measured.
+#[derive(Debug, Clone, Copy, Default)]
+struct QStepStats {
+    bellman_error: f64,
+    cql_gap: f64,
+    q_scale: f64,
+}
+
+impl BiCqlLearner {
+    /// Fresh networks: the critic with PyTorch's default init, the reward Xavier-initialised
+    /// (Algorithm 1, line 1).
+    pub fn new(obs_dim: usize, act_dim: usize, config: &BiCqlConfig) -> Result<BiCqlLearner, NnError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let sizes: Vec<usize> =
+            std::iter::once(obs_dim + act_dim).chain(config.hidden.iter().copied()).chain([1]).collect();
+        let q = Mlp::new(&sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng)?;
+        let reward = Mlp::new(&sizes, Activation::Relu, Activation::Identity, Init::XavierUniform, &mut rng)?;
+        Ok(BiCqlLearner {
+            q_target: q.clone(),
+            q_grads: q.zero_grads(),
+            reward_grads: reward.zero_grads(),
+            q,
+            reward,
+            q_adam: Adam::new(AdamConfig { lr: config.q_lr, ..AdamConfig::default() }),
+            reward_adam: Adam::new(AdamConfig { lr: config.reward_lr, ..AdamConfig::default() }),
+            log_alpha: (config.alpha.max(1e-12)).ln() as f32,
+            alpha_adam: Adam::new(AdamConfig {
+                lr: config.adaptive_alpha.map_or(1e-3, |a| a.lr),
+                ..AdamConfig::default()
+            }),
+            config: config.clone(),
+            obs_dim,
+            act_dim,
+            q_steps_done: 0,
+            tapes: Default::default(),
+        })
+    }
+
+    /// The current conservative weight α.
+    pub fn alpha(&self) -> f64 {
+        if self.config.alpha == 0.0 && self.config.adaptive_alpha.is_none() {
+            0.0
+        } else {
+            (self.log_alpha as f64).exp()
+        }
+    }
+
+    /// GEMM flops of one critic step and of one reward step at the configured batch and M.
+    pub fn step_flops(&self) -> (f64, f64) {
+        let (b, m) = (self.config.batch_size, self.config.num_samples);
+        let q = &self.q;
+        let critic = q.forward_flops(b) + q.backward_flops(b, InputGrad::Skip)
+            + q.forward_flops(b * m) + q.backward_flops(b * m, InputGrad::Skip)
+            + q.forward_flops(b * m) // target on s'
+            + self.reward.forward_flops(b);
+        let reward = q.forward_flops(b)
+            + q.forward_flops(b * m)
+            + self.reward.forward_flops(b)
+            + self.reward.backward_flops(b, InputGrad::Skip);
+        (critic, reward)
+    }
+
+    /// V̂ of each column of `states` under `net`, with `m` fresh proposal actions per state.
+    fn soft_value(
+        &mut self,
+        target: bool,
+        states: &DMatrix<f32>,
+        m: usize,
+        rng: &mut ChaCha8Rng,
+        tape: usize,
+    ) -> DMatrix<f32> {
+        let net = if target { &self.q_target } else { &self.q };
+        let input = net.input_mut(&mut self.tapes[tape], states.ncols() * m);
+        self.config.proposal.fill_inputs(states, m, rng, input);
+        let q = net.forward_tape(&mut self.tapes[tape]);
+        let log_q = self.config.proposal.log_density(self.act_dim);
+        soft_value::estimate(q, m, log_q, self.config.temperature as f32, None)
+    }
+
+    /// One lower-level step: Adam on ½ mean (Q − y)² + α mean (V̂(s) − Q).
+    fn q_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<QStepStats, NnError> {
+        let (o, m, n) = (self.obs_dim, self.config.num_samples, batch.state_actions.ncols());
+        let (tau, gamma, alpha) = (self.config.temperature as f32, self.config.gamma as f32, self.alpha() as f32);
+        let inv_n = 1.0 / n as f32;
+        let log_q = self.config.proposal.log_density(self.act_dim);
+
+        // y = r_θ(s, a) + γ (1 − d) V̂_φ̄(s').
+        let rewards = self.reward.forward(&batch.state_actions, &mut self.tapes[3]).clone();
+        let next_value = self.soft_value(true, &batch.next_obs, m, rng, 2);
+        let targets = DMatrix::from_fn(1, n, |_, j| rewards[j] + gamma * batch.not_done[j] * next_value[j]);
+
+        // Q on the data and on M proposal actions per state; V̂_φ(s) and its weights.
+        let states = batch.state_actions.rows(0, o).into_owned();
+        let input = self.q.input_mut(&mut self.tapes[1], n * m);
+        self.config.proposal.fill_inputs(&states, m, rng, input);
+        let q_sampled = self.q.forward_tape(&mut self.tapes[1]);
+        let mut weights = DMatrix::zeros(1, n * m);
+        let value = soft_value::estimate(q_sampled, m, log_q, tau, Some(&mut weights));
+        let q_data = self.q.forward(&batch.state_actions, &mut self.tapes[0]).clone();
+
+        // dL/dQ(s, a) = (Q − y)/n − α/n;  dL/dQ(s, a_i) = α w_i / n.
+        let d_data = DMatrix::from_fn(1, n, |_, j| (q_data[j] - targets[j]) * inv_n - alpha * inv_n);
+        self.q.backward(&mut self.tapes[0], &d_data, &mut self.q_grads, GradMode::Overwrite, InputGrad::Skip);
+        let d_sampled = weights * (alpha * inv_n);
+        self.q.backward(&mut self.tapes[1], &d_sampled, &mut self.q_grads, GradMode::Accumulate, InputGrad::Skip);
+        self.q_adam.step_mlp(&mut self.q, &self.q_grads)?;
+
+        let gap = (0..n).map(|j| (value[j] - q_data[j]) as f64).sum::<f64>() / n as f64;
+        if let Some(adaptive) = self.config.adaptive_alpha {
+            // max over α ≥ 0 of α (gap − target): log α rises while the gap is above target.
+            let grad = [-(gap - adaptive.target_gap) as f32];
+            self.alpha_adam.step([std::slice::from_mut(&mut self.log_alpha)], [grad.as_slice()])?;
+        }
+        self.q_steps_done += 1;
+        match self.config.target_update {
+            TargetUpdate::Periodic { every } => {
+                if self.q_steps_done % every as u64 == 0 {
+                    self.q_target = self.q.clone();
+                }
+            }
+            TargetUpdate::Polyak { tau } => soft_update(&mut self.q_target, &self.q, tau as f32),
+        }
+        Ok(QStepStats {
+            bellman_error: (0..n).map(|j| 0.5 * ((q_data[j] - targets[j]) as f64).powi(2)).sum::<f64>() / n as f64,
+            cql_gap: gap,
+            q_scale: q_data.iter().map(|q| q.abs() as f64).sum::<f64>() / n as f64,
+        })
+    }
+
+    /// One upper-level step: Adam on mean (r_θ(s, a) − (Q(s, a) − γ (1 − d) V̂_φ(s')))².
+    fn reward_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<f64, NnError> {
+        let (m, n) = (self.config.num_samples, batch.state_actions.ncols());
+        let gamma = self.config.gamma as f32;
+        let q_data = self.q.forward(&batch.state_actions, &mut self.tapes[0]).clone();
+        let next_value = self.soft_value(false, &batch.next_obs, m, rng, 1);
+        let r = self.reward.forward(&batch.state_actions, &mut self.tapes[3]);
+        let residual = DMatrix::from_fn(1, n, |_, j| r[j] - (q_data[j] - gamma * batch.not_done[j] * next_value[j]));
+        let loss = residual.iter().map(|x| (*x as f64).powi(2)).sum::<f64>() / n as f64;
+        let d_r = residual * (2.0 / n as f32);
+        self.reward.backward(&mut self.tapes[3], &d_r, &mut self.reward_grads, GradMode::Overwrite, InputGrad::Skip);
+        self.reward_adam.step_mlp(&mut self.reward, &self.reward_grads)?;
+        Ok(loss)
+    }
+
+    /// r_θ on `state_actions` (`(obs + act) × n`).
+    pub fn rewards(&mut self, state_actions: &DMatrix<f32>) -> DMatrix<f32> {
+        self.reward.forward(state_actions, &mut self.tapes[3]).clone()
+    }
+
+    fn is_finite(&self) -> bool {
+        [&self.q, &self.q_target, &self.reward].iter().all(|net| net.params().all(|p| p.iter().all(|x| x.is_finite())))
+    }
+
+    fn named_tensors(&self) -> Vec<NamedTensor> {
+        let mut out = with_prefix("q", self.q.named_tensors());
+        out.extend(with_prefix("q_target", self.q_target.named_tensors()));
+        out.extend(with_prefix("reward", self.reward.named_tensors()));
+        out
+    }
+
+    fn load_named_tensors(&mut self, tensors: &[NamedTensor]) -> Result<(), NnError> {
+        self.q.load_named_tensors(&strip_prefix("q", tensors))?;
+        self.q_target.load_named_tensors(&strip_prefix("q_target", tensors))?;
+        self.reward.load_named_tensors(&strip_prefix("reward", tensors))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Diagnostics
+// ---------------------------------------------------------------------------------------------
+
+fn mean_std(values: &[f64]) -> (f64, f64) {
+    if values.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt())
+}
+
+/// Pearson correlation; NaN when either side is constant.
+pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
+    let (mx, sx) = mean_std(x);
+    let (my, sy) = mean_std(y);
+    let cov = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum::<f64>() / x.len() as f64;
+    cov / (sx * sy)
+}
+
+fn ranks(x: &[f64]) -> Vec<f64> {
+    let mut order: Vec<usize> = (0..x.len()).collect();
+    order.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
+    let mut r = vec![0.0; x.len()];
+    let mut i = 0;
+    while i < order.len() {
+        let mut j = i;
+        while j + 1 < order.len() && x[order[j + 1]] == x[order[i]] {
+            j += 1;
+        }
+        for k in i..=j {
+            r[order[k]] = (i + j) as f64 / 2.0;
+        }
+        i = j + 1;
+    }
+    r
+}
+
+/// Spearman rank correlation (average ranks for ties).
+pub fn spearman(x: &[f64], y: &[f64]) -> f64 {
+    pearson(&ranks(x), &ranks(y))
+}
+
+/// Area under the ROC curve of `scores` separating `positives` from `negatives`.
+pub fn auc(positives: &[f64], negatives: &[f64]) -> f64 {
+    let all: Vec<f64> = positives.iter().chain(negatives).copied().collect();
+    let r = ranks(&all);
+    let rank_sum: f64 = r[..positives.len()].iter().map(|x| x + 1.0).sum();
+    let (p, n) = (positives.len() as f64, negatives.len() as f64);
+    (rank_sum - p * (p + 1.0) / 2.0) / (p * n)
+}
+
+fn diagnostics(
+    learner: &mut BiCqlLearner,
+    data: &Dataset,
+    splits: &Splits,
+    previous_probe: &mut Option<Vec<f64>>,
+    rng: &mut ChaCha8Rng,
+) -> IterationStats {
+    let tau = learner.config.temperature;
+    let o = learner.obs_dim;
+    let expert_rows = sample_rows(&splits.train_expert, 1024.min(splits.train_expert.len()).max(1), rng);
+    let expert = batch_of(data, &expert_rows);
+    let states = expert.state_actions.rows(0, o).into_owned();
+    let q = learner.q.forward(&expert.state_actions, &mut learner.tapes[0]).clone();
+    let v = learner.soft_value(false, &states, learner.config.num_samples, rng, 1);
+    let expert_log_likelihood = (0..q.len()).map(|j| (q[j] - v[j]) as f64 / tau).sum::<f64>() / q.len() as f64;
+    let few = states.columns(0, states.ncols().min(64)).into_owned();
+    let value_at = |l: &mut BiCqlLearner, m: usize, rng: &mut ChaCha8Rng| {
+        let v = l.soft_value(false, &few, m, rng, 1);
+        v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64
+    };
+    let (m10, m50, m500) = (value_at(learner, 10, rng), value_at(learner, 50, rng), value_at(learner, 500, rng));
+
+    let probe = batch_of(data, &splits.probe);
+    let probe_r: Vec<f64> = learner.rewards(&probe.state_actions).iter().map(|&x| x as f64).collect();
+    let reward_change = previous_probe
+        .as_ref()
+        .map(|prev| prev.iter().zip(&probe_r).map(|(a, b)| (a - b).abs()).sum::<f64>() / probe_r.len() as f64);
+    let (mut on_expert, mut on_other) = (vec![], vec![]);
+    for (k, &i) in splits.probe.iter().enumerate() {
+        if data.is_expert[i] {
+            on_expert.push(probe_r[k])
+        } else {
+            on_other.push(probe_r[k])
+        }
+    }
+    *previous_probe = Some(probe_r);
+    let (reward_mean_expert, reward_std_expert) = mean_std(&on_expert);
+    let (reward_mean_other, reward_std_other) = match on_other.is_empty() {
+        true => (None, None),
+        false => {
+            let (m, s) = mean_std(&on_other);
+            (Some(m), Some(s))
+        }
+    };
+    let (pearson_true_reward, spearman_true_reward) = if splits.held_out.len() >= 3 {
+        let held = batch_of(data, &splits.held_out);
+        let r: Vec<f64> = learner.rewards(&held.state_actions).iter().map(|&x| x as f64).collect();
+        let truth: Vec<f64> = splits.held_out.iter().map(|&i| data.rewards[i] as f64).collect();
+        (Some(pearson(&r, &truth)).filter(|v| v.is_finite()), Some(spearman(&r, &truth)).filter(|v| v.is_finite()))
+    } else {
+        (None, None)
+    };
+    IterationStats {
+        expert_log_likelihood,
+        reward_change,
+        reward_mean_expert,
+        reward_std_expert,
+        reward_mean_other,
+        reward_std_other,
+        pearson_true_reward,
+        spearman_true_reward,
+        alpha: learner.alpha(),
+        soft_value_m10: m10,
+        soft_value_m50: m50,
+        soft_value_m500: m500,
+        ..IterationStats::default()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The outer loop
+// ---------------------------------------------------------------------------------------------
+
+/// How [`learn`] is to run.
+#[derive(Debug, Clone, Default)]
+pub struct LearnOptions {
+    /// Continue from the latest checkpoint in the output folder.
+    pub resume: bool,
+    /// Stop (as if killed) after this many outer iterations.
+    pub stop_after: Option<usize>,
+}
+
+const CHECKPOINT_FORMAT: u32 = 1;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct LearnState {
+    format: u32,
+    config: BiCqlConfig,
+    /// Outer iterations completed.
+    iteration: usize,
+    rng: ChaCha8Rng,
+    q_adam: Adam,
+    reward_adam: Adam,
+    alpha_adam: Adam,
+    log_alpha: f32,
+    q_steps_done: u64,
+    previous_probe: Option<Vec<f64>>,
+    history: Vec<IterationStats>,
+}
+
+/// What a finished (or stopped) run reports.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LearnSummary {
+    pub iterations: usize,
+    pub finished: bool,
+    pub history: Vec<IterationStats>,
+    /// Where the reward was written (when finished).
+    pub reward_dir: Option<PathBuf>,
+}
+
+const ITERATION_HEADER: &str = "iteration,expert_log_likelihood,reward_change,reward_mean_expert,reward_std_expert,\
+reward_mean_other,reward_std_other,pearson_true_reward,spearman_true_reward,bellman_error,cql_gap,q_scale,alpha,\
+soft_value_m10,soft_value_m50,soft_value_m500,reward_loss";
+
+fn csv_row(s: &IterationStats) -> String {
+    [
+        Some(s.iteration as f64),
+        Some(s.expert_log_likelihood),
+        s.reward_change,
+        Some(s.reward_mean_expert),
+        Some(s.reward_std_expert),
+        s.reward_mean_other,
+        s.reward_std_other,
+        s.pearson_true_reward,
+        s.spearman_true_reward,
+        Some(s.bellman_error),
+        Some(s.cql_gap),
+        Some(s.q_scale),
+        Some(s.alpha),
+        Some(s.soft_value_m10),
+        Some(s.soft_value_m50),
+        Some(s.soft_value_m500),
+        s.reward_loss,
+    ]
+    .iter()
+    .map(|v| v.map_or(String::new(), |v| v.to_string()))
+    .collect::<Vec<_>>()
+    .join(",")
+}
+
+/// Learns a reward from `data` with BiCQL-ML, writing to `out`:
+/// `config.json`, `iterations.csv` (one [`IterationStats`] row per outer iteration),
+/// `checkpoints/` (one per outer iteration; `--resume` continues from it), and at the end
+/// `reward/` (the [`RewardModel`]) and `q/` (the critic).
+pub fn learn(
+    data: &Dataset,
+    task_name: Option<&str>,
+    config: &BiCqlConfig,
+    out: &Path,
+    options: &LearnOptions,
+    progress: &mut dyn FnMut(&IterationStats),
+) -> Result<LearnSummary, BiCqlError> {
+    config.validate()?;
+    let splits = splits(data, config)?;
+    let checkpoints = store::Checkpoints::new(out.join("checkpoints"));
+    let mut learner = BiCqlLearner::new(data.obs_dim, data.act_dim, config)?;
+    let mut state = match (options.resume, checkpoints.latest()?) {
+        (true, Some(dir)) => {
+            let (tensors, state): (Vec<NamedTensor>, LearnState) = store::Checkpoints::load(&dir)?;
+            let refuse = |why: String| BiCqlError::Resume { dir: dir.clone(), why };
+            if state.format != CHECKPOINT_FORMAT {
+                return Err(refuse(format!(
+                    "checkpoint format {} (this bicql reads {CHECKPOINT_FORMAT})",
+                    state.format
+                )));
+            }
+            let mut same = state.config.clone();
+            same.outer_iterations = config.outer_iterations;
+            if &same != config {
+                return Err(refuse("the configuration differs (only outer_iterations may change on resume)".into()));
+            }
+            learner.load_named_tensors(&tensors).map_err(|e| refuse(e.to_string()))?;
+            learner.q_adam = state.q_adam.clone();
+            learner.reward_adam = state.reward_adam.clone();
+            learner.alpha_adam = state.alpha_adam.clone();
+            learner.log_alpha = state.log_alpha;
+            learner.q_steps_done = state.q_steps_done;
+            // Rewrite the log from the checkpoint's history (rows after it were lost with the kill).
+            let mut text = format!("{ITERATION_HEADER}\n");
+            for s in &state.history {
+                text.push_str(&csv_row(s));
+                text.push('\n');
+            }
+            store::write_atomic(&out.join("iterations.csv"), text.as_bytes())?;
+            state
+        }
+        (true, None) => {
+            return Err(BiCqlError::Resume {
+                dir: out.into(),
+                why: "it holds no checkpoint (checkpoints/LATEST)".into(),
+            })
+        }
+        (false, latest) => {
+            if latest.is_some() {
+                return Err(BiCqlError::Resume {
+                    dir: out.into(),
+                    why: "it already holds a run; resume it (--resume) or choose another --out".into(),
+                });
+            }
+            store::write_json(
+                &out.join("config.json"),
+                &serde_json::json!({"algorithm": "BiCQL-ML", "task": task_name, "transitions": data.len(),
+                    "expert_transitions": data.is_expert.iter().filter(|&&e| e).count(), "config": config}),
+            )?;
+            store::write_atomic(&out.join("iterations.csv"), format!("{ITERATION_HEADER}\n").as_bytes())?;
+            LearnState {
+                format: CHECKPOINT_FORMAT,
+                config: config.clone(),
+                iteration: 0,
+                rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(1)),
+                q_adam: learner.q_adam.clone(),
+                reward_adam: learner.reward_adam.clone(),
+                alpha_adam: learner.alpha_adam.clone(),
+                log_alpha: learner.log_alpha,
+                q_steps_done: 0,
+                previous_probe: None,
+                history: vec![],
+            }
+        }
+    };
+
+    let reward_rows = match config.reward_data {
+        RewardData::Expert => &splits.train_expert,
+        RewardData::All => &splits.train,
+    };
+    let stop = options.stop_after.unwrap_or(config.outer_iterations).min(config.outer_iterations);
+    while state.iteration < stop {
+        let rng = &mut state.rng;
+        let mut q_stats = QStepStats::default();
+        for _ in 0..config.q_steps {
+            let batch = batch_of(data, &sample_rows(&splits.train, config.batch_size, rng));
+            q_stats = learner.q_step(&batch, rng)?;
+        }
+        let mut reward_loss = None;
+        for _ in 0..config.reward_steps {
+            let batch = batch_of(data, &sample_rows(reward_rows, config.batch_size, rng));
+            reward_loss = Some(learner.reward_step(&batch, rng)?);
+        }
+        state.iteration += 1;
+        let mut stats = diagnostics(&mut learner, data, &splits, &mut state.previous_probe, &mut state.rng);
+        stats.iteration = state.iteration;
+        stats.bellman_error = q_stats.bellman_error;
+        stats.cql_gap = q_stats.cql_gap;
+        stats.q_scale = q_stats.q_scale;
+        stats.reward_loss = reward_loss;
+        let checks = [
+            ("the Bellman error", stats.bellman_error),
+            ("the conservative gap", stats.cql_gap),
+            ("the Q scale", stats.q_scale),
+            ("the expert log-likelihood", stats.expert_log_likelihood),
+            ("the reward loss", stats.reward_loss.unwrap_or(0.0)),
+        ];
+        if let Some((what, _)) = checks.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(diverged(&checkpoints, state.iteration, what));
+        }
+        if !learner.is_finite() {
+            return Err(diverged(&checkpoints, state.iteration, "a network weight"));
+        }
+        let mut line = csv_row(&stats);
+        line.push('\n');
+        append(&out.join("iterations.csv"), &line)?;
+        state.history.push(stats.clone());
+        state.q_adam = learner.q_adam.clone();
+        state.reward_adam = learner.reward_adam.clone();
+        state.alpha_adam = learner.alpha_adam.clone();
+        state.log_alpha = learner.log_alpha;
+        state.q_steps_done = learner.q_steps_done;
+        let metadata =
+            BTreeMap::from([("format".to_string(), format!("bicql BiCQL-ML checkpoint v{CHECKPOINT_FORMAT}"))]);
+        checkpoints.save(state.iteration as u64, &learner.named_tensors(), &metadata, &state)?;
+        progress(&stats);
+    }
+
+    let finished = state.iteration >= config.outer_iterations;
+    let reward_dir = if finished {
+        let dir = out.join("reward");
+        RewardModel::from_learner(&learner, data, task_name, config).save(&dir)?;
+        let q_meta = BTreeMap::from([("format".to_string(), "bicql critic".to_string())]);
+        store::save_tensors(
+            &out.join("q").join("q.safetensors"),
+            &with_prefix("q", learner.q.named_tensors()),
+            &q_meta,
+        )?;
+        Some(dir)
+    } else {
+        None
+    };
+    Ok(LearnSummary { iterations: state.iteration, finished, history: state.history, reward_dir })
+}
+
+fn diverged(checkpoints: &store::Checkpoints, iteration: usize, what: &str) -> BiCqlError {
+    let checkpoint = match checkpoints.latest() {
+        Ok(Some(p)) => p.display().to_string(),
+        _ => "none (no iteration had finished)".into(),
+    };
+    BiCqlError::Diverged { iteration, what: what.into(), checkpoint }
+}
+
+fn append(path: &Path, text: &str) -> Result<(), StoreError> {
+    use std::io::Write;
+    let io = |source| StoreError::Io { action: "append to", path: path.into(), source };
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io)?;
+    f.write_all(text.as_bytes()).map_err(io)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The learned reward
+// ---------------------------------------------------------------------------------------------
+
+/// The `reward.json` of a saved reward.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RewardCard {
+    /// Always `"bicql_reward_mlp"`.
+    pub kind: String,
+    pub task: Option<String>,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Layer widths, input `[s; a]` first, output 1.
+    pub sizes: Vec<usize>,
+    pub hidden_activation: Activation,
+    /// Mean and std of r_θ over the dataset it was learned from: [`RewardModel::standardised`]
+    /// subtracts and divides by them.
+    pub mean_on_data: f64,
+    pub std_on_data: f64,
+    pub config: BiCqlConfig,
+}
+
+/// A learned reward r_θ(s, a), loadable by other programs and usable as SAC's reward.
+///
+/// ```no_run
+/// use bicql_core::bicql::RewardModel;
+/// use nalgebra::DMatrix;
+/// let model = RewardModel::load(std::path::Path::new("runs/hopper/reward"))?;
+/// let state_actions = DMatrix::<f32>::zeros(model.card.obs_dim + model.card.act_dim, 8);
+/// let r = model.evaluate(&state_actions); // 1 × 8
+/// # Ok::<(), bicql_core::bicql::RewardError>(())
+/// ```
+#[derive(Debug, Clone)]
+pub struct RewardModel {
+    pub net: Mlp,
+    pub card: RewardCard,
+    /// Whether [`RewardSource::reward`] standardises with the card's statistics.
+    pub standardise: bool,
+    tape: MlpTape,
+}
+
+/// Why a saved reward cannot be loaded.
+#[derive(Debug, Error)]
+pub enum RewardError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+}
+
+impl RewardModel {
+    fn from_learner(learner: &BiCqlLearner, data: &Dataset, task: Option<&str>, config: &BiCqlConfig) -> RewardModel {
+        let mut model = RewardModel {
+            net: learner.reward.clone(),
+            card: RewardCard {
+                kind: "bicql_reward_mlp".into(),
+                task: task.map(String::from),
+                obs_dim: data.obs_dim,
+                act_dim: data.act_dim,
+                sizes: learner.reward.sizes(),
+                hidden_activation: Activation::Relu,
+                mean_on_data: 0.0,
+                std_on_data: 1.0,
+                config: config.clone(),
+            },
+            standardise: false,
+            tape: MlpTape::default(),
+        };
+        let rows: Vec<usize> = (0..data.len()).collect();
+        let mut all = Vec::with_capacity(data.len());
+        for chunk in rows.chunks(4096) {
+            let b = batch_of(data, chunk);
+            all.extend(model.evaluate(&b.state_actions).iter().map(|&x| x as f64));
+        }
+        let (mean, std) = mean_std(&all);
+        model.card.mean_on_data = mean;
+        model.card.std_on_data = if std > 0.0 { std } else { 1.0 };
+        model
+    }
+
+    /// r_θ for each column of `state_actions` (`(obs_dim + act_dim) × n`), raw.
+    pub fn evaluate(&mut self, state_actions: &DMatrix<f32>) -> DMatrix<f32> {
+        self.net.forward(state_actions, &mut self.tape).clone()
+    }
+
+    /// The same model, standardised by its statistics on the data when used as a reward.
+    pub fn standardised(mut self, on: bool) -> RewardModel {
+        self.standardise = on;
+        self
+    }
+
+    /// Writes `DIR/reward.safetensors` and `DIR/reward.json`.
+    pub fn save(&self, dir: &Path) -> Result<(), StoreError> {
+        let meta = BTreeMap::from([("format".to_string(), "bicql reward".to_string())]);
+        store::save_tensors(&dir.join("reward.safetensors"), &with_prefix("reward", self.net.named_tensors()), &meta)?;
+        store::write_json(&dir.join("reward.json"), &self.card)
+    }
+
+    /// Loads a reward folder (or the path of one of its two files).
+    pub fn load(path: &Path) -> Result<RewardModel, RewardError> {
+        let dir =
+            if path.is_dir() { path.to_path_buf() } else { path.parent().unwrap_or(Path::new(".")).to_path_buf() };
+        let card_path = dir.join("reward.json");
+        let card: RewardCard = store::read_json(&card_path)?;
+        let invalid = |message: String| RewardError::Invalid { path: card_path.clone(), message };
+        if card.kind != "bicql_reward_mlp" {
+            return Err(invalid(format!("field `kind` is {:?}, expected \"bicql_reward_mlp\"", card.kind)));
+        }
+        if card.sizes.first() != Some(&(card.obs_dim + card.act_dim)) || card.sizes.last() != Some(&1) {
+            return Err(invalid(format!("field `sizes` {:?} does not fit obs_dim + act_dim → 1", card.sizes)));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut net = Mlp::new(&card.sizes, card.hidden_activation, Activation::Identity, Init::TorchDefault, &mut rng)
+            .map_err(|e| invalid(e.to_string()))?;
+        let weights = dir.join("reward.safetensors");
+        let (tensors, _) = store::load_tensors(&weights)?;
+        net.load_named_tensors(&strip_prefix("reward", &tensors))
+            .map_err(|e| RewardError::Invalid { path: weights.clone(), message: e.to_string() })?;
+        Ok(RewardModel { net, card, standardise: false, tape: MlpTape::default() })
+    }
+}
+
+impl RewardSource for RewardModel {
+    fn describe(&self) -> String {
+        format!(
+            "BiCQL-ML reward{}{}",
+            self.card.task.as_ref().map_or(String::new(), |t| format!(" of {t}")),
+            if self.standardise { " (standardised on its data)" } else { "" }
+        )
+    }
+
+    fn reward(&mut self, obs: &[f64], action: &[f64], _next_obs: &[f64], _env_reward: f64) -> f64 {
+        let x = DMatrix::from_iterator(obs.len() + action.len(), 1, obs.iter().chain(action).map(|&v| v as f32));
+        let r = crate::nn::serial(|| self.evaluate(&x))[0] as f64;
+        if self.standardise {
+            (r - self.card.mean_on_data) / self.card.std_on_data
+        } else {
+            r
+        }
+    }
+}

@@ -1,0 +1,105 @@
+//! BiCQL-ML end to end on a small generated dataset: the learned reward must prefer the
+//! demonstrator's actions, the demonstrations' likelihood must rise, and a run stopped after
+//! any outer iteration must resume exactly.
+
+use bicql_core::bicql::{auc, learn, BiCqlConfig, LearnOptions, RewardModel, TargetUpdate};
+use bicql_core::dataset::{generate, Behaviour, Dataset};
+use bicql_core::policy::Policy;
+use bicql_core::reward::RewardSource;
+use bicql_envs::Task;
+use nalgebra::DMatrix;
+use rand::SeedableRng;
+
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("bicql-irl-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// A demonstrator whose actions differ clearly from uniform noise (an untrained squashed
+/// Gaussian: actions near tanh(small mean) with std ≈ 0.2), and uniform random episodes.
+fn data(task: Task) -> Dataset {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let demonstrator = Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[32], &mut rng).unwrap();
+    let behaviours = [(Behaviour::Policy { name: "expert", policy: &demonstrator }, true), (Behaviour::Random, false)];
+    generate(task, &behaviours, 6, 3, "mixed").unwrap()
+}
+
+fn config() -> BiCqlConfig {
+    BiCqlConfig {
+        outer_iterations: 8,
+        q_steps: 1000,
+        reward_steps: 200,
+        alpha: 5.0,
+        batch_size: 128,
+        hidden: vec![64, 64],
+        target_update: TargetUpdate::Periodic { every: 100 },
+        held_out_fraction: 0.1,
+        probe_size: 256,
+        seed: 1,
+        ..BiCqlConfig::default()
+    }
+}
+
+#[test]
+fn the_reward_prefers_demonstrated_actions_and_resumes_exactly() {
+    let task = Task::HalfCheetah;
+    let d = data(task);
+    let out = scratch("whole");
+    let summary = learn(&d, Some(task.name()), &config(), &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    assert!(summary.finished && summary.iterations == 8);
+    let h = &summary.history;
+    assert!(h[7].expert_log_likelihood > h[0].expert_log_likelihood + 1.0, "likelihood did not rise: {h:#?}");
+    assert!(h.iter().all(|s| s.reward_mean_expert.is_finite() && s.cql_gap.is_finite()));
+    assert!(h[1].reward_change.is_some_and(f64::is_finite) && h[0].reward_change.is_none());
+    // V̂ grows with M toward the true soft value (it is biased low).
+    assert!(h[7].soft_value_m500 >= h[7].soft_value_m10 - 1e-3, "{:?}", h[7]);
+
+    // The saved reward ranks demonstrator transitions above random ones.
+    let mut model = RewardModel::load(&out.join("reward")).unwrap();
+    let (o, a) = (d.obs_dim, d.act_dim);
+    let column = |i: usize| d.obs(i).iter().chain(d.action(i)).copied().collect::<Vec<f32>>();
+    let scores = |rows: Vec<usize>, m: &mut RewardModel| {
+        let x = DMatrix::from_fn(o + a, rows.len(), |r, c| column(rows[c])[r]);
+        m.evaluate(&x).iter().map(|&v| v as f64).collect::<Vec<f64>>()
+    };
+    let expert: Vec<usize> = (0..d.len()).filter(|&i| d.is_expert[i]).collect();
+    let random: Vec<usize> = (0..d.len()).filter(|&i| !d.is_expert[i]).collect();
+    let area = auc(&scores(expert, &mut model), &scores(random, &mut model));
+    assert!(area > 0.6, "AUC of expert vs random transitions {area}");
+    // As SAC's reward, standardised on D.
+    let mut standard = model.clone().standardised(true);
+    let r = standard.reward(&d.obs(0).iter().map(|&v| v as f64).collect::<Vec<_>>(), &[0.0; 6], &[], 123.0);
+    assert!(r.is_finite() && standard.describe().contains("standardised"));
+
+    // Stopped after two outer iterations, then resumed: the same reward, bit for bit.
+    let parted = scratch("parted");
+    let stop = LearnOptions { resume: false, stop_after: Some(5) };
+    let partial = learn(&d, Some(task.name()), &config(), &parted, &stop, &mut |_| {}).unwrap();
+    assert!(!partial.finished && partial.reward_dir.is_none());
+    let resume = LearnOptions { resume: true, stop_after: None };
+    learn(&d, Some(task.name()), &config(), &parted, &resume, &mut |_| {}).unwrap();
+    for file in ["reward/reward.safetensors", "iterations.csv"] {
+        assert_eq!(std::fs::read(out.join(file)).unwrap(), std::fs::read(parted.join(file)).unwrap(), "{file}");
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+    std::fs::remove_dir_all(&parted).unwrap();
+}
+
+#[test]
+fn adaptive_alpha_moves_toward_its_target_gap() {
+    let task = Task::Hopper;
+    let d = data(task);
+    let mut c = config();
+    c.outer_iterations = 2;
+    c.q_steps = 100;
+    c.reward_steps = 20;
+    c.adaptive_alpha = Some(bicql_core::bicql::AdaptiveAlpha { target_gap: 0.0, lr: 0.05 });
+    let out = scratch("adaptive");
+    let summary = learn(&d, None, &c, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    let h = &summary.history;
+    // A positive gap above the 0 target raises α; a negative one lowers it.
+    assert_ne!(h[1].alpha, 1.0);
+    assert!(h[1].alpha.is_finite() && h[1].alpha > 0.0);
+    std::fs::remove_dir_all(&out).unwrap();
+}
