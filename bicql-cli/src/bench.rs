@@ -1,6 +1,6 @@
 //! `bicql bench ...`: speed measurements, each printed as a table or one JSON object.
 
-use bicql_core::bench::bench_sac;
+use bicql_core::bench::{bench_irl, bench_sac};
 use bicql_core::nn::bench::{run as bench_nn, NnBenchConfig};
 use bicql_envs::bench::{bench_envs, EnvBenchConfig, TaskBench};
 use bicql_envs::Task;
@@ -44,6 +44,23 @@ enum BenchWhat {
         /// Updates per timed window.
         #[arg(long, default_value_t = 200)]
         updates: usize,
+        /// Timed windows; the best is kept.
+        #[arg(long, default_value_t = 3)]
+        windows: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// BiCQL-ML's critic step (Q on the batch and on M = 10 uniform actions per state, target
+    /// on s') and reward step, per second, GFLOP/s and fraction of the GEMM peak measured in
+    /// the same run, on 1 thread and on all threads.
+    Irl {
+        /// Tasks to measure (default: all four).
+        #[arg(long = "task")]
+        tasks: Vec<Task>,
+        /// Steps per timed window.
+        #[arg(long, default_value_t = 100)]
+        steps: usize,
         /// Timed windows; the best is kept.
         #[arg(long, default_value_t = 3)]
         windows: usize,
@@ -123,6 +140,37 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             });
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchWhat::Irl { tasks, steps, windows, json } => {
+            anyhow::ensure!(steps > 0 && windows > 0, "--steps and --windows must be at least 1");
+            let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
+            if !json {
+                println!(
+                    "{:<15} {:>7} {:>9} {:>9} {:>8} {:>11} {:>9} {:>8}",
+                    "task", "threads", "Q steps/s", "GFLOP/s", "of peak", "r steps/s", "GFLOP/s", "of peak"
+                );
+            }
+            let rows = bench_irl(&tasks, steps, windows, |r| {
+                if json {
+                    eprintln!("measured {} on {} thread(s)", r.task, r.threads);
+                } else {
+                    println!(
+                        "{:<15} {:>7} {:>9.1} {:>9.1} {:>7.0}% {:>11.1} {:>9.1} {:>7.0}%",
+                        r.task,
+                        r.threads,
+                        r.q_steps_per_s,
+                        r.q_step_gflops,
+                        100.0 * r.q_step_fraction_of_peak,
+                        r.reward_steps_per_s,
+                        r.reward_step_gflops,
+                        100.0 * r.reward_step_fraction_of_peak
+                    );
+                }
+            });
+            if json {
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "results": rows }))?);
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -4,9 +4,12 @@
 //! each subcommand has its own file.
 
 mod bench;
+mod dataset;
 mod envs;
 mod eval;
 mod experts;
+mod irl;
+mod paths;
 mod rollout;
 mod sac;
 
@@ -41,6 +44,10 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Choose, measure and ship the expert and medium policies of a SAC run.
     Experts(experts::ExpertsArgs),
+    /// Generate a dataset (D4RL's HDF5 layout) from the shipped policies.
+    Dataset(dataset::DatasetArgs),
+    /// Learn a reward from a dataset with BiCQL-ML.
+    Irl(irl::IrlArgs),
     /// Measure speed (env steps against bare mj_step, training steps against the GEMM peak).
     Bench(bench::BenchArgs),
 }
@@ -64,6 +71,8 @@ fn main() -> ExitCode {
         Command::Sac(args) => sac::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Experts(args) => experts::run(args),
+        Command::Dataset(args) => dataset::run(args),
+        Command::Irl(args) => irl::run(args),
         Command::Bench(args) => bench::run(args),
     });
     match result {

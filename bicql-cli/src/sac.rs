@@ -1,7 +1,10 @@
 //! `bicql sac`: train SAC on a task's true reward, with evaluations, logs and checkpoints.
 
 use anyhow::Context;
-use bicql_core::reward::EnvReward;
+use bicql_core::bicql::RewardModel;
+use bicql_core::eval::{normalized_score, steps_to_reach};
+use bicql_core::experts::load_returns;
+use bicql_core::reward::{EnvReward, RewardSource};
 use bicql_core::sac::{train, SacConfig, TrainOptions};
 use bicql_core::store;
 use bicql_envs::Task;
@@ -40,6 +43,13 @@ pub struct SacArgs {
     /// Stop after this env step as if interrupted (resume later with --resume).
     #[arg(long)]
     stop_at: Option<u64>,
+    /// Train on this learned reward (a `bicql irl` reward folder) instead of the task's; the
+    /// true return is still what is evaluated and logged. Pass it again with --resume.
+    #[arg(long)]
+    reward: Option<PathBuf>,
+    /// Standardise the learned reward with its mean and std on the data it was learned from.
+    #[arg(long)]
+    standardise_reward: bool,
     /// No progress bar (logs still go to the files).
     #[arg(long)]
     quiet: bool,
@@ -89,7 +99,27 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
             .progress_chars("=> "),
     );
     let options = TrainOptions { resume: args.resume, stop_at: args.stop_at };
-    let summary = train(args.task, &config, &mut EnvReward, &args.out, &options, &mut |p| {
+    let mut reward: Box<dyn RewardSource> = match &args.reward {
+        Some(dir) => {
+            let model = RewardModel::load(dir)?;
+            anyhow::ensure!(
+                model.card.obs_dim == args.task.observation_dim() && model.card.act_dim == args.task.action_dim(),
+                "{}: the reward takes {} + {} inputs, {} has {} + {}",
+                dir.display(),
+                model.card.obs_dim,
+                model.card.act_dim,
+                args.task.gym_id(),
+                args.task.observation_dim(),
+                args.task.action_dim()
+            );
+            Box::new(model.standardised(args.standardise_reward))
+        }
+        None => {
+            anyhow::ensure!(!args.standardise_reward, "--standardise-reward needs --reward");
+            Box::new(EnvReward)
+        }
+    };
+    let summary = train(args.task, &config, reward.as_mut(), &args.out, &options, &mut |p| {
         bar.set_position(p.step);
         let fmt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.0}"));
         bar.set_message(format!(
@@ -113,6 +143,32 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
     );
     println!("last evaluation: {}", eval(summary.last_eval));
     println!("best evaluation: {}", eval(summary.best_eval));
+    report_against_expert(&args, &summary);
     println!("outputs in {}", args.out.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// The normalised score against the shipped expert and random returns, when they are shipped.
+fn report_against_expert(args: &SacArgs, summary: &bicql_core::sac::SacSummary) {
+    let Ok(returns) = load_returns(&crate::paths::policies_dir(args.task)) else { return };
+    let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
+    if let Some((_, r, _)) = summary.last_eval {
+        println!(
+            "normalised score {:.1} (expert {expert:.1}, random {random:.1})",
+            normalized_score(r, random, expert)
+        );
+    }
+    let evals = std::fs::read_to_string(args.out.join("evals.csv")).unwrap_or_default();
+    let curve: Vec<(u64, f64)> = evals
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut f = l.split(',');
+            Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
+        })
+        .collect();
+    match steps_to_reach(&curve, random + 0.9 * (expert - random)) {
+        Some(step) => println!("reached 90 % of the expert after {step} env steps"),
+        None => println!("did not reach 90 % of the expert within {} env steps", summary.env_steps),
+    }
 }

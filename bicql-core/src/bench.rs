@@ -130,3 +130,54 @@ pub fn bench_sac(
     }
     SacBenchReport { simd: simd_level().into(), batch: config.batch_size, hidden: config.hidden, results }
 }
+
+/// BiCQL-ML steps for one task at one thread count.
+#[derive(Debug, Clone, Serialize)]
+pub struct IrlBench {
+    pub task: String,
+    pub threads: usize,
+    pub num_samples: usize,
+    pub q_steps_per_s: f64,
+    pub q_step_gflops: f64,
+    pub q_step_fraction_of_peak: f64,
+    pub reward_steps_per_s: f64,
+    pub reward_step_gflops: f64,
+    pub reward_step_fraction_of_peak: f64,
+    pub peak_gflops: f64,
+}
+
+/// Measures BiCQL-ML's critic and reward steps (batch 256, 256×256 nets, M = 10) for `tasks`
+/// on 1 thread and on all threads.
+pub fn bench_irl(tasks: &[Task], steps: usize, windows: usize, mut progress: impl FnMut(&IrlBench)) -> Vec<IrlBench> {
+    let config = crate::bicql::BiCqlConfig::default();
+    let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let mut settings = vec![1];
+    if all > 1 {
+        settings.push(all);
+    }
+    let mut out = Vec::new();
+    for &threads in &settings {
+        let p = pool(threads);
+        let peak = p.install(|| measure_gemm_peak(if threads == 1 { 1024 } else { 2048 }));
+        for &task in tasks {
+            let (q, r, qf, rf) = p.install(|| {
+                crate::bicql::bench_steps(task.observation_dim(), task.action_dim(), &config, steps, windows)
+            });
+            let row = IrlBench {
+                task: task.gym_id().into(),
+                threads,
+                num_samples: config.num_samples,
+                q_steps_per_s: q,
+                q_step_gflops: q * qf / 1e9,
+                q_step_fraction_of_peak: q * qf / 1e9 / peak,
+                reward_steps_per_s: r,
+                reward_step_gflops: r * rf / 1e9,
+                reward_step_fraction_of_peak: r * rf / 1e9 / peak,
+                peak_gflops: peak,
+            };
+            progress(&row);
+            out.push(row);
+        }
+    }
+    out
+}

@@ -958,3 +958,48 @@ impl RewardSource for RewardModel {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Speed
+// ---------------------------------------------------------------------------------------------
+
+/// Critic steps and reward steps per second on random data of the given sizes (best of
+/// `windows` windows of `steps` steps), on the current rayon pool; and their GEMM flops.
+pub fn bench_steps(
+    obs_dim: usize,
+    act_dim: usize,
+    config: &BiCqlConfig,
+    steps: usize,
+    windows: usize,
+) -> (f64, f64, f64, f64) {
+    let mut learner = BiCqlLearner::new(obs_dim, act_dim, config).expect("benchmark sizes are valid");
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let n = config.batch_size;
+    let batch = Batch {
+        state_actions: DMatrix::from_fn(obs_dim + act_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
+        next_obs: DMatrix::from_fn(obs_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
+        not_done: DMatrix::from_element(1, n, 1.0),
+    };
+    let mut best = |f: &mut dyn FnMut(&mut BiCqlLearner, &mut ChaCha8Rng)| {
+        for _ in 0..steps.min(10) {
+            f(&mut learner, &mut rng);
+        }
+        (0..windows)
+            .map(|_| {
+                let t = std::time::Instant::now();
+                for _ in 0..steps {
+                    f(&mut learner, &mut rng);
+                }
+                steps as f64 / t.elapsed().as_secs_f64()
+            })
+            .fold(0.0, f64::max)
+    };
+    let q = best(&mut |l, r| {
+        l.q_step(&batch, r).expect("benchmark step");
+    });
+    let reward = best(&mut |l, r| {
+        l.reward_step(&batch, r).expect("benchmark step");
+    });
+    let (q_flops, reward_flops) = learner.step_flops();
+    (q, reward, q_flops, reward_flops)
+}

@@ -30,3 +30,13 @@ pub fn evaluate(policy: &Policy, task: Task, episodes: usize, seed: u64) -> Resu
 pub fn evaluate_summary(policy: &Policy, task: Task, episodes: usize, seed: u64) -> Result<ReturnSummary, EnvError> {
     Ok(ReturnSummary::of(&evaluate(policy, task, episodes, seed)?))
 }
+
+/// D4RL's normalised score, ×100: `100 (R − R_random) / (R_expert − R_random)`.
+pub fn normalized_score(ret: f64, random: f64, expert: f64) -> f64 {
+    100.0 * (ret - random) / (expert - random)
+}
+
+/// The first env step of an evaluation curve `(step, mean return)` at or above `threshold`.
+pub fn steps_to_reach(curve: &[(u64, f64)], threshold: f64) -> Option<u64> {
+    curve.iter().find(|(_, r)| *r >= threshold).map(|(s, _)| *s)
+}

@@ -1,0 +1,71 @@
+//! `bicql dataset`: generate a dataset (D4RL's HDF5 layout) from the shipped policies.
+
+use crate::paths::policies_dir;
+use bicql_core::dataset::{generate, Behaviour, DatasetKind};
+use bicql_core::policy::Policy;
+use bicql_envs::Task;
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct DatasetArgs {
+    /// The task: halfcheetah, hopper, walker2d or ant.
+    #[arg(long, default_value = "hopper")]
+    task: Task,
+    /// `expert`: expert episodes only (D = D_E); `mixed`: random, medium and expert episodes,
+    /// the expert ones marked as D_E.
+    #[arg(long, default_value = "expert")]
+    kind: DatasetKind,
+    /// Episodes (of each policy, for `mixed`).
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Seed of the episodes' resets and action noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output HDF5 file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Folder with expert/ and medium/ policies (default: the shipped assets/policies/<task>).
+    #[arg(long)]
+    policies: Option<PathBuf>,
+}
+
+pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    let dir = args.policies.clone().unwrap_or_else(|| policies_dir(args.task));
+    let expert = Policy::load(&dir.join("expert"))?;
+    let medium = match args.kind {
+        DatasetKind::Mixed => Some(Policy::load(&dir.join("medium"))?),
+        DatasetKind::Expert => None,
+    };
+    let mut behaviours = vec![(Behaviour::Policy { name: "expert", policy: &expert }, true)];
+    if let Some(medium) = &medium {
+        behaviours.insert(0, (Behaviour::Policy { name: "medium", policy: medium }, false));
+        behaviours.insert(0, (Behaviour::Random, false));
+    }
+    let kind = match args.kind {
+        DatasetKind::Expert => "expert",
+        DatasetKind::Mixed => "mixed",
+    };
+    let mut data = generate(args.task, &behaviours, args.episodes, args.seed, kind)?;
+    data.metadata.source =
+        serde_json::json!({"policies": dir, "command": std::env::args().collect::<Vec<_>>().join(" ")});
+    data.write_hdf5(&args.out)?;
+    println!(
+        "{} {kind} dataset: {} transitions, {} of them expert, in {}",
+        args.task.gym_id(),
+        data.len(),
+        data.expert_indices().len(),
+        args.out.display()
+    );
+    for who in ["random", "medium", "expert"] {
+        let returns: Vec<f64> =
+            data.metadata.episodes.iter().filter(|e| e.policy == who).map(|e| e.episode_return).collect();
+        if !returns.is_empty() {
+            let mean = returns.iter().sum::<f64>() / returns.len() as f64;
+            println!("  {who:<7} {} episodes, mean true return {mean:.1}", returns.len());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,113 @@
+//! `bicql irl`: learn a reward from a dataset with BiCQL-ML.
+
+use bicql_core::bicql::{learn, BiCqlConfig, LearnOptions};
+use bicql_core::dataset::Dataset;
+use bicql_core::store;
+use bicql_envs::Task;
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// How much compute a stage may spend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Budget {
+    /// A few minutes on 2 cores: a smoke run.
+    Quick,
+    /// The documented default (the main job: at most 30 minutes in all).
+    Default,
+    /// The paper-scale setting.
+    Full,
+}
+
+/// BiCQL-ML's configuration at a budget.
+pub fn irl_config(budget: Budget) -> BiCqlConfig {
+    let base = BiCqlConfig::default();
+    match budget {
+        Budget::Quick => BiCqlConfig { outer_iterations: 5, q_steps: 500, reward_steps: 100, ..base },
+        Budget::Default => BiCqlConfig { outer_iterations: 20, q_steps: 1000, reward_steps: 200, ..base },
+        Budget::Full => BiCqlConfig { outer_iterations: 50, q_steps: 2000, reward_steps: 500, ..base },
+    }
+}
+
+#[derive(Args)]
+pub struct IrlArgs {
+    /// The dataset (HDF5, D4RL's layout; without an expert mask every transition is D_E).
+    #[arg(long)]
+    data: PathBuf,
+    /// The task (default: the dataset's own, from its metadata); checks the sizes.
+    #[arg(long)]
+    task: Option<Task>,
+    /// Output folder: reward/, q/, iterations.csv, checkpoints/.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, value_enum, default_value = "default")]
+    budget: Budget,
+    /// A JSON file of BiCqlConfig fields overriding the budget's.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Continue the run in --out from its latest checkpoint.
+    #[arg(long)]
+    resume: bool,
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
+    let data = Dataset::read_hdf5(&args.data)?;
+    let task = match args.task {
+        Some(t) => Some(t),
+        None => data.metadata.task.as_deref().and_then(|t| t.parse().ok()),
+    };
+    data.check(&args.data, task)?;
+    let config = if args.resume {
+        let saved: serde_json::Value = store::read_json(&args.out.join("config.json"))?;
+        serde_json::from_value(saved["config"].clone())?
+    } else {
+        match &args.config {
+            Some(path) => store::read_json::<BiCqlConfig>(path)?,
+            None => irl_config(args.budget),
+        }
+    };
+    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(config.outer_iterations as u64) };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} outer iterations {msg}")
+            .expect("valid")
+            .progress_chars("=> "),
+    );
+    let options = LearnOptions { resume: args.resume, stop_after: None };
+    let summary = learn(&data, task.map(|t| t.name()), &config, &args.out, &options, &mut |s| {
+        bar.set_position(s.iteration as u64);
+        bar.set_message(format!(
+            "| expert log-lik {:.2} | Δr {} | gap {:.2}",
+            s.expert_log_likelihood,
+            s.reward_change.map_or("-".into(), |v| format!("{v:.3}")),
+            s.cql_gap
+        ));
+    })?;
+    bar.finish_and_clear();
+    let last = summary.history.last().expect("at least one iteration");
+    println!(
+        "BiCQL-ML: {} outer iterations on {} transitions ({} expert)",
+        summary.iterations,
+        data.len(),
+        data.expert_indices().len()
+    );
+    println!(
+        "  expert log-likelihood {:.3} (first iteration {:.3})",
+        last.expert_log_likelihood, summary.history[0].expert_log_likelihood
+    );
+    println!(
+        "  reward on expert data {:.3} ± {:.3}; change in the last iteration {}",
+        last.reward_mean_expert,
+        last.reward_std_expert,
+        last.reward_change.map_or("-".into(), |v| format!("{v:.4}"))
+    );
+    if let Some(rho) = last.spearman_true_reward {
+        println!("  Spearman correlation with the true reward on held-out transitions {rho:.3}");
+    }
+    if let Some(dir) = &summary.reward_dir {
+        println!("reward written to {}", dir.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}

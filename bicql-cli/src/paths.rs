@@ -1,0 +1,13 @@
+//! Where the shipped assets are.
+
+use bicql_envs::Task;
+use std::path::PathBuf;
+
+/// The shipped policies of `task`: `BICQL_ASSETS/policies/<task>` if set, else the
+/// repository's `assets/policies/<task>` (the binary is run from its checkout).
+pub fn policies_dir(task: Task) -> PathBuf {
+    let assets = std::env::var_os("BICQL_ASSETS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets"));
+    assets.join("policies").join(task.name())
+}
