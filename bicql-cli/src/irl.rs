@@ -5,7 +5,6 @@ use bicql_core::dataset::Dataset;
 use bicql_core::store;
 use bicql_envs::Task;
 use clap::{Args, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -69,22 +68,9 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
             None => irl_config(args.budget),
         }
     };
-    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(config.outer_iterations as u64) };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} outer iterations {msg}")
-            .expect("valid")
-            .progress_chars("=> "),
-    );
+    let bar = crate::progress::bar(config.outer_iterations as u64, "outer iterations", args.quiet);
     let options = LearnOptions { resume: args.resume, stop_after: None };
-    let summary = learn(&data, task.map(|t| t.name()), &config, &args.out, &options, &mut |s| {
-        bar.set_position(s.iteration as u64);
-        bar.set_message(format!(
-            "| expert log-lik {:.2} | Δr {} | gap {:.2}",
-            s.expert_log_likelihood,
-            s.reward_change.map_or("-".into(), |v| format!("{v:.3}")),
-            s.cql_gap
-        ));
-    })?;
+    let summary = learn(&data, task.map(|t| t.name()), &config, &args.out, &options, &mut |s| show_iteration(&bar, s))?;
     bar.finish_and_clear();
     let last = summary.history.last().expect("at least one iteration");
     println!(
@@ -110,4 +96,15 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
         println!("reward written to {}", dir.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Updates a bar with an outer iteration's key numbers.
+pub fn show_iteration(bar: &indicatif::ProgressBar, s: &bicql_core::bicql::IterationStats) {
+    bar.set_position(s.iteration as u64);
+    bar.set_message(format!(
+        "| expert log-lik {:.2} | Δr {} | gap {:.2}",
+        s.expert_log_likelihood,
+        s.reward_change.map_or("-".into(), |v| format!("{v:.3}")),
+        s.cql_gap
+    ));
 }

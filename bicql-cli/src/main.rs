@@ -10,7 +10,10 @@ mod eval;
 mod experts;
 mod irl;
 mod paths;
+mod progress;
+mod report;
 mod rollout;
+mod run;
 mod sac;
 
 use clap::{Parser, Subcommand};
@@ -34,6 +37,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The main job: expert demonstrations → BiCQL-ML → SAC on the learned reward → a report
+    /// (markdown and a plot of true return vs env steps). Run again to resume.
+    Run(run::RunArgs),
     /// List the tasks, or replay recorded Gymnasium transitions against them.
     Envs(envs::EnvsArgs),
     /// Run episodes of a task under the uniform random policy and print their returns.
@@ -66,6 +72,7 @@ fn main() -> ExitCode {
     // The command runs on a worker of the pool, so the nn code's fork-joins start there
     // directly (from a non-pool thread every join would be a hand-off between threads).
     let result = pool.install(|| match cli.command {
+        Command::Run(args) => run::run(args),
         Command::Envs(args) => envs::run(args),
         Command::Rollout(args) => rollout::run(args),
         Command::Sac(args) => sac::run(args),

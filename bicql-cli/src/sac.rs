@@ -9,7 +9,6 @@ use bicql_core::sac::{train, SacConfig, TrainOptions};
 use bicql_core::store;
 use bicql_envs::Task;
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -92,12 +91,7 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
 
 pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
     let config = config_for(&args)?;
-    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(config.total_steps) };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
+    let bar = crate::progress::bar(config.total_steps, "env steps", args.quiet);
     let options = TrainOptions { resume: args.resume, stop_at: args.stop_at };
     let mut reward: Box<dyn RewardSource> = match &args.reward {
         Some(dir) => {
@@ -119,17 +113,7 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
             Box::new(EnvReward)
         }
     };
-    let summary = train(args.task, &config, reward.as_mut(), &args.out, &options, &mut |p| {
-        bar.set_position(p.step);
-        let fmt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.0}"));
-        bar.set_message(format!(
-            "| return {} | eval {} | {:.0} updates/s | α {:.3}",
-            fmt(p.recent_return),
-            fmt(p.last_eval),
-            p.updates_per_s,
-            p.stats.alpha
-        ));
-    })?;
+    let summary = train(args.task, &config, reward.as_mut(), &args.out, &options, &mut |p| show_progress(&bar, p))?;
     bar.finish_and_clear();
     let eval =
         |e: Option<(u64, f64, f64)>| e.map_or("none".into(), |(s, m, sd)| format!("{m:.1} ± {sd:.1} at step {s}"));
@@ -151,6 +135,7 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
 /// The normalised score against the shipped expert and random returns, when they are shipped.
 fn report_against_expert(args: &SacArgs, summary: &bicql_core::sac::SacSummary) {
     let Ok(returns) = load_returns(&crate::paths::policies_dir(args.task)) else { return };
+    let curve = eval_curve(&args.out);
     let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
     if let Some((_, r, _)) = summary.last_eval {
         println!(
@@ -158,17 +143,34 @@ fn report_against_expert(args: &SacArgs, summary: &bicql_core::sac::SacSummary) 
             normalized_score(r, random, expert)
         );
     }
-    let evals = std::fs::read_to_string(args.out.join("evals.csv")).unwrap_or_default();
-    let curve: Vec<(u64, f64)> = evals
+    match steps_to_reach(&curve, random + 0.9 * (expert - random)) {
+        Some(step) => println!("reached 90 % of the expert after {step} env steps"),
+        None => println!("did not reach 90 % of the expert within {} env steps", summary.env_steps),
+    }
+}
+
+/// Updates a bar with the training loop's numbers.
+pub fn show_progress(bar: &indicatif::ProgressBar, p: &bicql_core::sac::Progress) {
+    bar.set_position(p.step);
+    let fmt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.0}"));
+    bar.set_message(format!(
+        "| return {} | eval {} | {:.0} updates/s | α {:.3}",
+        fmt(p.recent_return),
+        fmt(p.last_eval),
+        p.updates_per_s,
+        p.stats.alpha
+    ));
+}
+
+/// `(env step, mean true return)` of a SAC run's evaluations.
+pub fn eval_curve(run: &std::path::Path) -> Vec<(u64, f64)> {
+    let evals = std::fs::read_to_string(run.join("evals.csv")).unwrap_or_default();
+    evals
         .lines()
         .skip(1)
         .filter_map(|l| {
             let mut f = l.split(',');
             Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
         })
-        .collect();
-    match steps_to_reach(&curve, random + 0.9 * (expert - random)) {
-        Some(step) => println!("reached 90 % of the expert after {step} env steps"),
-        None => println!("did not reach 90 % of the expert within {} env steps", summary.env_steps),
-    }
+        .collect()
 }

@@ -1,0 +1,252 @@
+//! `bicql run`: the main job. Expert demonstrations → BiCQL-ML → SAC on the learned reward →
+//! a report. Every stage writes into the output folder and is skipped (or resumed from its
+//! checkpoint) when the command is run again, so a killed run continues where it stopped.
+
+use crate::irl::{irl_config, show_iteration, Budget};
+use crate::paths::policies_dir;
+use crate::report::{svg_plot, Series};
+use crate::sac::{eval_curve, show_progress};
+use bicql_core::bicql::{learn, LearnOptions, LearnSummary, RewardModel};
+use bicql_core::dataset::{generate, Behaviour, Dataset};
+use bicql_core::eval::{normalized_score, steps_to_reach};
+use bicql_core::experts::load_returns;
+use bicql_core::policy::Policy;
+use bicql_core::sac::{train, SacConfig, SacSummary, TrainOptions};
+use bicql_core::store;
+use bicql_envs::Task;
+use clap::Args;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// The task: halfcheetah, hopper, walker2d or ant.
+    #[arg(long, default_value = "hopper")]
+    task: Task,
+    /// Expert trajectories to learn from (the paper's regimes: 1 and 10).
+    #[arg(long, default_value_t = 10)]
+    trajectories: usize,
+    /// quick: a few minutes on 2 cores; default: at most 30 minutes; full: paper scale.
+    #[arg(long, value_enum, default_value = "default")]
+    budget: Budget,
+    /// Seed of the demonstrations, the reward learner and SAC.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (default: runs/<task>-<trajectories>traj-<budget>-seed<seed>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// SAC on the learned reward at a budget.
+fn sac_config(budget: Budget, task: Task, seed: u64) -> SacConfig {
+    let base = SacConfig { seed, ..SacConfig::preset(task) };
+    match budget {
+        Budget::Quick => SacConfig {
+            total_steps: 30_000,
+            learning_starts: 5_000,
+            eval_every: 5_000,
+            checkpoint_every: 10_000,
+            ..base
+        },
+        Budget::Default => SacConfig { total_steps: 300_000, eval_every: 10_000, checkpoint_every: 50_000, ..base },
+        Budget::Full => SacConfig { total_steps: 1_000_000, ..base },
+    }
+}
+
+pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(args.trajectories > 0, "--trajectories must be at least 1");
+    let task = args.task;
+    let budget = format!("{:?}", args.budget).to_lowercase();
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!("{}-{}traj-{budget}-seed{}", task.name(), args.trajectories, args.seed))
+    });
+    let policies = policies_dir(task);
+    let returns = load_returns(&policies).map_err(|e| {
+        anyhow::anyhow!(
+            "{e}\nbicql run needs the shipped expert of {} in {}; make one with \
+             `bicql sac --task {} --out RUN` and `bicql experts --run RUN --out {}`",
+            task.gym_id(),
+            policies.display(),
+            task.name(),
+            policies.display()
+        )
+    })?;
+    println!(
+        "bicql run: {} with {} expert trajectories, budget {budget}, into {}",
+        task.gym_id(),
+        args.trajectories,
+        out.display()
+    );
+
+    // 1. The demonstrations.
+    let data_path = out.join("demonstrations.hdf5");
+    let data = match Dataset::read_hdf5(&data_path) {
+        Ok(d) => d,
+        Err(_) => {
+            let expert = Policy::load(&policies.join("expert"))?;
+            let mut d = generate(
+                task,
+                &[(Behaviour::Policy { name: "expert", policy: &expert }, true)],
+                args.trajectories,
+                args.seed,
+                "expert",
+            )?;
+            d.metadata.source = serde_json::json!({"policies": policies, "stage": "bicql run"});
+            d.write_hdf5(&data_path)?;
+            d
+        }
+    };
+    data.check(&data_path, Some(task))?;
+    let demo_return = data.metadata.episodes.iter().map(|e| e.episode_return).sum::<f64>()
+        / data.metadata.episodes.len().max(1) as f64;
+    println!("[1/3] demonstrations: {} transitions, mean true return {demo_return:.1}", data.len());
+
+    // 2. The reward.
+    let irl_dir = out.join("irl");
+    let irl_cfg = bicql_core::bicql::BiCqlConfig { seed: args.seed, ..irl_config(args.budget) };
+    let reward_dir = irl_dir.join("reward");
+    let history: LearnSummary = if reward_dir.join("reward.json").exists() {
+        LearnSummary {
+            iterations: irl_cfg.outer_iterations,
+            finished: true,
+            history: read_history(&irl_dir),
+            reward_dir: Some(reward_dir.clone()),
+        }
+    } else {
+        let resume = store::Checkpoints::new(irl_dir.join("checkpoints")).latest()?.is_some();
+        let bar = crate::progress::bar(irl_cfg.outer_iterations as u64, "BiCQL-ML outer iterations", args.quiet);
+        let s = learn(
+            &data,
+            Some(task.name()),
+            &irl_cfg,
+            &irl_dir,
+            &LearnOptions { resume, stop_after: None },
+            &mut |s| show_iteration(&bar, s),
+        )?;
+        bar.finish_and_clear();
+        s
+    };
+    let last = history.history.last();
+    println!(
+        "[2/3] BiCQL-ML: {} outer iterations, expert log-likelihood {}",
+        history.iterations,
+        last.map_or("-".into(), |l| format!("{:.3}", l.expert_log_likelihood))
+    );
+
+    // 3. SAC on the learned reward (standardised on the demonstrations), measured by the true return.
+    let sac_dir = out.join("sac");
+    let sac_cfg = sac_config(args.budget, task, args.seed);
+    let summary: SacSummary = match store::read_json(&sac_dir.join("summary.json")) {
+        Ok(s) => s,
+        Err(_) => {
+            let resume = store::Checkpoints::new(sac_dir.join("checkpoints")).latest()?.is_some();
+            let mut reward = RewardModel::load(&reward_dir)?.standardised(true);
+            let bar = crate::progress::bar(sac_cfg.total_steps, "SAC env steps", args.quiet);
+            let s = train(task, &sac_cfg, &mut reward, &sac_dir, &TrainOptions { resume, stop_at: None }, &mut |p| {
+                show_progress(&bar, p)
+            })?;
+            bar.finish_and_clear();
+            s
+        }
+    };
+    let curve = eval_curve(&sac_dir);
+    let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
+    let final_return = summary.last_eval.map_or(f64::NAN, |e| e.1);
+    let score = normalized_score(final_return, random, expert);
+    let to_90 = steps_to_reach(&curve, random + 0.9 * (expert - random));
+    println!("[3/3] SAC on the learned reward: final true return {final_return:.1}, normalised score {score:.1}");
+
+    // The report.
+    let svg = svg_plot(
+        &format!("{}: SAC on the BiCQL-ML reward ({} expert trajectories)", task.gym_id(), args.trajectories),
+        &[
+            Series {
+                label: "SAC on learned r",
+                color: "#1f77b4",
+                points: curve.iter().map(|&(s, r)| (s as f64, r)).collect(),
+                reference: false,
+            },
+            Series { label: "expert", color: "#2ca02c", points: vec![(0.0, expert)], reference: true },
+            Series { label: "random", color: "#d62728", points: vec![(0.0, random)], reference: true },
+        ],
+    );
+    store::write_atomic(&out.join("return.svg"), svg.as_bytes())?;
+    let markdown =
+        report_markdown(&args, &budget, &data, demo_return, &history, &summary, expert, random, score, to_90);
+    store::write_atomic(&out.join("report.md"), markdown.as_bytes())?;
+    println!("report: {} (plot: {})", out.join("report.md").display(), out.join("return.svg").display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn read_history(irl_dir: &Path) -> Vec<bicql_core::bicql::IterationStats> {
+    let Ok(Some(dir)) = store::Checkpoints::new(irl_dir.join("checkpoints")).latest() else { return vec![] };
+    store::read_json::<serde_json::Value>(&dir.join("state.json"))
+        .ok()
+        .and_then(|v| serde_json::from_value(v["history"].clone()).ok())
+        .unwrap_or_default()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn report_markdown(
+    args: &RunArgs,
+    budget: &str,
+    data: &Dataset,
+    demo_return: f64,
+    irl: &LearnSummary,
+    sac: &SacSummary,
+    expert: f64,
+    random: f64,
+    score: f64,
+    to_90: Option<u64>,
+) -> String {
+    let mut m = String::new();
+    let task = args.task;
+    let _ = writeln!(m, "# bicql run: {}, {} expert trajectories, budget {budget}\n", task.gym_id(), args.trajectories);
+    let _ = writeln!(m, "![true return vs env steps](return.svg)\n");
+    let _ = writeln!(m, "| quantity | value |\n|---|---|");
+    let final_eval = sac.last_eval.map_or("-".into(), |(s, r, sd)| format!("{r:.1} ± {sd:.1} (at {s} env steps)"));
+    let _ = writeln!(m, "| final true return (10 deterministic episodes) | {final_eval} |");
+    let _ = writeln!(m, "| normalised score 100·(R − R_random)/(R_expert − R_random) | {score:.1} |");
+    let _ = writeln!(m, "| shipped expert / uniform random return | {expert:.1} / {random:.1} |");
+    let _ = writeln!(
+        m,
+        "| env steps to reach a normalised score of 90 | {} |",
+        to_90.map_or("not reached".into(), |s| s.to_string())
+    );
+    let _ = writeln!(m, "| env steps used (SAC; reward learning uses none) | {} |", sac.env_steps);
+    let _ = writeln!(m, "| demonstrations | {} transitions, mean true return {demo_return:.1} |", data.len());
+    let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
+    let _ = writeln!(m, "\n## BiCQL-ML, per outer iteration\n");
+    let _ = writeln!(m, "| iteration | expert log-likelihood | reward change | r on D_E | Spearman with true r | Bellman error | CQL gap | V̂ (M = 10 / 50 / 500) |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|");
+    let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
+    for s in &irl.history {
+        let _ = writeln!(
+            m,
+            "| {} | {:.3} | {} | {:.3} ± {:.3} | {} | {:.3} | {:.3} | {:.2} / {:.2} / {:.2} |",
+            s.iteration,
+            s.expert_log_likelihood,
+            opt(s.reward_change),
+            s.reward_mean_expert,
+            s.reward_std_expert,
+            opt(s.spearman_true_reward),
+            s.bellman_error,
+            s.cql_gap,
+            s.soft_value_m10,
+            s.soft_value_m50,
+            s.soft_value_m500
+        );
+    }
+    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies).");
+    let _ = writeln!(
+        m,
+        "Reproduce: `scripts/bicql run --task {} --trajectories {} --budget {budget} --seed {}`.",
+        task.name(),
+        args.trajectories,
+        args.seed
+    );
+    m
+}
