@@ -36,6 +36,12 @@ pub struct RunArgs {
     /// Output folder (default: runs/<task>-<trajectories>traj-<budget>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// A JSON file of BiCqlConfig fields replacing the budget's reward-learning settings.
+    #[arg(long)]
+    irl_config: Option<PathBuf>,
+    /// A JSON file of SacConfig fields replacing the budget's SAC settings.
+    #[arg(long)]
+    sac_config: Option<PathBuf>,
     #[arg(long)]
     quiet: bool,
 }
@@ -106,7 +112,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
 
     // 2. The reward.
     let irl_dir = out.join("irl");
-    let irl_cfg = bicql_core::bicql::BiCqlConfig { seed: args.seed, ..irl_config(args.budget) };
+    let irl_cfg = match &args.irl_config {
+        Some(path) => store::read_json(path)?,
+        None => bicql_core::bicql::BiCqlConfig { seed: args.seed, ..irl_config(args.budget) },
+    };
     let reward_dir = irl_dir.join("reward");
     let history: LearnSummary = if reward_dir.join("reward.json").exists() {
         LearnSummary {
@@ -138,7 +147,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
 
     // 3. SAC on the learned reward (standardised on the demonstrations), measured by the true return.
     let sac_dir = out.join("sac");
-    let sac_cfg = sac_config(args.budget, task, args.seed);
+    let sac_cfg = match &args.sac_config {
+        Some(path) => store::read_json(path)?,
+        None => sac_config(args.budget, task, args.seed),
+    };
     let summary: SacSummary = match store::read_json(&sac_dir.join("summary.json")) {
         Ok(s) => s,
         Err(_) => {

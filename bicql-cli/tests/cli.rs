@@ -218,3 +218,75 @@ fn sac_config_errors_name_the_field() {
     assert_eq!(out.status.code(), Some(1));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
+    let dir = scratch("pipeline");
+    let tiny_sac = dir.join("sac.json");
+    std::fs::write(
+        &tiny_sac,
+        r#"{"total_steps": 3000, "learning_starts": 500, "batch_size": 64, "hidden": [32, 32],
+            "eval_every": 1000, "eval_episodes": 2, "checkpoint_every": 1000, "log_every": 500}"#,
+    )
+    .unwrap();
+    let tiny_irl = dir.join("irl.json");
+    std::fs::write(
+        &tiny_irl,
+        r#"{"outer_iterations": 2, "q_steps": 50, "reward_steps": 20, "hidden": [32, 32], "batch_size": 64}"#,
+    )
+    .unwrap();
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    // An "expert" (a short SAC run), shipped into a private assets folder.
+    let run = dir.join("expert-run");
+    let out = bicql(&["sac", "--task", "hopper", "--quiet", "--config", &p(&tiny_sac), "--out", &p(&run)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let assets = dir.join("assets");
+    let shipped = assets.join("policies/hopper");
+    let out = bicql(&["experts", "--run", &p(&run), "--out", &p(&shipped), "--episodes", "3"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("expert") && shipped.join("returns.json").exists());
+    // Datasets from the shipped policies.
+    let data = dir.join("mixed.hdf5");
+    let out = Command::new(env!("CARGO_BIN_EXE_bicql"))
+        .env("BICQL_ASSETS", &assets)
+        .args(["dataset", "--task", "hopper", "--kind", "mixed", "--episodes", "2", "--out", &p(&data)])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("random") && stdout(&out).contains("medium"), "{}", stdout(&out));
+    let out = bicql(&["irl", "--data", &p(&data), "--task", "ant", "--out", &p(&dir.join("wrong"))]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("Ant-v4"), "{}", stderr(&out));
+    // The main job, on tiny budgets.
+    let report_dir = dir.join("report");
+    let main_job = || {
+        Command::new(env!("CARGO_BIN_EXE_bicql"))
+            .env("BICQL_ASSETS", &assets)
+            .args(["run", "--quiet", "--trajectories", "2", "--out", &p(&report_dir)])
+            .args(["--irl-config", &p(&tiny_irl), "--sac-config", &p(&tiny_sac)])
+            .output()
+            .unwrap()
+    };
+    let out = main_job();
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("[3/3]") && text.contains("normalised score"), "{text}");
+    let report = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
+    assert!(report.contains("normalised score") && report.contains("| 2 |"), "{report}");
+    let svg = std::fs::read_to_string(report_dir.join("return.svg")).unwrap();
+    assert_eq!(svg.matches("<polyline").count(), 3);
+    // Run again: every stage is found done, nothing is recomputed.
+    let before = std::fs::read(report_dir.join("sac/policy/policy.safetensors")).unwrap();
+    let out = main_job();
+    assert!(out.status.success());
+    assert_eq!(std::fs::read(report_dir.join("sac/policy/policy.safetensors")).unwrap(), before);
+    // Without a shipped expert, the error says how to make one.
+    let out = Command::new(env!("CARGO_BIN_EXE_bicql"))
+        .env("BICQL_ASSETS", dir.join("empty"))
+        .args(["run", "--task", "walker2d", "--out", &p(&dir.join("none"))])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("bicql experts"), "{}", stderr(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
