@@ -13,7 +13,7 @@ pub struct Series<'a> {
 
 /// An SVG line chart of `series` (x: env steps, y: true return).
 pub fn svg_plot(title: &str, series: &[Series<'_>]) -> String {
-    let (w, h, left, right, top, bottom) = (720.0, 420.0, 70.0, 150.0, 40.0, 50.0);
+    let (w, h, left, right, top, bottom) = (780.0, 420.0, 70.0, 190.0, 40.0, 50.0);
     let xs = series.iter().filter(|s| !s.reference).flat_map(|s| s.points.iter().map(|p| p.0));
     let x_max = xs.fold(1.0f64, f64::max);
     let ys: Vec<f64> = series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).collect();
