@@ -108,7 +108,7 @@ pub fn ship(
     task: Task,
     episodes: usize,
     out: &Path,
-    commands: Vec<String>,
+    mut commands: Vec<String>,
 ) -> Result<ShippedReturns, ExpertsError> {
     let snaps = snapshots(run)?;
     let best = snaps.iter().max_by(|a, b| a.eval.total_cmp(&b.eval)).expect("not empty");
@@ -127,6 +127,9 @@ pub fn ship(
     medium.save(&out.join("medium"))?;
     let config: serde_json::Value = store::read_json(&run.join("config.json"))?;
     let seed = config["config"]["seed"].as_u64().unwrap_or(0);
+    for c in &mut commands {
+        *c = c.replace("<seed>", &seed.to_string());
+    }
     let (run_env_steps, run_wall_s) = last_train_row(run);
     let shipped = |path: &str, snap: &Snapshot, r: &ReturnSummary| ShippedPolicy {
         path: path.into(),
@@ -148,6 +151,10 @@ pub fn ship(
         commands,
     };
     store::write_json(&out.join("returns.json"), &returns)?;
+    // The run's evaluation curve, for provenance (small).
+    if let Ok(curve) = std::fs::read(run.join("evals.csv")) {
+        store::write_atomic(&out.join("training_evals.csv"), &curve)?;
+    }
     Ok(returns)
 }
 
