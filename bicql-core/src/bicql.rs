@@ -844,7 +844,7 @@ pub struct RewardCard {
 /// ```no_run
 /// use bicql_core::bicql::RewardModel;
 /// use nalgebra::DMatrix;
-/// let model = RewardModel::load(std::path::Path::new("runs/hopper/reward"))?;
+/// let mut model = RewardModel::load(std::path::Path::new("runs/hopper/reward"))?;
 /// let state_actions = DMatrix::<f32>::zeros(model.card.obs_dim + model.card.act_dim, 8);
 /// let r = model.evaluate(&state_actions); // 1 × 8
 /// # Ok::<(), bicql_core::bicql::RewardError>(())
