@@ -36,18 +36,12 @@ fn default_config() -> TaskConfig {
 }
 
 fn observation_dim(cfg: &TaskConfig) -> usize {
-    if cfg.exclude_current_positions_from_observation {
-        17
-    } else {
-        18
-    }
+    super::planar_observation_dim(cfg, RULES.sizes)
 }
 
 /// `[qpos[1:], qvel]`, unclipped.
 fn observe(cfg: &TaskConfig, data: &Data, obs: &mut Vec<f64>) {
-    let skip = usize::from(cfg.exclude_current_positions_from_observation);
-    obs.extend_from_slice(&data.qpos()[skip..]);
-    obs.extend_from_slice(data.qvel());
+    super::planar_observation(cfg, data, None, obs);
 }
 
 /// reward = w_fwd · Δx/dt − w_ctrl · Σa².

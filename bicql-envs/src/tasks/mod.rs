@@ -87,6 +87,22 @@ pub(crate) enum Progress {
     TorsoXpos,
 }
 
+/// The observation of the planar tasks: `[qpos[1:], qvel]` (all of qpos when positions are
+/// included), with qvel clipped to `±clip` when given (Hopper and Walker2d clip at 10).
+pub(crate) fn planar_observation(cfg: &TaskConfig, data: &Data, qvel_clip: Option<f64>, obs: &mut Vec<f64>) {
+    let skip = usize::from(cfg.exclude_current_positions_from_observation);
+    obs.extend_from_slice(&data.qpos()[skip..]);
+    match qvel_clip {
+        Some(c) => obs.extend(data.qvel().iter().map(|&v| numpy::clip(v, -c, c))),
+        None => obs.extend_from_slice(data.qvel()),
+    }
+}
+
+/// The size of [`planar_observation`].
+pub(crate) fn planar_observation_dim(cfg: &TaskConfig, sizes: Sizes) -> usize {
+    sizes.nq + sizes.nv - usize::from(cfg.exclude_current_positions_from_observation)
+}
+
 /// The positions before and after a step, and the step's duration.
 pub(crate) struct Motion {
     pub before: [f64; 2],

@@ -1,7 +1,6 @@
 //! Walker2d-v4 (envspec.md §4): walk forward on two legs without falling.
 
 use super::hopper::walker_outcome;
-use super::numpy;
 use super::{Motion, Noise, Outcome, Progress, Rules, Sizes, TaskConfig};
 use crate::sim::Data;
 
@@ -37,18 +36,12 @@ fn default_config() -> TaskConfig {
 }
 
 fn observation_dim(cfg: &TaskConfig) -> usize {
-    if cfg.exclude_current_positions_from_observation {
-        17
-    } else {
-        18
-    }
+    super::planar_observation_dim(cfg, RULES.sizes)
 }
 
 /// `[qpos[1:], clip(qvel, −10, 10)]`.
 fn observe(cfg: &TaskConfig, data: &Data, obs: &mut Vec<f64>) {
-    let skip = usize::from(cfg.exclude_current_positions_from_observation);
-    obs.extend_from_slice(&data.qpos()[skip..]);
-    obs.extend(data.qvel().iter().map(|&v| numpy::clip(v, -10.0, 10.0)));
+    super::planar_observation(cfg, data, Some(10.0), obs);
 }
 
 /// Healthy: height and angle strictly inside their ranges (NaN fails both).
