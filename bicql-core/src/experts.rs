@@ -1,7 +1,9 @@
 //! Choosing and shipping the expert and "medium" policies of a SAC run.
 //!
 //! From a run folder of [`crate::sac::train`] (policy snapshots at every evaluation):
-//! * the **expert** is the snapshot with the best evaluation;
+//! * the **expert** is, of the [`EXPERT_CANDIDATES`] snapshots with the best training evaluations,
+//!   the one with the best mean return on [`SELECTION_EPISODES`] selection episodes (seeds of their
+//!   own, so the shipped measurement is not the one it was chosen on);
 //! * the **medium** policy is the snapshot whose evaluation is closest to a third of the
 //!   expert's return (D4RL's "medium");
 //!
@@ -20,6 +22,12 @@ use thiserror::Error;
 
 /// Seeds of the shipping measurement start here (evaluations during training use 1e9 + i).
 pub const SHIP_SEED_BASE: u64 = 2_000_000_000;
+/// Seeds of the expert selection episodes start here.
+pub const SELECTION_SEED_BASE: u64 = 3_000_000_000;
+/// Snapshots (best training evaluations first) considered for the expert.
+pub const EXPERT_CANDIDATES: usize = 3;
+/// Episodes each candidate is measured on for the selection.
+pub const SELECTION_EPISODES: usize = 20;
 
 /// Why experts could not be chosen.
 #[derive(Debug, Error)]
@@ -111,7 +119,17 @@ pub fn ship(
     mut commands: Vec<String>,
 ) -> Result<ShippedReturns, ExpertsError> {
     let snaps = snapshots(run)?;
-    let best = snaps.iter().max_by(|a, b| a.eval.total_cmp(&b.eval)).expect("not empty");
+    let mut ranked: Vec<&Snapshot> = snaps.iter().collect();
+    ranked.sort_by(|a, b| b.eval.total_cmp(&a.eval));
+    let mut best: Option<(&Snapshot, f64)> = None;
+    for candidate in ranked.into_iter().take(EXPERT_CANDIDATES) {
+        let policy = Policy::load(&candidate.dir)?;
+        let selection = ReturnSummary::of(&evaluate(&policy, task, SELECTION_EPISODES, SELECTION_SEED_BASE)?);
+        if best.is_none_or(|(_, m)| selection.mean_return > m) {
+            best = Some((candidate, selection.mean_return));
+        }
+    }
+    let best = best.expect("not empty").0;
     let expert = Policy::load(&best.dir)?;
     let expert_return = measure(&expert, task, episodes)?;
     let random = ReturnSummary::of(&random_policy_episodes(task, episodes, SHIP_SEED_BASE)?);
