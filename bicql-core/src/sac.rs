@@ -607,6 +607,16 @@ pub fn train(
     let mut state = match (options.resume, files.latest_checkpoint()?) {
         (true, Some(checkpoint)) => {
             let state = load_checkpoint(&checkpoint, task, config, &mut learner, &mut buffer, &mut env)?;
+            if state.reward != reward.describe() {
+                return Err(SacError::Resume {
+                    dir: out.into(),
+                    why: format!(
+                        "the run trains on {}, not on {}; pass the same reward",
+                        state.reward,
+                        reward.describe()
+                    ),
+                });
+            }
             files.truncate_logs(state.step)?;
             log::info!("resumed from {} at env step {}", checkpoint.display(), state.step);
             state
