@@ -6,7 +6,7 @@ use crate::irl::{irl_config, show_iteration, Budget};
 use crate::paths::policies_dir;
 use crate::report::{svg_plot, Series};
 use crate::sac::{eval_curve, show_progress};
-use bicql_core::bicql::{learn, LearnOptions, LearnSummary, RewardModel};
+use bicql_core::bicql::{learn, LearnOptions, LearnSummary, RewardModel, RewardScaling};
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::eval::{normalized_score, steps_to_reach};
 use bicql_core::experts::load_returns;
@@ -42,6 +42,11 @@ pub struct RunArgs {
     /// A JSON file of SacConfig fields replacing the budget's SAC settings.
     #[arg(long)]
     sac_config: Option<PathBuf>,
+    /// How SAC sees the learned reward: raw, standardised ((r − mean)/std on the data) or
+    /// non-negative ((r − min)/std: no step the data covers is worth less than falling over).
+    #[arg(long, default_value_t = RewardScaling::NonNegative)]
+    reward_scaling: RewardScaling,
+    /// No progress bars.
     #[arg(long)]
     quiet: bool,
 }
@@ -145,7 +150,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         last.map_or("-".into(), |l| format!("{:.3}", l.expert_log_likelihood))
     );
 
-    // 3. SAC on the learned reward (standardised on the demonstrations), measured by the true return.
+    // 3. SAC on the learned reward (scaled with its statistics on the data), measured by the true return.
     let sac_dir = out.join("sac");
     let sac_cfg = match &args.sac_config {
         Some(path) => store::read_json(path)?,
@@ -155,7 +160,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         Ok(s) => s,
         Err(_) => {
             let resume = store::Checkpoints::new(sac_dir.join("checkpoints")).latest()?.is_some();
-            let mut reward = RewardModel::load(&reward_dir)?.standardised(true);
+            let mut reward = RewardModel::load(&reward_dir)?.scaled(args.reward_scaling);
             let bar = crate::progress::bar(sac_cfg.total_steps, "SAC env steps", args.quiet);
             let s = train(task, &sac_cfg, &mut reward, &sac_dir, &TrainOptions { resume, stop_at: None }, &mut |p| {
                 show_progress(&bar, p)
@@ -229,6 +234,7 @@ fn report_markdown(
         to_90.map_or("not reached".into(), |s| s.to_string())
     );
     let _ = writeln!(m, "| env steps used (SAC; reward learning uses none) | {} |", sac.env_steps);
+    let _ = writeln!(m, "| learned reward as SAC sees it | {} |", args.reward_scaling);
     let _ = writeln!(m, "| demonstrations | {} transitions, mean true return {demo_return:.1} |", data.len());
     let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
     let _ = writeln!(m, "\n## BiCQL-ML, per outer iteration\n");
@@ -255,10 +261,15 @@ fn report_markdown(
     let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies).");
     let _ = writeln!(
         m,
-        "Reproduce: `scripts/bicql run --task {} --trajectories {} --budget {budget} --seed {}`.",
+        "Reproduce: `scripts/bicql run --task {} --trajectories {} --budget {budget} --seed {}{}`.",
         task.name(),
         args.trajectories,
-        args.seed
+        args.seed,
+        if args.reward_scaling == RewardScaling::default() {
+            String::new()
+        } else {
+            format!(" --reward-scaling {}", args.reward_scaling)
+        }
     );
     m
 }

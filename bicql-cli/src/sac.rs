@@ -1,7 +1,7 @@
 //! `bicql sac`: train SAC on a task's true reward, with evaluations, logs and checkpoints.
 
 use anyhow::Context;
-use bicql_core::bicql::RewardModel;
+use bicql_core::bicql::{RewardModel, RewardScaling};
 use bicql_core::eval::{normalized_score, steps_to_reach};
 use bicql_core::experts::load_returns;
 use bicql_core::reward::{EnvReward, RewardSource};
@@ -46,9 +46,11 @@ pub struct SacArgs {
     /// true return is still what is evaluated and logged. Pass it again with --resume.
     #[arg(long)]
     reward: Option<PathBuf>,
-    /// Standardise the learned reward with its mean and std on the data it was learned from.
+    /// How to scale the learned reward with its statistics on the data it was learned from:
+    /// raw, standardised ((r − mean)/std) or non-negative ((r − min)/std, so that no step the data
+    /// covers is worth less than ending the episode). Needs --reward.
     #[arg(long)]
-    standardise_reward: bool,
+    reward_scaling: Option<RewardScaling>,
     /// No progress bar (logs still go to the files).
     #[arg(long)]
     quiet: bool,
@@ -79,12 +81,19 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
         if let Some(n) = args.checkpoint_every {
             config.checkpoint_every = n;
         }
-    } else if args.seed.is_some()
-        || args.eval_every.is_some()
-        || args.checkpoint_every.is_some()
-        || args.config.is_some()
-    {
-        anyhow::bail!("--resume continues the run's own configuration; only --steps may change it");
+    } else {
+        // Repeating the run's own values is fine; changing them is not.
+        let differs = |given: Option<u64>, saved: u64| given.is_some_and(|g| g != saved);
+        if differs(args.seed, config.seed)
+            || differs(args.eval_every, config.eval_every)
+            || differs(args.checkpoint_every, config.checkpoint_every)
+            || args.config.is_some()
+        {
+            anyhow::bail!(
+                "--resume continues the run's own configuration ({}); only --steps may change it",
+                args.out.join("config.json").display()
+            );
+        }
     }
     Ok(config)
 }
@@ -106,10 +115,10 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
                 args.task.observation_dim(),
                 args.task.action_dim()
             );
-            Box::new(model.standardised(args.standardise_reward))
+            Box::new(model.scaled(args.reward_scaling.unwrap_or_default()))
         }
         None => {
-            anyhow::ensure!(!args.standardise_reward, "--standardise-reward needs --reward");
+            anyhow::ensure!(args.reward_scaling.is_none(), "--reward-scaling needs --reward DIR (a learned reward)");
             Box::new(EnvReward)
         }
     };

@@ -832,11 +832,65 @@ pub struct RewardCard {
     /// Layer widths, input `[s; a]` first, output 1.
     pub sizes: Vec<usize>,
     pub hidden_activation: Activation,
-    /// Mean and std of r_θ over the dataset it was learned from: [`RewardModel::standardised`]
-    /// subtracts and divides by them.
+    /// Mean, std and minimum of r_θ over the dataset it was learned from: what
+    /// [`RewardScaling`] shifts and divides by.
     pub mean_on_data: f64,
     pub std_on_data: f64,
+    pub min_on_data: f64,
     pub config: BiCqlConfig,
+}
+
+/// How a learned reward is scaled before an agent is trained on it, with r_θ's statistics on the
+/// data it was learned from (an IRL reward is defined only up to such changes, but they are not
+/// harmless where episodes can end early).
+///
+/// When a task terminates (Hopper and Walker2d fall, Ant flips), the end of an episode is worth 0
+/// to the agent. Centred on the data's mean, half of the expert's own steps pay less than that,
+/// so falling over becomes a way to stop losing reward. [`RewardScaling::NonNegative`] puts the
+/// zero at the lowest reward the data holds instead: every step the data covers is worth at least
+/// as much as ending the episode. This is the absorbing-state convention (DAC) with the absorbing
+/// state paid the worst reward seen; on tasks that never terminate it changes nothing but a
+/// constant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardScaling {
+    /// r_θ as learned.
+    Raw,
+    /// (r_θ − mean) / std: mean 0 and std 1 on the data.
+    Standardised,
+    /// (r_θ − min) / std: 0 at the data's lowest reward, std 1 on the data.
+    #[default]
+    NonNegative,
+}
+
+impl RewardScaling {
+    /// Every scaling, by its command-line name.
+    pub const ALL: [RewardScaling; 3] = [RewardScaling::Raw, RewardScaling::Standardised, RewardScaling::NonNegative];
+
+    /// The command-line name: `raw`, `standardised` or `non-negative`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RewardScaling::Raw => "raw",
+            RewardScaling::Standardised => "standardised",
+            RewardScaling::NonNegative => "non-negative",
+        }
+    }
+}
+
+impl std::fmt::Display for RewardScaling {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for RewardScaling {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        RewardScaling::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| format!("unknown reward scaling {s:?}; expected one of raw, standardised, non-negative"))
+    }
 }
 
 /// A learned reward r_θ(s, a), loadable by other programs and usable as SAC's reward.
@@ -853,8 +907,8 @@ pub struct RewardCard {
 pub struct RewardModel {
     pub net: Mlp,
     pub card: RewardCard,
-    /// Whether [`RewardSource::reward`] standardises with the card's statistics.
-    pub standardise: bool,
+    /// How [`RewardSource::reward`] scales r_θ (raw by default; see [`RewardModel::scaled`]).
+    pub scaling: RewardScaling,
     tape: MlpTape,
 }
 
@@ -880,9 +934,10 @@ impl RewardModel {
                 hidden_activation: Activation::Relu,
                 mean_on_data: 0.0,
                 std_on_data: 1.0,
+                min_on_data: 0.0,
                 config: config.clone(),
             },
-            standardise: false,
+            scaling: RewardScaling::Raw,
             tape: MlpTape::default(),
         };
         let rows: Vec<usize> = (0..data.len()).collect();
@@ -894,6 +949,7 @@ impl RewardModel {
         let (mean, std) = mean_std(&all);
         model.card.mean_on_data = mean;
         model.card.std_on_data = if std > 0.0 { std } else { 1.0 };
+        model.card.min_on_data = all.iter().copied().fold(f64::INFINITY, f64::min);
         model
     }
 
@@ -902,10 +958,19 @@ impl RewardModel {
         self.net.forward(state_actions, &mut self.tape).clone()
     }
 
-    /// The same model, standardised by its statistics on the data when used as a reward.
-    pub fn standardised(mut self, on: bool) -> RewardModel {
-        self.standardise = on;
+    /// The same model, scaled as `scaling` says when used as a reward.
+    pub fn scaled(mut self, scaling: RewardScaling) -> RewardModel {
+        self.scaling = scaling;
         self
+    }
+
+    /// `raw` (a value of [`RewardModel::evaluate`]) scaled as [`RewardModel::scaling`] says.
+    pub fn scale(&self, raw: f64) -> f64 {
+        match self.scaling {
+            RewardScaling::Raw => raw,
+            RewardScaling::Standardised => (raw - self.card.mean_on_data) / self.card.std_on_data,
+            RewardScaling::NonNegative => (raw - self.card.min_on_data) / self.card.std_on_data,
+        }
     }
 
     /// Writes `DIR/reward.safetensors` and `DIR/reward.json`.
@@ -935,7 +1000,16 @@ impl RewardModel {
         let (tensors, _) = store::load_tensors(&weights)?;
         net.load_named_tensors(&strip_prefix("reward", &tensors))
             .map_err(|e| RewardError::Invalid { path: weights.clone(), message: e.to_string() })?;
-        Ok(RewardModel { net, card, standardise: false, tape: MlpTape::default() })
+        if !(card.std_on_data > 0.0 && card.std_on_data.is_finite())
+            || !card.mean_on_data.is_finite()
+            || !card.min_on_data.is_finite()
+        {
+            return Err(invalid(format!(
+                "fields `mean_on_data`, `std_on_data`, `min_on_data` must be finite and the std positive (got {}, {}, {})",
+                card.mean_on_data, card.std_on_data, card.min_on_data
+            )));
+        }
+        Ok(RewardModel { net, card, scaling: RewardScaling::Raw, tape: MlpTape::default() })
     }
 }
 
@@ -944,18 +1018,18 @@ impl RewardSource for RewardModel {
         format!(
             "BiCQL-ML reward{}{}",
             self.card.task.as_ref().map_or(String::new(), |t| format!(" of {t}")),
-            if self.standardise { " (standardised on its data)" } else { "" }
+            match self.scaling {
+                RewardScaling::Raw => "",
+                RewardScaling::Standardised => " (standardised on its data)",
+                RewardScaling::NonNegative => " (non-negative: zero at its minimum on the data, std 1)",
+            }
         )
     }
 
     fn reward(&mut self, obs: &[f64], action: &[f64], _next_obs: &[f64], _env_reward: f64) -> f64 {
         let x = DMatrix::from_iterator(obs.len() + action.len(), 1, obs.iter().chain(action).map(|&v| v as f32));
         let r = crate::nn::serial(|| self.evaluate(&x))[0] as f64;
-        if self.standardise {
-            (r - self.card.mean_on_data) / self.card.std_on_data
-        } else {
-            r
-        }
+        self.scale(r)
     }
 }
 

@@ -2,7 +2,7 @@
 //! demonstrator's actions, the demonstrations' likelihood must rise, and a run stopped after
 //! any outer iteration must resume exactly.
 
-use bicql_core::bicql::{auc, learn, BiCqlConfig, LearnOptions, RewardModel, TargetUpdate};
+use bicql_core::bicql::{auc, learn, BiCqlConfig, LearnOptions, RewardModel, RewardScaling, TargetUpdate};
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::policy::Policy;
 use bicql_core::reward::RewardSource;
@@ -67,10 +67,29 @@ fn the_reward_prefers_demonstrated_actions_and_resumes_exactly() {
     let random: Vec<usize> = (0..d.len()).filter(|&i| !d.is_expert[i]).collect();
     let area = auc(&scores(expert, &mut model), &scores(random, &mut model));
     assert!(area > 0.6, "AUC of expert vs random transitions {area}");
-    // As SAC's reward, standardised on D.
-    let mut standard = model.clone().standardised(true);
-    let r = standard.reward(&d.obs(0).iter().map(|&v| v as f64).collect::<Vec<_>>(), &[0.0; 6], &[], 123.0);
-    assert!(r.is_finite() && standard.describe().contains("standardised"));
+    // As SAC's reward: the scalings use r_θ's statistics on D. Standardised, D's rewards have
+    // mean 0 and std 1; non-negative, none of them is below 0 and the std is 1.
+    let all = scores((0..d.len()).collect(), &mut model);
+    for scaling in RewardScaling::ALL {
+        let mut scaled = model.clone().scaled(scaling);
+        let r: Vec<f64> = (0..d.len())
+            .map(|i| {
+                let obs: Vec<f64> = d.obs(i).iter().map(|&v| v as f64).collect();
+                let act: Vec<f64> = d.action(i).iter().map(|&v| v as f64).collect();
+                scaled.reward(&obs, &act, &[], 123.0)
+            })
+            .collect();
+        let mean = r.iter().sum::<f64>() / r.len() as f64;
+        let std = (r.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / r.len() as f64).sqrt();
+        let min = r.iter().copied().fold(f64::INFINITY, f64::min);
+        match scaling {
+            RewardScaling::Raw => assert!((r[0] - all[0]).abs() < 1e-5 && scaled.describe() == model.describe()),
+            RewardScaling::Standardised => assert!(mean.abs() < 1e-3 && (std - 1.0).abs() < 1e-3, "{mean} {std}"),
+            RewardScaling::NonNegative => assert!(min.abs() < 1e-4 && (std - 1.0).abs() < 1e-3, "{min} {std}"),
+        }
+        assert_eq!(scaling.name().parse::<RewardScaling>(), Ok(scaling));
+    }
+    assert!("standardized".parse::<RewardScaling>().unwrap_err().contains("non-negative"));
 
     // Stopped after two outer iterations, then resumed: the same reward, bit for bit.
     let parted = scratch("parted");
