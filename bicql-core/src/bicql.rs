@@ -158,6 +158,7 @@ impl BiCqlConfig {
         if let TargetUpdate::Periodic { every: 0 } = self.target_update {
             return bad("target_update.every", "must be at least 1");
         }
+        self.proposal.validate().map_err(BiCqlError::Config)?;
         Ok(())
     }
 }
@@ -183,12 +184,26 @@ pub enum BiCqlError {
 // Data: D, D_E, held-out rows, the probe set
 // ---------------------------------------------------------------------------------------------
 
-/// One batch as critic inputs: `[s; a]`, `s'`, and `1 − d`.
+/// One batch as critic inputs: `[s; a]`, `s'`, `1 − d`, and the data's action at `s'` (the
+/// next row's action where the episode goes on, else `a` again): the centre of a mixture
+/// proposal at `s'`.
 #[derive(Debug, Clone)]
 struct Batch {
     state_actions: DMatrix<f32>,
     next_obs: DMatrix<f32>,
     not_done: DMatrix<f32>,
+    next_actions: DMatrix<f32>,
+}
+
+impl Batch {
+    fn states(&self, obs_dim: usize) -> DMatrix<f32> {
+        self.state_actions.rows(0, obs_dim).into_owned()
+    }
+
+    fn actions(&self, obs_dim: usize) -> DMatrix<f32> {
+        let a = self.state_actions.nrows() - obs_dim;
+        self.state_actions.rows(obs_dim, a).into_owned()
+    }
 }
 
 /// The dataset split for training.
@@ -222,14 +237,28 @@ fn batch_of(data: &Dataset, rows: &[usize]) -> Batch {
     let mut state_actions = DMatrix::zeros(o + a, n);
     let mut next_obs = DMatrix::zeros(o, n);
     let mut not_done = DMatrix::zeros(1, n);
+    let mut next_actions = DMatrix::zeros(a, n);
     for (j, &i) in rows.iter().enumerate() {
         let mut column = state_actions.column_mut(j);
         column.rows_mut(0, o).copy_from_slice(data.obs(i));
         column.rows_mut(o, a).copy_from_slice(data.action(i));
         next_obs.column_mut(j).copy_from_slice(data.next_obs(i));
         not_done[j] = if data.terminals[i] { 0.0 } else { 1.0 };
+        next_actions.column_mut(j).copy_from_slice(data.action(next_row(data, i)));
     }
-    Batch { state_actions, next_obs, not_done }
+    Batch { state_actions, next_obs, not_done, next_actions }
+}
+
+/// The row that continues row `i`'s episode (its observation is row i's next observation), or
+/// `i` itself at an episode's end.
+fn next_row(data: &Dataset, i: usize) -> usize {
+    let continues =
+        i + 1 < data.len() && !data.terminals[i] && !data.timeouts[i] && data.obs(i + 1) == data.next_obs(i);
+    if continues {
+        i + 1
+    } else {
+        i
+    }
 }
 
 fn sample_rows(rows: &[usize], n: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
@@ -284,10 +313,10 @@ pub struct BiCqlLearner {
     alpha_adam: Adam,
     config: BiCqlConfig,
     obs_dim: usize,
-    act_dim: usize,
     q_steps_done: u64,
     // Scratch.
     tapes: [MlpTape; 4],
+    log_q: Vec<f32>,
     q_grads: MlpGrads,
     reward_grads: MlpGrads,
 }
@@ -324,9 +353,9 @@ impl BiCqlLearner {
             }),
             config: config.clone(),
             obs_dim,
-            act_dim,
             q_steps_done: 0,
             tapes: Default::default(),
+            log_q: Vec::new(),
         })
     }
 
@@ -354,21 +383,22 @@ impl BiCqlLearner {
         (critic, reward)
     }
 
-    /// V̂ of each column of `states` under `net`, with `m` fresh proposal actions per state.
+    /// V̂ of each column of `states` under `net`, with `m` fresh proposal actions per state
+    /// (`centres`: the proposal's centre action per state).
     fn soft_value(
         &mut self,
         target: bool,
         states: &DMatrix<f32>,
+        centres: &DMatrix<f32>,
         m: usize,
         rng: &mut ChaCha8Rng,
         tape: usize,
     ) -> DMatrix<f32> {
         let net = if target { &self.q_target } else { &self.q };
         let input = net.input_mut(&mut self.tapes[tape], states.ncols() * m);
-        self.config.proposal.fill_inputs(states, m, rng, input);
+        self.config.proposal.fill_inputs(states, centres, m, rng, input, &mut self.log_q);
         let q = net.forward_tape(&mut self.tapes[tape]);
-        let log_q = self.config.proposal.log_density(self.act_dim);
-        soft_value::estimate(q, m, log_q, self.config.temperature as f32, None)
+        soft_value::estimate(q, m, &self.log_q, self.config.temperature as f32, None)
     }
 
     /// One lower-level step: Adam on ½ mean (Q − y)² + α mean (V̂(s) − Q).
@@ -376,20 +406,19 @@ impl BiCqlLearner {
         let (o, m, n) = (self.obs_dim, self.config.num_samples, batch.state_actions.ncols());
         let (tau, gamma, alpha) = (self.config.temperature as f32, self.config.gamma as f32, self.alpha() as f32);
         let inv_n = 1.0 / n as f32;
-        let log_q = self.config.proposal.log_density(self.act_dim);
 
         // y = r_θ(s, a) + γ (1 − d) V̂_φ̄(s').
         let rewards = self.reward.forward(&batch.state_actions, &mut self.tapes[3]).clone();
-        let next_value = self.soft_value(true, &batch.next_obs, m, rng, 2);
+        let next_value = self.soft_value(true, &batch.next_obs, &batch.next_actions, m, rng, 2);
         let targets = DMatrix::from_fn(1, n, |_, j| rewards[j] + gamma * batch.not_done[j] * next_value[j]);
 
         // Q on the data and on M proposal actions per state; V̂_φ(s) and its weights.
-        let states = batch.state_actions.rows(0, o).into_owned();
+        let (states, actions) = (batch.states(o), batch.actions(o));
         let input = self.q.input_mut(&mut self.tapes[1], n * m);
-        self.config.proposal.fill_inputs(&states, m, rng, input);
+        self.config.proposal.fill_inputs(&states, &actions, m, rng, input, &mut self.log_q);
         let q_sampled = self.q.forward_tape(&mut self.tapes[1]);
         let mut weights = DMatrix::zeros(1, n * m);
-        let value = soft_value::estimate(q_sampled, m, log_q, tau, Some(&mut weights));
+        let value = soft_value::estimate(q_sampled, m, &self.log_q, tau, Some(&mut weights));
         let q_data = self.q.forward(&batch.state_actions, &mut self.tapes[0]).clone();
 
         // dL/dQ(s, a) = (Q − y)/n − α/n;  dL/dQ(s, a_i) = α w_i / n.
@@ -426,7 +455,7 @@ impl BiCqlLearner {
         let (m, n) = (self.config.num_samples, batch.state_actions.ncols());
         let gamma = self.config.gamma as f32;
         let q_data = self.q.forward(&batch.state_actions, &mut self.tapes[0]).clone();
-        let next_value = self.soft_value(false, &batch.next_obs, m, rng, 1);
+        let next_value = self.soft_value(false, &batch.next_obs, &batch.next_actions, m, rng, 1);
         let r = self.reward.forward(&batch.state_actions, &mut self.tapes[3]);
         let residual = DMatrix::from_fn(1, n, |_, j| r[j] - (q_data[j] - gamma * batch.not_done[j] * next_value[j]));
         let loss = residual.iter().map(|x| (*x as f64).powi(2)).sum::<f64>() / n as f64;
@@ -523,13 +552,14 @@ fn diagnostics(
     let o = learner.obs_dim;
     let expert_rows = sample_rows(&splits.train_expert, 1024.min(splits.train_expert.len()).max(1), rng);
     let expert = batch_of(data, &expert_rows);
-    let states = expert.state_actions.rows(0, o).into_owned();
+    let (states, actions) = (expert.states(o), expert.actions(o));
     let q = learner.q.forward(&expert.state_actions, &mut learner.tapes[0]).clone();
-    let v = learner.soft_value(false, &states, learner.config.num_samples, rng, 1);
+    let v = learner.soft_value(false, &states, &actions, learner.config.num_samples, rng, 1);
     let expert_log_likelihood = (0..q.len()).map(|j| (q[j] - v[j]) as f64 / tau).sum::<f64>() / q.len() as f64;
     let few = states.columns(0, states.ncols().min(64)).into_owned();
+    let few_actions = actions.columns(0, actions.ncols().min(64)).into_owned();
     let value_at = |l: &mut BiCqlLearner, m: usize, rng: &mut ChaCha8Rng| {
-        let v = l.soft_value(false, &few, m, rng, 1);
+        let v = l.soft_value(false, &few, &few_actions, m, rng, 1);
         v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64
     };
     let (m10, m50, m500) = (value_at(learner, 10, rng), value_at(learner, 50, rng), value_at(learner, 500, rng));
@@ -1053,6 +1083,7 @@ pub fn bench_steps(
         state_actions: DMatrix::from_fn(obs_dim + act_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
         next_obs: DMatrix::from_fn(obs_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
         not_done: DMatrix::from_element(1, n, 1.0),
+        next_actions: DMatrix::from_fn(act_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
     };
     let mut best = |f: &mut dyn FnMut(&mut BiCqlLearner, &mut ChaCha8Rng)| {
         for _ in 0..steps.min(10) {

@@ -10,9 +10,21 @@
 //! adds. The gradient of `V̂` with respect to each `Q(s, a_i)` is the importance weight
 //! `w_i = softmax_i(Q(s, a_i)/τ − log q(a_i|s))`, which is how the conservative penalty
 //! pushes sampled actions down.
+//!
+//! Two proposals. The uniform one is CQL(H)'s. With it, once Q peaks sharply at the expert's
+//! action, few of the M samples land near the peak and V̂ falls far below V (the failure mode
+//! the design note describes: the reward target `Q − γV̂(s')` then over-credits expert actions
+//! and the error feeds back every outer iteration). The mixture proposal draws a fixed share of
+//! the M actions from a Gaussian around a centre action (the data's own action at `s`, the next
+//! data action at `s'`), truncated to the box, and the rest uniformly; every sample is weighted
+//! by the exact mixture density `q = (1 − w) 2^{−d} + w Π_k N_[−1,1](a_k; μ_k, σ)`. Drawing exact
+//! shares (rather than a component per draw) with the mixture density in the weight is the
+//! balance-heuristic multiple-importance estimator, still unbiased for Z. The centre comes from
+//! the data, never from a policy, so the learner stays policy-free.
 
 use nalgebra::DMatrix;
 use rand::Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 /// Where the `M` actions per state come from.
@@ -21,31 +33,104 @@ use serde::{Deserialize, Serialize};
 pub enum Proposal {
     /// Uniform over `[-1, 1]^d`: `log q = −d log 2`.
     Uniform,
+    /// A share `gaussian_share` of the M actions from a Gaussian of standard deviation `std`
+    /// per dimension around the centre action, truncated to the box; the rest uniform.
+    Mixture { gaussian_share: f64, std: f64 },
 }
 
 impl Proposal {
-    /// `log q(a|s)` of every action the proposal draws (constant for the uniform one).
-    pub fn log_density(&self, act_dim: usize) -> f32 {
-        match self {
-            Proposal::Uniform => -(act_dim as f32) * std::f32::consts::LN_2,
+    /// Checks the parameters, naming the field that is off.
+    pub fn validate(&self) -> Result<(), String> {
+        match *self {
+            Proposal::Uniform => Ok(()),
+            Proposal::Mixture { gaussian_share, std } => {
+                if !(gaussian_share > 0.0 && gaussian_share < 1.0) {
+                    return Err(format!(
+                        "proposal.gaussian_share is {gaussian_share}; it must lie strictly between 0 and 1 (the uniform part keeps every action possible)"
+                    ));
+                }
+                if !(std.is_finite() && std > 0.0) {
+                    return Err(format!("proposal.std is {std}; it must be a positive number"));
+                }
+                Ok(())
+            }
         }
     }
 
-    /// Writes the critic inputs for `M` proposal actions per state: column `j·M + i` is
-    /// `[s_j; a_ji]`, with `states` `obs_dim × B` and `input` `(obs_dim + d) × (B·M)`.
-    pub fn fill_inputs(&self, states: &DMatrix<f32>, m: usize, rng: &mut impl Rng, input: &mut DMatrix<f32>) {
+    /// How many of `m` actions come from the Gaussian part (at least one and at most m − 1
+    /// when m ≥ 2, so both parts are always drawn).
+    pub fn gaussian_count(&self, m: usize) -> usize {
+        match *self {
+            Proposal::Uniform => 0,
+            Proposal::Mixture { gaussian_share, .. } => {
+                if m < 2 {
+                    0
+                } else {
+                    ((gaussian_share * m as f64).round() as usize).clamp(1, m - 1)
+                }
+            }
+        }
+    }
+
+    /// Writes the critic inputs for `M` proposal actions per state and their `log q`: column
+    /// `j·M + i` of `input` is `[s_j; a_ji]`, with `states` `obs_dim × B`, `input`
+    /// `(obs_dim + d) × (B·M)` and `log_q` `B·M` long. `centres` (`d × B`) are the Gaussian
+    /// part's centre actions; the uniform proposal ignores them.
+    pub fn fill_inputs(
+        &self,
+        states: &DMatrix<f32>,
+        centres: &DMatrix<f32>,
+        m: usize,
+        rng: &mut impl Rng,
+        input: &mut DMatrix<f32>,
+        log_q: &mut Vec<f32>,
+    ) {
         let (o, b) = states.shape();
         let d = input.nrows() - o;
         assert_eq!(input.ncols(), b * m, "proposal inputs: columns");
+        log_q.clear();
+        log_q.resize(b * m, 0.0);
+        let log_uniform = -(d as f64) * std::f64::consts::LN_2;
+        let gaussian = self.gaussian_count(m);
+        let mut mass = vec![0.0f64; d];
         for j in 0..b {
+            let centre = centres.column(j);
+            if let Proposal::Mixture { std, .. } = *self {
+                // log of the probability a N(μ_k, σ) draw lands in [−1, 1]: the truncation.
+                for (k, mass) in mass.iter_mut().enumerate() {
+                    let mu = (centre[k] as f64).clamp(-1.0, 1.0);
+                    *mass = (normal_cdf((1.0 - mu) / std) - normal_cdf((-1.0 - mu) / std)).max(1e-300).ln();
+                }
+            }
             for i in 0..m {
                 let mut column = input.column_mut(j * m + i);
                 column.rows_mut(0, o).copy_from(&states.column(j));
-                match self {
+                match *self {
                     Proposal::Uniform => {
                         for k in 0..d {
                             column[o + k] = rng.gen::<f32>() * 2.0 - 1.0;
                         }
+                        log_q[j * m + i] = log_uniform as f32;
+                    }
+                    Proposal::Mixture { gaussian_share, std } => {
+                        for k in 0..d {
+                            column[o + k] = if i < gaussian {
+                                truncated_normal((centre[k] as f64).clamp(-1.0, 1.0), std, rng) as f32
+                            } else {
+                                rng.gen::<f32>() * 2.0 - 1.0
+                            };
+                        }
+                        // log q = logaddexp(log(1 − w) + log 2^{−d}, log w + Σ_k log N_[−1,1]).
+                        let mut log_gauss = 0.0;
+                        for k in 0..d {
+                            let mu = (centre[k] as f64).clamp(-1.0, 1.0);
+                            let z = (column[o + k] as f64 - mu) / std;
+                            log_gauss += -0.5 * z * z - std.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln() - mass[k];
+                        }
+                        let a = (1.0 - gaussian_share).ln() + log_uniform;
+                        let c = gaussian_share.ln() + log_gauss;
+                        let hi = a.max(c);
+                        log_q[j * m + i] = (hi + ((a - hi).exp() + (c - hi).exp()).ln()) as f32;
                     }
                 }
             }
@@ -53,19 +138,37 @@ impl Proposal {
     }
 }
 
+/// Φ(x), the standard normal CDF.
+fn normal_cdf(x: f64) -> f64 {
+    0.5 * libm::erfc(-x / std::f64::consts::SQRT_2)
+}
+
+/// One draw of N(μ, σ) conditioned on [−1, 1], by rejection (μ lies in the box, so at least
+/// half of the draws are kept whatever σ is).
+fn truncated_normal(mu: f64, std: f64, rng: &mut impl Rng) -> f64 {
+    loop {
+        let z: f64 = rng.sample(StandardNormal);
+        let x = mu + std * z;
+        if (-1.0..=1.0).contains(&x) {
+            return x;
+        }
+    }
+}
+
 /// `V̂` for each state from the critic values of its `M` sampled actions (`q_values` is
-/// `1 × (B·M)`, state-major), and optionally the importance weights `w` (same shape).
+/// `1 × (B·M)`, state-major) and their proposal log-densities `log_q`, and optionally the
+/// importance weights `w` (same shape).
 pub fn estimate(
     q_values: &DMatrix<f32>,
     m: usize,
-    log_q: f32,
+    log_q: &[f32],
     temperature: f32,
     mut weights: Option<&mut DMatrix<f32>>,
 ) -> DMatrix<f32> {
     let b = q_values.len() / m;
     let log_m = (m as f32).ln();
     DMatrix::from_fn(1, b, |_, j| {
-        let logits = (0..m).map(|i| q_values[j * m + i] / temperature - log_q);
+        let logits = (0..m).map(|i| q_values[j * m + i] / temperature - log_q[j * m + i]);
         let max = logits.clone().fold(f32::NEG_INFINITY, f32::max);
         let sum: f32 = logits.clone().map(|l| (l - max).exp()).sum();
         if let Some(w) = weights.as_deref_mut() {
@@ -83,13 +186,30 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
+    const MIXTURE: Proposal = Proposal::Mixture { gaussian_share: 0.5, std: 0.3 };
+
+    /// `n` states (all zero, 2 wide) with `m` proposal actions each, all centred on `centre`.
+    fn draw(proposal: Proposal, centre: &[f32], n: usize, m: usize, seed: u64) -> (DMatrix<f32>, Vec<f32>) {
+        let d = centre.len();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let states = DMatrix::<f32>::zeros(2, n);
+        let centres = DMatrix::from_fn(d, n, |k, _| centre[k]);
+        let mut input = DMatrix::<f32>::zeros(2 + d, n * m);
+        let mut log_q = Vec::new();
+        proposal.fill_inputs(&states, &centres, m, &mut rng, &mut input, &mut log_q);
+        assert!(input.rows(0, 2).iter().all(|&x| x == 0.0), "the states go into every column");
+        assert!(input.rows(2, d).iter().all(|&x| (-1.0..=1.0).contains(&x)), "actions stay in the box");
+        (input, log_q)
+    }
+
     #[test]
-    fn constant_q_gives_the_exact_integral() {
+    fn constant_q_gives_the_exact_integral_under_the_uniform_proposal() {
         // Q ≡ q0 on [-1, 1]^d: V = τ log(2^d e^{q0/τ}) = q0 + τ d log 2, for any M.
         let (q0, tau, d) = (1.7f32, 0.5f32, 6);
         for m in [1, 10, 100] {
+            let (_, log_q) = draw(Proposal::Uniform, &[0.0; 6], 3, m, 0);
             let q = DMatrix::from_element(1, 3 * m, q0);
-            let v = estimate(&q, m, Proposal::Uniform.log_density(d), tau, None);
+            let v = estimate(&q, m, &log_q, tau, None);
             for &x in v.iter() {
                 assert!((x - (q0 + tau * d as f32 * std::f32::consts::LN_2)).abs() < 1e-5, "M = {m}: {x}");
             }
@@ -97,29 +217,67 @@ mod tests {
     }
 
     #[test]
-    fn linear_q_matches_its_closed_form_integral() {
-        // Q(a) = c Σ a_k: Z = (2τ sinh(c/τ)/c)^d, and E[exp(V̂/τ)] = Z for every M.
-        let (c, tau, d, m) = (1.5f64, 1.0f64, 3usize, 16usize);
-        let exact_z = (2.0 * tau * (c / tau).sinh() / c).powi(d as i32);
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let states = DMatrix::<f32>::zeros(2, 4000);
-        let mut input = DMatrix::<f32>::zeros(2 + d, 4000 * m);
-        Proposal::Uniform.fill_inputs(&states, m, &mut rng, &mut input);
-        let q = DMatrix::from_fn(1, 4000 * m, |_, col| (c as f32) * input.column(col).rows(2, d).sum());
-        let mut w = DMatrix::zeros(1, 4000 * m);
-        let v = estimate(&q, m, Proposal::Uniform.log_density(d), tau as f32, Some(&mut w));
-        let mean_z = v.iter().map(|&x| (x as f64 / tau).exp()).sum::<f64>() / 4000.0;
-        assert!((mean_z / exact_z - 1.0).abs() < 0.02, "E[Ẑ] = {mean_z}, Z = {exact_z}");
-        // Biased low: the mean of V̂ lies under V = τ log Z.
-        let mean_v = v.iter().map(|&x| x as f64).sum::<f64>() / 4000.0;
-        assert!(mean_v < tau * exact_z.ln());
-        // The weights of each state sum to one.
-        for j in 0..10 {
-            let s: f32 = (0..m).map(|i| w[j * m + i]).sum();
-            assert!((s - 1.0).abs() < 1e-5);
+    fn the_mixture_density_is_normalised_on_the_box() {
+        // Q ≡ 0: E[Ẑ] = E[(1/M) Σ 1/q(a_i)] = ∫_A da = 2^d exactly when q integrates to 1 over
+        // the box, truncation included (centres near and at the edge).
+        let (n, m) = (20_000, 10);
+        for centre in [[0.0f32, 0.2, -0.4], [0.9, -1.0, 1.0]] {
+            let (_, log_q) = draw(MIXTURE, &centre, n, m, 1);
+            let v = estimate(&DMatrix::zeros(1, n * m), m, &log_q, 1.0, None);
+            let mean_z = v.iter().map(|&x| (x as f64).exp()).sum::<f64>() / n as f64;
+            assert!((mean_z / 8.0 - 1.0).abs() < 0.01, "centre {centre:?}: E[Ẑ] = {mean_z}, expected 8");
         }
-        // The states were copied into every one of their M columns.
-        assert!(input.rows(0, 2).iter().all(|&x| x == 0.0));
-        assert!(input.rows(2, d).iter().all(|&x| (-1.0..1.0).contains(&x)));
+        assert_eq!(MIXTURE.gaussian_count(10), 5);
+        assert_eq!(MIXTURE.gaussian_count(1), 0);
+        assert!(Proposal::Mixture { gaussian_share: 1.0, std: 0.3 }.validate().unwrap_err().contains("gaussian_share"));
+        assert!(Proposal::Mixture { gaussian_share: 0.5, std: 0.0 }.validate().unwrap_err().contains("std"));
+    }
+
+    #[test]
+    fn linear_q_matches_its_closed_form_integral() {
+        // Q(a) = c Σ a_k: Z = (2τ sinh(c/τ)/c)^d, and E[exp(V̂/τ)] = Z for every M and proposal.
+        let (c, tau, d, m, n) = (1.5f64, 1.0f64, 3usize, 16usize, 4000usize);
+        let exact_z = (2.0 * tau * (c / tau).sinh() / c).powi(d as i32);
+        for proposal in [Proposal::Uniform, MIXTURE] {
+            let (input, log_q) = draw(proposal, &[0.5, 0.5, 0.5], n, m, 0);
+            let q = DMatrix::from_fn(1, n * m, |_, col| (c as f32) * input.column(col).rows(2, d).sum());
+            let mut w = DMatrix::zeros(1, n * m);
+            let v = estimate(&q, m, &log_q, tau as f32, Some(&mut w));
+            let mean_z = v.iter().map(|&x| (x as f64 / tau).exp()).sum::<f64>() / n as f64;
+            assert!((mean_z / exact_z - 1.0).abs() < 0.02, "{proposal:?}: E[Ẑ] = {mean_z}, Z = {exact_z}");
+            // Biased low: the mean of V̂ lies under V = τ log Z.
+            let mean_v = v.iter().map(|&x| x as f64).sum::<f64>() / n as f64;
+            assert!(mean_v < tau * exact_z.ln());
+            // The weights of each state sum to one.
+            for j in 0..10 {
+                let s: f32 = (0..m).map(|i| w[j * m + i]).sum();
+                assert!((s - 1.0).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn the_mixture_finds_a_sharp_peak_the_uniform_proposal_misses() {
+        // Q(a) = −κ |a − μ|² peaks at μ; Z = Π_k ∫ exp(−κ (a − μ_k)²) da over [−1, 1] (τ = 1).
+        let (kappa, d, m, n) = (40.0f64, 3usize, 10usize, 2000usize);
+        let mu = [0.3f32, -0.5, 0.1];
+        let s = (2.0 * kappa).sqrt();
+        let exact_v: f64 = mu
+            .iter()
+            .map(|&u| {
+                let u = u as f64;
+                ((std::f64::consts::PI / kappa).sqrt() * (normal_cdf((1.0 - u) * s) - normal_cdf((-1.0 - u) * s))).ln()
+            })
+            .sum();
+        let error = |proposal: Proposal| {
+            let (input, log_q) = draw(proposal, &mu, n, m, 2);
+            let q = DMatrix::from_fn(1, n * m, |_, col| {
+                -(kappa as f32) * (0..d).map(|k| (input[(2 + k, col)] - mu[k]).powi(2)).sum::<f32>()
+            });
+            let v = estimate(&q, m, &log_q, 1.0, None);
+            v.iter().map(|&x| (x as f64 - exact_v).abs()).sum::<f64>() / n as f64
+        };
+        let (uniform, mixture) = (error(Proposal::Uniform), error(MIXTURE));
+        assert!(mixture < uniform / 4.0, "mean |V̂ − V|: uniform {uniform}, mixture {mixture}");
     }
 }

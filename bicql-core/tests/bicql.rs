@@ -122,3 +122,40 @@ fn adaptive_alpha_moves_toward_its_target_gap() {
     assert!(h[1].alpha.is_finite() && h[1].alpha > 0.0);
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn the_mixture_proposal_learns_a_reward_that_ranks_the_demonstrator_first() {
+    let task = Task::Hopper;
+    let d = data(task);
+    let mut c = config();
+    c.outer_iterations = 4;
+    c.q_steps = 500;
+    c.reward_steps = 100;
+    c.proposal = bicql_core::soft_value::Proposal::Mixture { gaussian_share: 0.5, std: 0.2 };
+    let out = scratch("mixture");
+    let summary = learn(&d, Some(task.name()), &c, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    let h = &summary.history;
+    assert!(h[3].expert_log_likelihood > h[0].expert_log_likelihood, "{h:#?}");
+    let mut model = RewardModel::load(&out.join("reward")).unwrap();
+    let (o, a) = (d.obs_dim, d.act_dim);
+    let mut scores = |expert: bool| {
+        let rows: Vec<usize> = (0..d.len()).filter(|&i| d.is_expert[i] == expert).collect();
+        let x = DMatrix::from_fn(o + a, rows.len(), |r, col| {
+            let i = rows[col];
+            if r < o {
+                d.obs(i)[r]
+            } else {
+                d.action(i)[r - o]
+            }
+        });
+        model.evaluate(&x).iter().map(|&v| v as f64).collect::<Vec<f64>>()
+    };
+    let (expert, random) = (scores(true), scores(false));
+    let area = auc(&expert, &random);
+    assert!(area > 0.6, "AUC of expert vs random transitions {area}");
+    // An invalid proposal is refused before anything runs, naming the field.
+    c.proposal = bicql_core::soft_value::Proposal::Mixture { gaussian_share: 0.0, std: 0.2 };
+    let err = learn(&d, None, &c, &scratch("bad-proposal"), &LearnOptions::default(), &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("gaussian_share"), "{err}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
