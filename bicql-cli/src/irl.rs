@@ -83,6 +83,9 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
         "  expert log-likelihood {:.3} (first iteration {:.3})",
         last.expert_log_likelihood, summary.history[0].expert_log_likelihood
     );
+    if let Some(ll) = last.held_out_log_likelihood {
+        println!("  on held-out expert transitions (M = 500) {ll:.3}");
+    }
     println!(
         "  reward on expert data {:.3} ± {:.3}; change in the last iteration {}",
         last.reward_mean_expert,

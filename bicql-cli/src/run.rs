@@ -238,15 +238,16 @@ fn report_markdown(
     let _ = writeln!(m, "| demonstrations | {} transitions, mean true return {demo_return:.1} |", data.len());
     let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
     let _ = writeln!(m, "\n## BiCQL-ML, per outer iteration\n");
-    let _ = writeln!(m, "| iteration | expert log-likelihood | reward change | r on D_E | Spearman with true r | Bellman error | CQL gap | V̂ (M = 10 / 50 / 500) |");
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(m, "| iteration | expert log-likelihood | held-out (M = 500) | reward change | r on D_E | Spearman with true r | Bellman error | CQL gap | V̂ (M = 10 / 50 / 500) |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|");
     let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
     for s in &irl.history {
         let _ = writeln!(
             m,
-            "| {} | {:.3} | {} | {:.3} ± {:.3} | {} | {:.3} | {:.3} | {:.2} / {:.2} / {:.2} |",
+            "| {} | {:.3} | {} | {} | {:.3} ± {:.3} | {} | {:.3} | {:.3} | {:.2} / {:.2} / {:.2} |",
             s.iteration,
             s.expert_log_likelihood,
+            opt(s.held_out_log_likelihood),
             opt(s.reward_change),
             s.reward_mean_expert,
             s.reward_std_expert,

@@ -299,6 +299,10 @@ pub struct IterationStats {
     pub soft_value_m50: f64,
     pub soft_value_m500: f64,
     pub reward_loss: Option<f64>,
+    /// mean over held-out expert transitions of (Q(s, a) − V̂(s))/τ with M = 500: the
+    /// demonstrations' likelihood on data the learner never trained on (none without any).
+    #[serde(default)]
+    pub held_out_log_likelihood: Option<f64>,
 }
 
 /// The critic, its target, the reward net and their optimisers.
@@ -563,6 +567,13 @@ fn diagnostics(
         v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64
     };
     let (m10, m50, m500) = (value_at(learner, 10, rng), value_at(learner, 50, rng), value_at(learner, 500, rng));
+    let held_expert: Vec<usize> = splits.held_out.iter().copied().filter(|&i| data.is_expert[i]).take(512).collect();
+    let held_out_log_likelihood = (!held_expert.is_empty()).then(|| {
+        let held = batch_of(data, &held_expert);
+        let q = learner.q.forward(&held.state_actions, &mut learner.tapes[0]).clone();
+        let v = learner.soft_value(false, &held.states(o), &held.actions(o), 500, rng, 1);
+        (0..q.len()).map(|j| (q[j] - v[j]) as f64 / tau).sum::<f64>() / q.len() as f64
+    });
 
     let probe = batch_of(data, &splits.probe);
     let probe_r: Vec<f64> = learner.rewards(&probe.state_actions).iter().map(|&x| x as f64).collect();
@@ -607,6 +618,7 @@ fn diagnostics(
         soft_value_m10: m10,
         soft_value_m50: m50,
         soft_value_m500: m500,
+        held_out_log_likelihood,
         ..IterationStats::default()
     }
 }
@@ -654,7 +666,7 @@ pub struct LearnSummary {
 
 const ITERATION_HEADER: &str = "iteration,expert_log_likelihood,reward_change,reward_mean_expert,reward_std_expert,\
 reward_mean_other,reward_std_other,pearson_true_reward,spearman_true_reward,bellman_error,cql_gap,q_scale,alpha,\
-soft_value_m10,soft_value_m50,soft_value_m500,reward_loss";
+soft_value_m10,soft_value_m50,soft_value_m500,reward_loss,held_out_log_likelihood";
 
 fn csv_row(s: &IterationStats) -> String {
     [
@@ -675,6 +687,7 @@ fn csv_row(s: &IterationStats) -> String {
         Some(s.soft_value_m50),
         Some(s.soft_value_m500),
         s.reward_loss,
+        s.held_out_log_likelihood,
     ]
     .iter()
     .map(|v| v.map_or(String::new(), |v| v.to_string()))
