@@ -3,6 +3,7 @@
 //! This binary only parses arguments and calls the libraries (`bicql-envs`, `bicql-core`);
 //! each subcommand has its own file.
 
+mod bc;
 mod bench;
 mod dataset;
 mod envs;
@@ -54,6 +55,8 @@ enum Command {
     Dataset(dataset::DatasetArgs),
     /// Learn a reward from a dataset with BiCQL-ML.
     Irl(irl::IrlArgs),
+    /// The behavioural-cloning baseline: regress a dataset's expert actions, measure the true return.
+    Bc(bc::BcArgs),
     /// Measure speed (env steps against bare mj_step, training steps against the GEMM peak).
     Bench(bench::BenchArgs),
 }
@@ -80,6 +83,7 @@ fn main() -> ExitCode {
         Command::Experts(args) => experts::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::Irl(args) => irl::run(args),
+        Command::Bc(args) => bc::run(args),
         Command::Bench(args) => bench::run(args),
     });
     match result {

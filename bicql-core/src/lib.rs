@@ -4,6 +4,7 @@
 //! * [`nn`]: f32 MLPs with hand-written backward passes at the machine's GEMM speed, Adam,
 //!   the tanh-squashed Gaussian policy head, named parameters.
 //! * [`bicql`]: BiCQL-ML, the bi-level reward learner, and the saved [`bicql::RewardModel`].
+//! * [`bc`]: behavioural cloning, the baseline that regresses the expert's actions.
 //! * [`soft_value`]: the importance-sampled soft value over the action box.
 //! * [`sac`]: Soft Actor-Critic, one file top to bottom, with exact checkpoints.
 //! * [`policy`]: a saved policy (safetensors + JSON card); [`eval`]: true returns of a policy.
@@ -12,6 +13,7 @@
 //! * [`replay_buffer`]: the ring of transitions off-policy learners sample from.
 //! * [`store`]: atomic file writes, JSON and safetensors tensor files.
 
+pub mod bc;
 pub mod bench;
 pub mod bicql;
 pub mod dataset;
