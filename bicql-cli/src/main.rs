@@ -13,6 +13,7 @@ mod irl;
 mod paths;
 mod progress;
 mod report;
+mod results;
 mod rollout;
 mod run;
 mod sac;
@@ -57,6 +58,8 @@ enum Command {
     Irl(irl::IrlArgs),
     /// The behavioural-cloning baseline: regress a dataset's expert actions, measure the true return.
     Bc(bc::BcArgs),
+    /// One markdown table over finished `bicql run` folders (their result.json).
+    Results(results::ResultsArgs),
     /// Measure speed (env steps against bare mj_step, training steps against the GEMM peak).
     Bench(bench::BenchArgs),
 }
@@ -84,6 +87,7 @@ fn main() -> ExitCode {
         Command::Dataset(args) => dataset::run(args),
         Command::Irl(args) => irl::run(args),
         Command::Bc(args) => bc::run(args),
+        Command::Results(args) => results::run(args),
         Command::Bench(args) => bench::run(args),
     });
     match result {

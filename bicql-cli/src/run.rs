@@ -194,8 +194,57 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let markdown =
         report_markdown(&args, &budget, &data, demo_return, &history, &summary, expert, random, score, to_90);
     store::write_atomic(&out.join("report.md"), markdown.as_bytes())?;
+    let last = history.history.last();
+    let result = RunResult {
+        task: task.name().into(),
+        trajectories: args.trajectories,
+        budget: budget.clone(),
+        seed: args.seed,
+        reward_scaling: args.reward_scaling.to_string(),
+        proposal: serde_json::to_value(irl_cfg.proposal)?,
+        demonstrations: data.len(),
+        demonstration_return: demo_return,
+        final_return,
+        final_return_std: summary.last_eval.map_or(f64::NAN, |e| e.2),
+        normalised_score: score,
+        best_return: curve.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max),
+        steps_to_90: to_90,
+        env_steps: summary.env_steps,
+        expert_return: expert,
+        random_return: random,
+        outer_iterations: history.iterations,
+        final_reward_change: last.and_then(|l| l.reward_change),
+        final_spearman: last.and_then(|l| l.spearman_true_reward),
+    };
+    store::write_json(&out.join("result.json"), &result)?;
     println!("report: {} (plot: {})", out.join("report.md").display(), out.join("return.svg").display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// `result.json` of a run: the numbers of its report, for tables over many runs (`bicql results`).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct RunResult {
+    pub task: String,
+    pub trajectories: usize,
+    pub budget: String,
+    pub seed: u64,
+    pub reward_scaling: String,
+    pub proposal: serde_json::Value,
+    pub demonstrations: usize,
+    pub demonstration_return: f64,
+    /// The last evaluation's mean true return (10 deterministic episodes) and its std.
+    pub final_return: f64,
+    pub final_return_std: f64,
+    pub normalised_score: f64,
+    /// The best evaluation on the way (not a selection: reported beside the final one).
+    pub best_return: f64,
+    pub steps_to_90: Option<u64>,
+    pub env_steps: u64,
+    pub expert_return: f64,
+    pub random_return: f64,
+    pub outer_iterations: usize,
+    pub final_reward_change: Option<f64>,
+    pub final_spearman: Option<f64>,
 }
 
 fn read_history(irl_dir: &Path) -> Vec<bicql_core::bicql::IterationStats> {

@@ -275,6 +275,26 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     assert!(report.contains("normalised score") && report.contains("| 2 |"), "{report}");
     let svg = std::fs::read_to_string(report_dir.join("return.svg")).unwrap();
     assert_eq!(svg.matches("<polyline").count(), 3);
+    // The run's numbers, for tables over many runs; an unfinished folder is skipped, said so.
+    let out = bicql(&["results", &p(&report_dir), &p(&dir.join("unfinished"))]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("| hopper | 2 | 0 |") && stderr(&out).contains("unfinished"), "{}", stdout(&out));
+    let json: serde_json::Value =
+        serde_json::from_str(stdout(&bicql(&["results", "--json", &p(&report_dir)])).trim()).unwrap();
+    assert_eq!(json["reward_scaling"], "non-negative");
+    assert!(json["normalised_score"].is_number() && json["env_steps"] == 3000, "{json}");
+    // BC on the same demonstrations: a policy `bicql eval` loads.
+    let bc_dir = dir.join("bc");
+    let demos = report_dir.join("demonstrations.hdf5");
+    let out = Command::new(env!("CARGO_BIN_EXE_bicql"))
+        .env("BICQL_ASSETS", &assets)
+        .args(["bc", "--quiet", "--steps", "300", "--data", &p(&demos), "--out", &p(&bc_dir)])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("normalised score"), "{}", stdout(&out));
+    let out = bicql(&["eval", "--policy", &p(&bc_dir.join("policy")), "--task", "hopper", "--episodes", "2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
     // Run again: every stage is found done, nothing is recomputed.
     let before = std::fs::read(report_dir.join("sac/policy/policy.safetensors")).unwrap();
     let out = main_job();

@@ -1,0 +1,64 @@
+//! `bicql results`: one markdown table over many `bicql run` folders (the paper's grid).
+
+use crate::run::RunResult;
+use bicql_core::store;
+use clap::Args;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct ResultsArgs {
+    /// `bicql run` output folders (each holds a result.json once its run has finished).
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Print the results as JSON lines instead of a markdown table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: ResultsArgs) -> anyhow::Result<ExitCode> {
+    let mut rows = Vec::new();
+    for dir in &args.runs {
+        let path = dir.join("result.json");
+        match store::read_json::<RunResult>(&path) {
+            Ok(r) => rows.push((dir, r)),
+            Err(_) if !path.exists() => eprintln!("skipped {}: no result.json (unfinished run?)", dir.display()),
+            Err(e) => return Err(e.into()),
+        }
+    }
+    rows.sort_by(|a, b| (&a.1.task, a.1.trajectories, a.1.seed).cmp(&(&b.1.task, b.1.trajectories, b.1.seed)));
+    if args.json {
+        for (_, r) in &rows {
+            println!("{}", serde_json::to_string(r)?);
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    print!("{}", table(&rows.iter().map(|(d, r)| (d.display().to_string(), r)).collect::<Vec<_>>()));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The markdown table of `rows` (folder, result).
+pub fn table(rows: &[(String, &RunResult)]) -> String {
+    let mut m = String::new();
+    let _ = writeln!(m, "| task | trajectories | seed | budget | final return | normalised | best return | steps to 90 | env steps | run |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|");
+    for (dir, r) in rows {
+        let _ = writeln!(
+            m,
+            "| {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | `{}` |",
+            r.task,
+            r.trajectories,
+            r.seed,
+            r.budget,
+            r.final_return,
+            r.final_return_std,
+            r.normalised_score,
+            r.best_return,
+            r.steps_to_90.map_or("not reached".into(), |s| s.to_string()),
+            r.env_steps,
+            dir
+        );
+    }
+    m
+}
