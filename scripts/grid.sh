@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# The paper's grid: `bicql run` on every task with a shipped expert × {1, 10} expert trajectories × seeds,
+# then one table of all of them (docs/results.md). Every run resumes where it stopped, so the script can be
+# killed and started again. Runs go two at a time with one thread each (two 1-thread runs side by side use the
+# two cores better than one 2-thread run; docs/benchmarks.md).
+#
+#   scripts/grid.sh [--budget default] [--seeds "0 1 2"] [--tasks "hopper walker2d halfcheetah ant"] [--out runs/grid]
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+budget=default seeds="0" tasks="hopper walker2d halfcheetah ant" out=runs/grid trajectories="1 10" parallel=2
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --budget) budget="$2"; shift 2 ;;
+    --seeds) seeds="$2"; shift 2 ;;
+    --tasks) tasks="$2"; shift 2 ;;
+    --trajectories) trajectories="$2"; shift 2 ;;
+    --out) out="$2"; shift 2 ;;
+    --parallel) parallel="$2"; shift 2 ;;
+    *) echo "grid.sh: unknown argument $1 (see the header of $0)" >&2; exit 2 ;;
+  esac
+done
+"$root/scripts/setup-system.sh"
+cargo build --quiet --release --locked --manifest-path "$root/Cargo.toml" -p bicql-cli
+bicql="${CARGO_TARGET_DIR:-$root/target}/release/bicql"
+mkdir -p "$out"
+jobs=()
+for task in $tasks; do
+  if [ ! -f "$root/assets/policies/$task/returns.json" ]; then
+    echo "grid.sh: no shipped expert for $task yet (assets/policies/$task); skipped" >&2
+    continue
+  fi
+  for n in $trajectories; do
+    for seed in $seeds; do
+      jobs+=("$task $n $seed")
+    done
+  done
+done
+run_one() {
+  local task=$1 n=$2 seed=$3
+  local dir="$out/$task-${n}traj-$budget-seed$seed"
+  "$bicql" --threads 1 run --quiet --task "$task" --trajectories "$n" --budget "$budget" --seed "$seed" \
+    --out "$dir" > "$dir.log" 2>&1 && echo "done: $dir" || echo "FAILED: $dir (see $dir.log)" >&2
+}
+running=0
+for job in "${jobs[@]}"; do
+  run_one $job &
+  running=$((running + 1))
+  if [ "$running" -ge "$parallel" ]; then
+    wait -n || true
+    running=$((running - 1))
+  fi
+done
+wait
+"$bicql" results "$out"/*/ | tee "$out/results.md"
