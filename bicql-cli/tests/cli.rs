@@ -295,6 +295,15 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     assert!(stdout(&out).contains("normalised score"), "{}", stdout(&out));
     let out = bicql(&["eval", "--policy", &p(&bc_dir.join("policy")), "--task", "hopper", "--episodes", "2"]);
     assert!(out.status.success(), "{}", stderr(&out));
+    // What the learned reward thinks of a policy, beside the true return.
+    let reward = report_dir.join("irl/reward");
+    let out =
+        bicql(&["eval", "--policy", &p(&bc_dir.join("policy")), "--episodes", "2", "--reward", &p(&reward), "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert!(v["mean_learned_return"].is_number() && v["episodes"].as_array().unwrap().len() == 2, "{v}");
+    let out = bicql(&["eval", "--policy", &p(&bc_dir.join("policy")), "--task", "ant", "--reward", &p(&reward)]);
+    assert_eq!(out.status.code(), Some(1));
     // Run again: every stage is found done, nothing is recomputed.
     let before = std::fs::read(report_dir.join("sac/policy/policy.safetensors")).unwrap();
     let out = main_job();

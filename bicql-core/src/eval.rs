@@ -1,9 +1,11 @@
 //! Measuring a policy by its true return: deterministic episodes, in parallel.
 
+use crate::bicql::RewardModel;
 use crate::nn::MlpTape;
 use crate::policy::Policy;
+use crate::reward::RewardSource;
 use bicql_envs::rollout::{run_episode, EpisodeStats, ReturnSummary};
-use bicql_envs::{EnvError, Task};
+use bicql_envs::{Env, EnvError, Task};
 use rayon::prelude::*;
 
 /// Seeds of evaluation episodes start here, far from training seeds.
@@ -39,4 +41,51 @@ pub fn normalized_score(ret: f64, random: f64, expert: f64) -> f64 {
 /// The first env step of an evaluation curve `(step, mean return)` at or above `threshold`.
 pub fn steps_to_reach(curve: &[(u64, f64)], threshold: f64) -> Option<u64> {
     curve.iter().find(|(_, r)| *r >= threshold).map(|(s, _)| *s)
+}
+
+/// One deterministic episode measured twice: by the task's true reward and by a learned one.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TwoReturns {
+    pub episode: EpisodeStats,
+    /// The sum of the learned reward (as scaled by the model) over the same steps.
+    pub learned_return: f64,
+}
+
+/// [`evaluate`], also summing `reward` over every step: what a learned reward thinks of a
+/// policy beside what the task pays (e.g. whether standing still scores as well as the
+/// expert's gait). In parallel; the result does not depend on the thread count.
+pub fn evaluate_with_reward(
+    policy: &Policy,
+    task: Task,
+    episodes: usize,
+    seed: u64,
+    reward: &RewardModel,
+) -> Result<Vec<TwoReturns>, EnvError> {
+    (0..episodes as u64)
+        .into_par_iter()
+        .map(|i| {
+            let mut env = task.make()?;
+            let (mut tape, mut reward) = (MlpTape::default(), reward.clone());
+            crate::nn::serial(|| {
+                let seed = seed.wrapping_add(i);
+                let mut obs = env.reset(Some(seed))?;
+                let mut out = TwoReturns {
+                    episode: EpisodeStats { seed, episode_return: 0.0, length: 0, terminated: false },
+                    learned_return: 0.0,
+                };
+                loop {
+                    let action = policy.act_deterministic(&obs, &mut tape);
+                    let step = env.step(&action)?;
+                    out.learned_return += reward.reward(&obs, &action, &step.obs, step.reward);
+                    out.episode.episode_return += step.reward;
+                    out.episode.length += 1;
+                    if step.done() {
+                        out.episode.terminated = step.terminated;
+                        return Ok(out);
+                    }
+                    obs = step.obs;
+                }
+            })
+        })
+        .collect()
 }
