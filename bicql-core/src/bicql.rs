@@ -697,6 +697,7 @@ fn csv_row(s: &IterationStats) -> String {
 
 /// Learns a reward from `data` with BiCQL-ML, writing to `out`:
 /// `config.json`, `iterations.csv` (one [`IterationStats`] row per outer iteration),
+/// `rewards/iteration_NNN/` (each iteration's reward, loadable as a [`RewardModel`]),
 /// `checkpoints/` (one per outer iteration; `--resume` continues from it), and at the end
 /// `reward/` (the [`RewardModel`]) and `q/` (the critic).
 pub fn learn(
@@ -817,6 +818,10 @@ pub fn learn(
         line.push('\n');
         append(&out.join("iterations.csv"), &line)?;
         state.history.push(stats.clone());
+        // Every iteration's reward, for choosing or ablating the outer loop's length afterwards
+        // (written before the checkpoint: a kill in between redoes the iteration identically).
+        RewardModel::from_learner(&learner, data, task_name, config)
+            .save(&out.join("rewards").join(format!("iteration_{:03}", state.iteration)))?;
         state.q_adam = learner.q_adam.clone();
         state.reward_adam = learner.reward_adam.clone();
         state.alpha_adam = learner.alpha_adam.clone();

@@ -55,6 +55,14 @@ fn the_reward_prefers_demonstrated_actions_and_resumes_exactly() {
     // V̂ grows with M toward the true soft value (it is biased low).
     assert!(h[7].soft_value_m500 >= h[7].soft_value_m10 - 1e-3, "{:?}", h[7]);
 
+    // Every iteration's reward is kept; the last one is the final reward.
+    for k in 1..=8 {
+        assert!(out.join(format!("rewards/iteration_{k:03}/reward.json")).exists(), "iteration {k}");
+    }
+    assert_eq!(
+        std::fs::read(out.join("rewards/iteration_008/reward.safetensors")).unwrap(),
+        std::fs::read(out.join("reward/reward.safetensors")).unwrap()
+    );
     // The saved reward ranks demonstrator transitions above random ones.
     let mut model = RewardModel::load(&out.join("reward")).unwrap();
     let (o, a) = (d.obs_dim, d.act_dim);
