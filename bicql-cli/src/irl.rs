@@ -73,6 +73,7 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     let summary = learn(&data, task.map(|t| t.name()), &config, &args.out, &options, &mut |s| show_iteration(&bar, s))?;
     bar.finish_and_clear();
     let last = summary.history.last().expect("at least one iteration");
+    let chosen = &summary.history[summary.selected_iteration.max(1) - 1];
     println!(
         "BiCQL-ML: {} outer iterations on {} transitions ({} expert)",
         summary.iterations,
@@ -94,6 +95,13 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     );
     if let Some(rho) = last.spearman_true_reward {
         println!("  Spearman correlation with the true reward on held-out transitions {rho:.3}");
+    }
+    if summary.selected_iteration != summary.iterations {
+        println!(
+            "  the reward is iteration {}'s: the best held-out expert log-likelihood ({})",
+            summary.selected_iteration,
+            chosen.held_out_log_likelihood.map_or("-".into(), |v| format!("{v:.3}"))
+        );
     }
     if let Some(dir) = &summary.reward_dir {
         println!("reward written to {}", dir.display());

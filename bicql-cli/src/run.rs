@@ -16,7 +16,7 @@ use bicql_core::store;
 use bicql_envs::Task;
 use clap::Args;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Args)]
@@ -122,14 +122,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         None => bicql_core::bicql::BiCqlConfig { seed: args.seed, ..irl_config(args.budget) },
     };
     let reward_dir = irl_dir.join("reward");
-    let history: LearnSummary = if reward_dir.join("reward.json").exists() {
-        LearnSummary {
-            iterations: irl_cfg.outer_iterations,
-            finished: true,
-            history: read_history(&irl_dir),
-            reward_dir: Some(reward_dir.clone()),
-        }
-    } else {
+    // A finished reward learner resumes to its end at once (the loop has nothing left to do).
+    let history: LearnSummary = {
         let resume = store::Checkpoints::new(irl_dir.join("checkpoints")).latest()?.is_some();
         let bar = crate::progress::bar(irl_cfg.outer_iterations as u64, "BiCQL-ML outer iterations", args.quiet);
         let s = learn(
@@ -143,11 +137,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         bar.finish_and_clear();
         s
     };
-    let last = history.history.last();
+    let chosen = history.history.get(history.selected_iteration.wrapping_sub(1));
     println!(
-        "[2/3] BiCQL-ML: {} outer iterations, expert log-likelihood {}",
+        "[2/3] BiCQL-ML: {} outer iterations, the reward of iteration {}: expert log-likelihood {}, held out {}",
         history.iterations,
-        last.map_or("-".into(), |l| format!("{:.3}", l.expert_log_likelihood))
+        history.selected_iteration,
+        chosen.map_or("-".into(), |l| format!("{:.3}", l.expert_log_likelihood)),
+        chosen.and_then(|l| l.held_out_log_likelihood).map_or("-".into(), |v| format!("{v:.3}"))
     );
 
     // 3. SAC on the learned reward (scaled with its statistics on the data), measured by the true return.
@@ -194,7 +190,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let markdown =
         report_markdown(&args, &budget, &data, demo_return, &history, &summary, expert, random, score, to_90);
     store::write_atomic(&out.join("report.md"), markdown.as_bytes())?;
-    let last = history.history.last();
+    let last = chosen;
     let result = RunResult {
         task: task.name().into(),
         trajectories: args.trajectories,
@@ -213,8 +209,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         expert_return: expert,
         random_return: random,
         outer_iterations: history.iterations,
-        final_reward_change: last.and_then(|l| l.reward_change),
-        final_spearman: last.and_then(|l| l.spearman_true_reward),
+        selected_iteration: history.selected_iteration,
+        chosen_reward_change: last.and_then(|l| l.reward_change),
+        chosen_spearman: last.and_then(|l| l.spearman_true_reward),
     };
     store::write_json(&out.join("result.json"), &result)?;
     println!("report: {} (plot: {})", out.join("report.md").display(), out.join("return.svg").display());
@@ -243,16 +240,10 @@ pub struct RunResult {
     pub expert_return: f64,
     pub random_return: f64,
     pub outer_iterations: usize,
-    pub final_reward_change: Option<f64>,
-    pub final_spearman: Option<f64>,
-}
-
-fn read_history(irl_dir: &Path) -> Vec<bicql_core::bicql::IterationStats> {
-    let Ok(Some(dir)) = store::Checkpoints::new(irl_dir.join("checkpoints")).latest() else { return vec![] };
-    store::read_json::<serde_json::Value>(&dir.join("state.json"))
-        .ok()
-        .and_then(|v| serde_json::from_value(v["history"].clone()).ok())
-        .unwrap_or_default()
+    /// The outer iteration whose reward SAC was trained on.
+    pub selected_iteration: usize,
+    pub chosen_reward_change: Option<f64>,
+    pub chosen_spearman: Option<f64>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -287,14 +278,25 @@ fn report_markdown(
     let _ = writeln!(m, "| demonstrations | {} transitions, mean true return {demo_return:.1} |", data.len());
     let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
     let _ = writeln!(m, "\n## BiCQL-ML, per outer iteration\n");
+    let _ = writeln!(
+        m,
+        "SAC was trained on the reward of iteration {} ({}).\n",
+        irl.selected_iteration,
+        if irl.selected_iteration == irl.iterations {
+            "the last one"
+        } else {
+            "the best held-out expert log-likelihood"
+        }
+    );
     let _ = writeln!(m, "| iteration | expert log-likelihood | held-out (M = 500) | reward change | r on D_E | Spearman with true r | Bellman error | CQL gap | V̂ (M = 10 / 50 / 500) |");
     let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|");
     let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
     for s in &irl.history {
         let _ = writeln!(
             m,
-            "| {} | {:.3} | {} | {} | {:.3} ± {:.3} | {} | {:.3} | {:.3} | {:.2} / {:.2} / {:.2} |",
+            "| {}{} | {:.3} | {} | {} | {:.3} ± {:.3} | {} | {:.3} | {:.3} | {:.2} / {:.2} / {:.2} |",
             s.iteration,
+            if s.iteration == irl.selected_iteration { " (chosen)" } else { "" },
             s.expert_log_likelihood,
             opt(s.held_out_log_likelihood),
             opt(s.reward_change),

@@ -58,6 +58,24 @@ pub enum RewardData {
     All,
 }
 
+/// Which outer iteration's reward is the result.
+///
+/// The demonstrations' likelihood on the training transitions rises with every outer iteration,
+/// but on held-out expert transitions it peaks early and then falls (on Hopper with 10
+/// trajectories: best at iteration 3, down to a tenth of it by iteration 20) while the reward
+/// drifts toward scoring off-expert behaviour — standing still — nearly as high as the expert's
+/// gait. Choosing the iteration by held-out likelihood is the maximum-likelihood model selection
+/// the method's own objective suggests, and it never looks at the true reward.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum RewardSelection {
+    /// The last outer iteration's reward.
+    Last,
+    /// The iteration with the highest held-out expert log-likelihood (M = 500); the loop stops
+    /// once `patience` iterations in a row have not improved on it (or at `outer_iterations`).
+    BestHeldOutLikelihood { patience: usize },
+}
+
 /// α tuned toward a target conservative gap `mean(V̂(s) − Q(s, a))` (Lagrangian CQL).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AdaptiveAlpha {
@@ -90,6 +108,7 @@ pub struct BiCqlConfig {
     pub proposal: Proposal,
     pub target_update: TargetUpdate,
     pub reward_data: RewardData,
+    pub reward_selection: RewardSelection,
     pub q_lr: f64,
     pub reward_lr: f64,
     /// Hidden widths of the critic and the reward nets.
@@ -118,6 +137,7 @@ impl Default for BiCqlConfig {
             proposal: Proposal::Uniform,
             target_update: TargetUpdate::Periodic { every: 1000 },
             reward_data: RewardData::Expert,
+            reward_selection: RewardSelection::BestHeldOutLikelihood { patience: 5 },
             q_lr: 3e-4,
             reward_lr: 3e-4,
             hidden: vec![256, 256],
@@ -159,6 +179,17 @@ impl BiCqlConfig {
             return bad("target_update.every", "must be at least 1");
         }
         self.proposal.validate().map_err(BiCqlError::Config)?;
+        if let RewardSelection::BestHeldOutLikelihood { patience } = self.reward_selection {
+            if patience == 0 {
+                return bad("reward_selection.patience", "must be at least 1");
+            }
+            if self.held_out_fraction == 0.0 {
+                return bad(
+                    "reward_selection",
+                    "best_held_out_likelihood needs held-out transitions: set held_out_fraction > 0 or reward_selection {\"kind\": \"last\"}",
+                );
+            }
+        }
         Ok(())
     }
 }
@@ -652,6 +683,11 @@ struct LearnState {
     q_steps_done: u64,
     previous_probe: Option<Vec<f64>>,
     history: Vec<IterationStats>,
+    /// The iteration [`RewardSelection`] chooses so far, and whether the loop has stopped early.
+    #[serde(default)]
+    selected: usize,
+    #[serde(default)]
+    stopped_early: bool,
 }
 
 /// What a finished (or stopped) run reports.
@@ -660,6 +696,9 @@ pub struct LearnSummary {
     pub iterations: usize,
     pub finished: bool,
     pub history: Vec<IterationStats>,
+    /// The outer iteration whose reward is the result ([`BiCqlConfig::reward_selection`]).
+    #[serde(default)]
+    pub selected_iteration: usize,
     /// Where the reward was written (when finished).
     pub reward_dir: Option<PathBuf>,
 }
@@ -773,6 +812,8 @@ pub fn learn(
                 q_steps_done: 0,
                 previous_probe: None,
                 history: vec![],
+                selected: 0,
+                stopped_early: false,
             }
         }
     };
@@ -782,7 +823,7 @@ pub fn learn(
         RewardData::All => &splits.train,
     };
     let stop = options.stop_after.unwrap_or(config.outer_iterations).min(config.outer_iterations);
-    while state.iteration < stop {
+    while state.iteration < stop && !state.stopped_early {
         let rng = &mut state.rng;
         let mut q_stats = QStepStats::default();
         for _ in 0..config.q_steps {
@@ -822,6 +863,21 @@ pub fn learn(
         // (written before the checkpoint: a kill in between redoes the iteration identically).
         RewardModel::from_learner(&learner, data, task_name, config)
             .save(&out.join("rewards").join(format!("iteration_{:03}", state.iteration)))?;
+        match config.reward_selection {
+            RewardSelection::Last => state.selected = state.iteration,
+            RewardSelection::BestHeldOutLikelihood { patience } => {
+                let ll = |i: usize| state.history[i - 1].held_out_log_likelihood.unwrap_or(f64::NEG_INFINITY);
+                if state.selected == 0 || ll(state.iteration) > ll(state.selected) {
+                    state.selected = state.iteration;
+                    store::save_tensors(
+                        &out.join("rewards").join(format!("iteration_{:03}", state.iteration)).join("q.safetensors"),
+                        &with_prefix("q", learner.q.named_tensors()),
+                        &BTreeMap::from([("format".to_string(), "bicql critic".to_string())]),
+                    )?;
+                }
+                state.stopped_early = state.iteration - state.selected >= patience;
+            }
+        }
         state.q_adam = learner.q_adam.clone();
         state.reward_adam = learner.reward_adam.clone();
         state.alpha_adam = learner.alpha_adam.clone();
@@ -833,21 +889,32 @@ pub fn learn(
         progress(&stats);
     }
 
-    let finished = state.iteration >= config.outer_iterations;
+    let finished = state.iteration >= config.outer_iterations || state.stopped_early;
     let reward_dir = if finished {
         let dir = out.join("reward");
-        RewardModel::from_learner(&learner, data, task_name, config).save(&dir)?;
         let q_meta = BTreeMap::from([("format".to_string(), "bicql critic".to_string())]);
-        store::save_tensors(
-            &out.join("q").join("q.safetensors"),
-            &with_prefix("q", learner.q.named_tensors()),
-            &q_meta,
-        )?;
+        let q_path = out.join("q").join("q.safetensors");
+        if state.selected == state.iteration {
+            RewardModel::from_learner(&learner, data, task_name, config).save(&dir)?;
+            store::save_tensors(&q_path, &with_prefix("q", learner.q.named_tensors()), &q_meta)?;
+        } else {
+            // An earlier iteration's reward and critic, as kept when it was the best.
+            let chosen = out.join("rewards").join(format!("iteration_{:03}", state.selected));
+            RewardModel::load(&chosen).map_err(|e| BiCqlError::Data(e.to_string()))?.save(&dir)?;
+            let (tensors, _) = store::load_tensors(&chosen.join("q.safetensors"))?;
+            store::save_tensors(&q_path, &tensors, &q_meta)?;
+        }
         Some(dir)
     } else {
         None
     };
-    Ok(LearnSummary { iterations: state.iteration, finished, history: state.history, reward_dir })
+    Ok(LearnSummary {
+        iterations: state.iteration,
+        finished,
+        history: state.history,
+        selected_iteration: state.selected,
+        reward_dir,
+    })
 }
 
 fn diverged(checkpoints: &store::Checkpoints, iteration: usize, what: &str) -> BiCqlError {

@@ -2,7 +2,9 @@
 //! demonstrator's actions, the demonstrations' likelihood must rise, and a run stopped after
 //! any outer iteration must resume exactly.
 
-use bicql_core::bicql::{auc, learn, BiCqlConfig, LearnOptions, RewardModel, RewardScaling, TargetUpdate};
+use bicql_core::bicql::{
+    auc, learn, BiCqlConfig, LearnOptions, RewardModel, RewardScaling, RewardSelection, TargetUpdate,
+};
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::policy::Policy;
 use bicql_core::reward::RewardSource;
@@ -37,6 +39,7 @@ fn config() -> BiCqlConfig {
         held_out_fraction: 0.1,
         probe_size: 256,
         seed: 1,
+        reward_selection: RewardSelection::Last,
         ..BiCqlConfig::default()
     }
 }
@@ -166,4 +169,48 @@ fn the_mixture_proposal_learns_a_reward_that_ranks_the_demonstrator_first() {
     let err = learn(&d, None, &c, &scratch("bad-proposal"), &LearnOptions::default(), &mut |_| {}).unwrap_err();
     assert!(err.to_string().contains("gaussian_share"), "{err}");
     std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn the_reward_of_the_best_held_out_likelihood_is_chosen_and_the_loop_stops_after_its_patience() {
+    let task = Task::Hopper;
+    let d = data(task);
+    let mut c = config();
+    c.outer_iterations = 12;
+    c.q_steps = 300;
+    c.reward_steps = 50;
+    c.reward_selection = RewardSelection::BestHeldOutLikelihood { patience: 2 };
+    let out = scratch("select");
+    let s = learn(&d, None, &c, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    assert!(s.finished);
+    let ll: Vec<f64> = s.history.iter().map(|h| h.held_out_log_likelihood.unwrap()).collect();
+    let best = 1 + (0..ll.len()).fold(0, |b, i| if ll[i] > ll[b] { i } else { b });
+    assert_eq!(s.selected_iteration, best, "{ll:?}");
+    // It ran until `patience` iterations had not improved on the best (or to the end).
+    assert!(s.iterations == (best + 2).min(12), "{} iterations, best {best}: {ll:?}", s.iterations);
+    assert!(ll[best..].iter().all(|&x| x <= ll[best - 1]));
+    let chosen = out.join(format!("rewards/iteration_{best:03}"));
+    assert_eq!(
+        std::fs::read(chosen.join("reward.safetensors")).unwrap(),
+        std::fs::read(out.join("reward/reward.safetensors")).unwrap()
+    );
+    assert!(out.join("q/q.safetensors").exists());
+    // Resuming a finished run changes nothing and reports the same choice.
+    let again = learn(&d, None, &c, &out, &LearnOptions { resume: true, stop_after: None }, &mut |_| {}).unwrap();
+    assert_eq!((again.iterations, again.selected_iteration), (s.iterations, s.selected_iteration));
+    // Stopped after two iterations and resumed: the same choice and reward.
+    let parted = scratch("select-parted");
+    learn(&d, None, &c, &parted, &LearnOptions { resume: false, stop_after: Some(2) }, &mut |_| {}).unwrap();
+    let resumed = learn(&d, None, &c, &parted, &LearnOptions { resume: true, stop_after: None }, &mut |_| {}).unwrap();
+    assert_eq!(resumed.selected_iteration, s.selected_iteration);
+    assert_eq!(
+        std::fs::read(parted.join("reward/reward.safetensors")).unwrap(),
+        std::fs::read(out.join("reward/reward.safetensors")).unwrap()
+    );
+    // Without held-out transitions the rule cannot work: said so, with the fix.
+    c.held_out_fraction = 0.0;
+    let err = learn(&d, None, &c, &scratch("select-none"), &LearnOptions::default(), &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("held_out_fraction"), "{err}");
+    std::fs::remove_dir_all(&out).unwrap();
+    std::fs::remove_dir_all(&parted).unwrap();
 }
