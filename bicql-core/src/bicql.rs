@@ -134,7 +134,10 @@ impl Default for BiCqlConfig {
             alpha: 5.0,
             adaptive_alpha: None,
             num_samples: 10,
-            proposal: Proposal::Uniform,
+            // Half of the M actions around the data's action (σ = 0.2), half uniform: with
+            // uniform samples alone V̂ fell tens of units under V on Hopper and the reward grew
+            // without bound (docs/architecture.md, "The soft value's proposal").
+            proposal: Proposal::Mixture { gaussian_share: 0.5, std: 0.2 },
             target_update: TargetUpdate::Periodic { every: 1000 },
             reward_data: RewardData::Expert,
             reward_selection: RewardSelection::BestHeldOutLikelihood { patience: 5 },

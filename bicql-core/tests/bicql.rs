@@ -46,9 +46,11 @@ fn config() -> BiCqlConfig {
 
 #[test]
 fn the_reward_prefers_demonstrated_actions_and_resumes_exactly() {
+    // The uniform proposal here (CQL(H)'s); the default mixture has its own test below.
     let task = Task::HalfCheetah;
     let d = data(task);
     let out = scratch("whole");
+    let config = || BiCqlConfig { proposal: bicql_core::soft_value::Proposal::Uniform, ..config() };
     let summary = learn(&d, Some(task.name()), &config(), &out, &LearnOptions::default(), &mut |_| {}).unwrap();
     assert!(summary.finished && summary.iterations == 8);
     let h = &summary.history;
@@ -142,7 +144,7 @@ fn the_mixture_proposal_learns_a_reward_that_ranks_the_demonstrator_first() {
     c.outer_iterations = 4;
     c.q_steps = 500;
     c.reward_steps = 100;
-    c.proposal = bicql_core::soft_value::Proposal::Mixture { gaussian_share: 0.5, std: 0.2 };
+    assert!(matches!(c.proposal, bicql_core::soft_value::Proposal::Mixture { .. }), "the default proposal");
     let out = scratch("mixture");
     let summary = learn(&d, Some(task.name()), &c, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
     let h = &summary.history;
