@@ -108,6 +108,9 @@ pub struct BiCqlConfig {
     pub proposal: Proposal,
     pub target_update: TargetUpdate,
     pub reward_data: RewardData,
+    /// Alternative actions per transition in the reward regression (0: the paper's regression
+    /// at the data's actions only); see the reward step.
+    pub reward_alternatives: usize,
     pub reward_selection: RewardSelection,
     pub q_lr: f64,
     pub reward_lr: f64,
@@ -140,6 +143,7 @@ impl Default for BiCqlConfig {
             proposal: Proposal::Mixture { gaussian_share: 0.5, std: 0.2 },
             target_update: TargetUpdate::Periodic { every: 1000 },
             reward_data: RewardData::Expert,
+            reward_alternatives: 0,
             reward_selection: RewardSelection::BestHeldOutLikelihood { patience: 5 },
             q_lr: 3e-4,
             reward_lr: 3e-4,
@@ -414,10 +418,11 @@ impl BiCqlLearner {
             + q.forward_flops(b * m) + q.backward_flops(b * m, InputGrad::Skip)
             + q.forward_flops(b * m) // target on s'
             + self.reward.forward_flops(b);
-        let reward = q.forward_flops(b)
+        let with_alternatives = b * (1 + self.config.reward_alternatives);
+        let reward = q.forward_flops(with_alternatives)
             + q.forward_flops(b * m)
-            + self.reward.forward_flops(b)
-            + self.reward.backward_flops(b, InputGrad::Skip);
+            + self.reward.forward_flops(with_alternatives)
+            + self.reward.backward_flops(with_alternatives, InputGrad::Skip);
         (critic, reward)
     }
 
@@ -489,15 +494,37 @@ impl BiCqlLearner {
     }
 
     /// One upper-level step: Adam on mean (r_θ(s, a) − (Q(s, a) − γ (1 − d) V̂_φ(s')))².
+    ///
+    /// With `reward_alternatives = K > 0`, each (s, a, s') also regresses r_θ(s, ã) for K actions
+    /// ã drawn uniformly from the box onto Q(s, ã) − γ (1 − d) V̂(s'): the paper's "lower rewards
+    /// for alternatives" made explicit, with the data's s' standing in for the unknown next state
+    /// of ã. Without it r_θ is fitted only at the data's actions and extrapolates freely.
     fn reward_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<f64, NnError> {
-        let (m, n) = (self.config.num_samples, batch.state_actions.ncols());
+        let (m, n, k) = (self.config.num_samples, batch.state_actions.ncols(), self.config.reward_alternatives);
+        let (o, d) = (self.obs_dim, batch.state_actions.nrows() - self.obs_dim);
         let gamma = self.config.gamma as f32;
-        let q_data = self.q.forward(&batch.state_actions, &mut self.tapes[0]).clone();
         let next_value = self.soft_value(false, &batch.next_obs, &batch.next_actions, m, rng, 1);
-        let r = self.reward.forward(&batch.state_actions, &mut self.tapes[3]);
-        let residual = DMatrix::from_fn(1, n, |_, j| r[j] - (q_data[j] - gamma * batch.not_done[j] * next_value[j]));
-        let loss = residual.iter().map(|x| (*x as f64).powi(2)).sum::<f64>() / n as f64;
-        let d_r = residual * (2.0 / n as f32);
+        // Columns 0..n: the data; then K alternatives per transition, transition-major.
+        let mut inputs = DMatrix::zeros(o + d, n * (1 + k));
+        inputs.columns_mut(0, n).copy_from(&batch.state_actions);
+        for j in 0..n {
+            for i in 0..k {
+                let mut column = inputs.column_mut(n + j * k + i);
+                column.rows_mut(0, o).copy_from(&batch.state_actions.column(j).rows(0, o));
+                for a in 0..d {
+                    column[o + a] = rng.gen::<f32>() * 2.0 - 1.0;
+                }
+            }
+        }
+        let q_values = self.q.forward(&inputs, &mut self.tapes[0]).clone();
+        let r = self.reward.forward(&inputs, &mut self.tapes[3]);
+        let total = n * (1 + k);
+        let residual = DMatrix::from_fn(1, total, |_, c| {
+            let j = if c < n { c } else { (c - n) / k };
+            r[c] - (q_values[c] - gamma * batch.not_done[j] * next_value[j])
+        });
+        let loss = residual.iter().map(|x| (*x as f64).powi(2)).sum::<f64>() / total as f64;
+        let d_r = residual * (2.0 / total as f32);
         self.reward.backward(&mut self.tapes[3], &d_r, &mut self.reward_grads, GradMode::Overwrite, InputGrad::Skip);
         self.reward_adam.step_mlp(&mut self.reward, &self.reward_grads)?;
         Ok(loss)

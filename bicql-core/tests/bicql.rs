@@ -216,3 +216,36 @@ fn the_reward_of_the_best_held_out_likelihood_is_chosen_and_the_loop_stops_after
     std::fs::remove_dir_all(&out).unwrap();
     std::fs::remove_dir_all(&parted).unwrap();
 }
+
+#[test]
+fn regressing_alternatives_makes_other_actions_at_expert_states_pay_less() {
+    let task = Task::Hopper;
+    let d = data(task);
+    let mut c = config();
+    c.outer_iterations = 3;
+    c.q_steps = 400;
+    c.reward_steps = 100;
+    // (Without alternatives this gap was 0.08 on the same data; with 4 it is 0.95.)
+    c.reward_alternatives = 4;
+    let out = scratch("alternatives");
+    learn(&d, None, &c, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    let mut model = RewardModel::load(&out.join("reward")).unwrap();
+    let (o, a) = (d.obs_dim, d.act_dim);
+    let rows: Vec<usize> = (0..d.len()).filter(|&i| d.is_expert[i]).collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let uniform: Vec<f32> = (0..rows.len() * a).map(|_| rand::Rng::gen_range(&mut rng, -1.0..1.0)).collect();
+    let at = |own: bool| {
+        DMatrix::from_fn(o + a, rows.len(), |r, col| {
+            let i = rows[col];
+            match (r < o, own) {
+                (true, _) => d.obs(i)[r],
+                (false, true) => d.action(i)[r - o],
+                (false, false) => uniform[col * a + r - o],
+            }
+        })
+    };
+    let mean = |m: &DMatrix<f32>| m.iter().map(|&v| v as f64).sum::<f64>() / m.len() as f64;
+    let (own, other) = (mean(&model.evaluate(&at(true))), mean(&model.evaluate(&at(false))));
+    assert!(own > other + 0.4, "r at the expert's actions {own}, at uniform ones {other}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
