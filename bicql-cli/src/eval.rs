@@ -3,6 +3,7 @@
 use bicql_core::bicql::{RewardModel, RewardScaling};
 use bicql_core::eval::{evaluate, evaluate_with_reward, EVAL_SEED_BASE};
 use bicql_core::policy::Policy;
+use bicql_core::reward::LowestReward;
 use bicql_envs::rollout::ReturnSummary;
 use bicql_envs::Task;
 use clap::Args;
@@ -23,9 +24,10 @@ pub struct EvalArgs {
     /// Seed of the first episode's reset; episode i uses seed + i.
     #[arg(long, default_value_t = EVAL_SEED_BASE)]
     seed: u64,
-    /// Also sum this learned reward (a `bicql irl` reward folder) over the same episodes.
+    /// Also sum this learned reward (a `bicql irl` reward folder) over the same episodes; given
+    /// several times, the lowest of them per step (as `bicql sac`).
     #[arg(long)]
-    reward: Option<PathBuf>,
+    reward: Vec<PathBuf>,
     /// How the learned reward is scaled (as `bicql sac --reward-scaling`).
     #[arg(long, default_value_t = RewardScaling::NonNegative)]
     reward_scaling: RewardScaling,
@@ -51,8 +53,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
         task.observation_dim(),
         task.action_dim()
     );
-    if let Some(dir) = &args.reward {
-        return with_learned_reward(&args, &policy, task, dir);
+    if !args.reward.is_empty() {
+        return with_learned_reward(&args, &policy, task);
     }
     let episodes = evaluate(&policy, task, args.episodes, args.seed)?;
     let summary = ReturnSummary::of(&episodes);
@@ -77,35 +79,35 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// The true return and the learned reward's return of the same episodes.
-fn with_learned_reward(
-    args: &EvalArgs,
-    policy: &Policy,
-    task: Task,
-    dir: &std::path::Path,
-) -> anyhow::Result<ExitCode> {
-    let model = RewardModel::load(dir)?.scaled(args.reward_scaling);
-    anyhow::ensure!(
-        model.card.obs_dim == task.observation_dim() && model.card.act_dim == task.action_dim(),
-        "{}: the reward takes {} + {} inputs, {} has {} + {}",
-        dir.display(),
-        model.card.obs_dim,
-        model.card.act_dim,
-        task.gym_id(),
-        task.observation_dim(),
-        task.action_dim()
-    );
-    let runs = evaluate_with_reward(policy, task, args.episodes, args.seed, &model)?;
+fn with_learned_reward(args: &EvalArgs, policy: &Policy, task: Task) -> anyhow::Result<ExitCode> {
+    let mut models = Vec::new();
+    for dir in &args.reward {
+        let model = RewardModel::load(dir)?.scaled(args.reward_scaling);
+        anyhow::ensure!(
+            model.card.obs_dim == task.observation_dim() && model.card.act_dim == task.action_dim(),
+            "{}: the reward takes {} + {} inputs, {} has {} + {}",
+            dir.display(),
+            model.card.obs_dim,
+            model.card.act_dim,
+            task.gym_id(),
+            task.observation_dim(),
+            task.action_dim()
+        );
+        models.push(model);
+    }
+    // A yardstick: the (first) reward's mean on its own data, scaled the same way.
+    let on_data = models[0].scale(models[0].card.mean_on_data);
+    let reward = LowestReward::new(models).expect("models of the task's sizes");
+    let runs = evaluate_with_reward(policy, task, args.episodes, args.seed, &reward)?;
     let episodes: Vec<_> = runs.iter().map(|r| r.episode).collect();
     let summary = ReturnSummary::of(&episodes);
     let learned: Vec<f64> = runs.iter().map(|r| r.learned_return).collect();
     let mean_learned = learned.iter().sum::<f64>() / learned.len() as f64;
     let steps = episodes.iter().map(|e| e.length).sum::<usize>().max(1) as f64;
     let per_step = learned.iter().sum::<f64>() / steps;
-    // The reward's mean on its own data, scaled the same way: a yardstick for per_step.
-    let on_data = model.scale(model.card.mean_on_data);
     if args.json {
         let value = serde_json::json!({"task": task.gym_id(), "policy": args.policy, "seed": args.seed,
-            "reward": dir, "reward_scaling": args.reward_scaling.to_string(), "episodes": runs,
+            "reward": args.reward, "reward_scaling": args.reward_scaling.to_string(), "episodes": runs,
             "summary": summary, "mean_learned_return": mean_learned, "learned_reward_per_step": per_step,
             "learned_reward_per_step_on_its_data": on_data});
         println!("{}", serde_json::to_string_pretty(&value)?);

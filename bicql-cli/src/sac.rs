@@ -4,7 +4,7 @@ use anyhow::Context;
 use bicql_core::bicql::{RewardModel, RewardScaling};
 use bicql_core::eval::{normalized_score, steps_to_reach};
 use bicql_core::experts::load_returns;
-use bicql_core::reward::{EnvReward, RewardSource};
+use bicql_core::reward::{EnvReward, LowestReward, RewardSource};
 use bicql_core::sac::{train, SacConfig, TrainOptions};
 use bicql_core::store;
 use bicql_envs::Task;
@@ -44,8 +44,10 @@ pub struct SacArgs {
     stop_at: Option<u64>,
     /// Train on this learned reward (a `bicql irl` reward folder) instead of the task's; the
     /// true return is still what is evaluated and logged. Pass it again with --resume.
+    /// Given several times, each transition is paid the lowest of the learned rewards (each
+    /// scaled on its own data): a pessimistic combination.
     #[arg(long)]
-    reward: Option<PathBuf>,
+    reward: Vec<PathBuf>,
     /// How to scale the learned reward with its statistics on the data it was learned from:
     /// raw, standardised ((r − mean)/std) or non-negative ((r − min)/std, so that no step the data
     /// covers is worth less than ending the episode). Needs --reward.
@@ -102,25 +104,29 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
     let config = config_for(&args)?;
     let bar = crate::progress::bar(config.total_steps, "env steps", args.quiet);
     let options = TrainOptions { resume: args.resume, stop_at: args.stop_at };
-    let mut reward: Box<dyn RewardSource> = match &args.reward {
-        Some(dir) => {
-            let model = RewardModel::load(dir)?;
-            anyhow::ensure!(
-                model.card.obs_dim == args.task.observation_dim() && model.card.act_dim == args.task.action_dim(),
-                "{}: the reward takes {} + {} inputs, {} has {} + {}",
-                dir.display(),
-                model.card.obs_dim,
-                model.card.act_dim,
-                args.task.gym_id(),
-                args.task.observation_dim(),
-                args.task.action_dim()
-            );
-            Box::new(model.scaled(args.reward_scaling.unwrap_or_default()))
-        }
-        None => {
+    let scaling = args.reward_scaling.unwrap_or_default();
+    let mut models = Vec::new();
+    for dir in &args.reward {
+        let model = RewardModel::load(dir)?;
+        anyhow::ensure!(
+            model.card.obs_dim == args.task.observation_dim() && model.card.act_dim == args.task.action_dim(),
+            "{}: the reward takes {} + {} inputs, {} has {} + {}",
+            dir.display(),
+            model.card.obs_dim,
+            model.card.act_dim,
+            args.task.gym_id(),
+            args.task.observation_dim(),
+            args.task.action_dim()
+        );
+        models.push(model.scaled(scaling));
+    }
+    let mut reward: Box<dyn RewardSource> = match models.len() {
+        0 => {
             anyhow::ensure!(args.reward_scaling.is_none(), "--reward-scaling needs --reward DIR (a learned reward)");
             Box::new(EnvReward)
         }
+        1 => Box::new(models.pop().expect("one model")),
+        _ => Box::new(LowestReward::new(models).expect("models of the task's sizes")),
     };
     let summary = train(args.task, &config, reward.as_mut(), &args.out, &options, &mut |p| show_progress(&bar, p))?;
     bar.finish_and_clear();

@@ -1160,8 +1160,15 @@ impl RewardModel {
 
 impl RewardSource for RewardModel {
     fn describe(&self) -> String {
+        // A fingerprint of the weights, so that a resumed SAC run notices another reward folder.
+        let mut hash = 0xcbf2_9ce4_8422_2325u64;
+        for x in self.net.params().flat_map(|p| p.iter()) {
+            for byte in x.to_bits().to_le_bytes() {
+                hash = (hash ^ byte as u64).wrapping_mul(0x0100_0000_01b3);
+            }
+        }
         format!(
-            "BiCQL-ML reward{}{}",
+            "BiCQL-ML reward {hash:016x}{}{}",
             self.card.task.as_ref().map_or(String::new(), |t| format!(" of {t}")),
             match self.scaling {
                 RewardScaling::Raw => "",

@@ -1,6 +1,5 @@
 //! Measuring a policy by its true return: deterministic episodes, in parallel.
 
-use crate::bicql::RewardModel;
 use crate::nn::MlpTape;
 use crate::policy::Policy;
 use crate::reward::RewardSource;
@@ -54,12 +53,12 @@ pub struct TwoReturns {
 /// [`evaluate`], also summing `reward` over every step: what a learned reward thinks of a
 /// policy beside what the task pays (e.g. whether standing still scores as well as the
 /// expert's gait). In parallel; the result does not depend on the thread count.
-pub fn evaluate_with_reward(
+pub fn evaluate_with_reward<R: RewardSource + Clone + Sync>(
     policy: &Policy,
     task: Task,
     episodes: usize,
     seed: u64,
-    reward: &RewardModel,
+    reward: &R,
 ) -> Result<Vec<TwoReturns>, EnvError> {
     (0..episodes as u64)
         .into_par_iter()

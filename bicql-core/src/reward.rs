@@ -26,3 +26,41 @@ impl RewardSource for EnvReward {
         env_reward
     }
 }
+
+/// Several learned rewards combined pessimistically: each transition is paid the *lowest* of
+/// their (scaled) rewards. Where the models agree — near the demonstrations — this is their
+/// common value; where they extrapolate differently, the agent gets the least optimistic one,
+/// so a behaviour that one model overpays and another does not stops paying.
+///
+/// ```no_run
+/// use bicql_core::bicql::{RewardModel, RewardScaling};
+/// use bicql_core::reward::{LowestReward, RewardSource};
+/// let load = |p: &str| RewardModel::load(std::path::Path::new(p)).map(|m| m.scaled(RewardScaling::NonNegative));
+/// let mut reward = LowestReward::new(vec![load("runs/a/irl/reward")?, load("runs/b/irl/reward")?]).unwrap();
+/// let r = reward.reward(&[0.0; 11], &[0.0; 3], &[0.0; 11], 0.0);
+/// # Ok::<(), bicql_core::bicql::RewardError>(())
+/// ```
+#[derive(Clone)]
+pub struct LowestReward {
+    models: Vec<crate::bicql::RewardModel>,
+}
+
+impl LowestReward {
+    /// At least one model, all of the same input sizes; `None` otherwise.
+    pub fn new(models: Vec<crate::bicql::RewardModel>) -> Option<LowestReward> {
+        let first = models.first()?;
+        let dims = (first.card.obs_dim, first.card.act_dim);
+        models.iter().all(|m| (m.card.obs_dim, m.card.act_dim) == dims).then_some(LowestReward { models })
+    }
+}
+
+impl RewardSource for LowestReward {
+    fn describe(&self) -> String {
+        let parts: Vec<String> = self.models.iter().map(|m| m.describe()).collect();
+        format!("the lowest of {} learned rewards: {}", parts.len(), parts.join("; "))
+    }
+
+    fn reward(&mut self, obs: &[f64], action: &[f64], next_obs: &[f64], env_reward: f64) -> f64 {
+        self.models.iter_mut().map(|m| m.reward(obs, action, next_obs, env_reward)).fold(f64::INFINITY, f64::min)
+    }
+}

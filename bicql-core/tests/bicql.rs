@@ -103,6 +103,19 @@ fn the_reward_prefers_demonstrated_actions_and_resumes_exactly() {
         assert_eq!(scaling.name().parse::<RewardScaling>(), Ok(scaling));
     }
     assert!("standardized".parse::<RewardScaling>().unwrap_err().contains("non-negative"));
+    // The lowest of several rewards: the same model standardised and non-negative differ by a
+    // constant ((mean − min)/std ≥ 0), so the lowest is the standardised one everywhere.
+    let both =
+        vec![model.clone().scaled(RewardScaling::NonNegative), model.clone().scaled(RewardScaling::Standardised)];
+    let mut lowest = bicql_core::reward::LowestReward::new(both).unwrap();
+    let mut standardised = model.clone().scaled(RewardScaling::Standardised);
+    for i in [0, d.len() / 2, d.len() - 1] {
+        let obs: Vec<f64> = d.obs(i).iter().map(|&v| v as f64).collect();
+        let act: Vec<f64> = d.action(i).iter().map(|&v| v as f64).collect();
+        assert_eq!(lowest.reward(&obs, &act, &[], 0.0), standardised.reward(&obs, &act, &[], 0.0));
+    }
+    assert!(lowest.describe().starts_with("the lowest of 2 learned rewards"));
+    assert!(bicql_core::reward::LowestReward::new(vec![]).is_none());
 
     // Stopped after two outer iterations, then resumed: the same reward, bit for bit.
     let parted = scratch("parted");
