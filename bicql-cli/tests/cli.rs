@@ -272,7 +272,7 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     let text = stdout(&out);
     assert!(text.contains("[3/3]") && text.contains("normalised score"), "{text}");
     let report = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
-    assert!(report.contains("normalised score") && report.contains("| 2 |"), "{report}");
+    assert!(report.contains("normalised score") && report.contains("| 2 (chosen) |"), "{report}");
     let svg = std::fs::read_to_string(report_dir.join("return.svg")).unwrap();
     assert_eq!(svg.matches("<polyline").count(), 3);
     // The run's numbers, for tables over many runs; an unfinished folder is skipped, said so.
