@@ -35,6 +35,10 @@ for task in $tasks; do
     done
   done
 done
+if [ "${#jobs[@]}" -eq 0 ]; then
+  echo "grid.sh: nothing to run (no task of \"$tasks\" has a shipped expert)" >&2
+  exit 1
+fi
 run_one() {
   local task=$1 n=$2 seed=$3
   local dir="$out/$task-${n}traj-$budget-seed$seed"
