@@ -34,3 +34,21 @@ fn shipped_policies_reproduce_their_returns() {
     }
     assert!(checked >= 1, "no shipped policy found under {}", root.display());
 }
+
+/// The committed result of the main command (docs/results/hopper-10traj-default-seed0/): its
+/// SAC policy, trained only on the learned reward, re-evaluates to the report's final return bit
+/// for bit, that return is ≥ 90 normalised, and the learned reward it was trained on loads.
+#[test]
+fn the_committed_main_result_reproduces() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results/hopper-10traj-default-seed0");
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("result.json")).unwrap()).unwrap();
+    let policy = Policy::load(&dir.join("policy")).unwrap();
+    let again = evaluate_summary(&policy, Task::Hopper, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();
+    assert_eq!(again.mean_return, result["final_return"].as_f64().unwrap());
+    assert_eq!(again.std_return, result["final_return_std"].as_f64().unwrap());
+    assert!(result["normalised_score"].as_f64().unwrap() >= 90.0, "{result}");
+    let reward = bicql_core::bicql::RewardModel::load(&dir.join("reward")).unwrap();
+    assert_eq!((reward.card.obs_dim, reward.card.act_dim), (11, 3));
+    println!("main result: {:.1} ± {:.1}, as committed", again.mean_return, again.std_return);
+}
