@@ -480,7 +480,7 @@ impl BiCqlLearner {
         self.q_steps_done += 1;
         match self.config.target_update {
             TargetUpdate::Periodic { every } => {
-                if self.q_steps_done % every as u64 == 0 {
+                if self.q_steps_done.is_multiple_of(every as u64) {
                     self.q_target = self.q.clone();
                 }
             }
@@ -1145,10 +1145,11 @@ impl RewardModel {
         let (tensors, _) = store::load_tensors(&weights)?;
         net.load_named_tensors(&strip_prefix("reward", &tensors))
             .map_err(|e| RewardError::Invalid { path: weights.clone(), message: e.to_string() })?;
-        if !(card.std_on_data > 0.0 && card.std_on_data.is_finite())
-            || !card.mean_on_data.is_finite()
-            || !card.min_on_data.is_finite()
-        {
+        let usable = card.std_on_data > 0.0
+            && card.std_on_data.is_finite()
+            && card.mean_on_data.is_finite()
+            && card.min_on_data.is_finite();
+        if !usable {
             return Err(invalid(format!(
                 "fields `mean_on_data`, `std_on_data`, `min_on_data` must be finite and the std positive (got {}, {}, {})",
                 card.mean_on_data, card.std_on_data, card.min_on_data

@@ -329,7 +329,7 @@ struct Episode {
 
 fn run_episode(task: Task, behaviour: &Behaviour<'_>, seed: u64) -> Result<Episode, EnvError> {
     let mut env = task.make()?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xda7a_5e7_0000_0000);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0da7_a5e7_0000_0000);
     let mut obs = env.reset(Some(seed))?;
     let a_dim = task.action_dim();
     let mut tape = MlpTape::default();

@@ -250,7 +250,7 @@ mod tests {
             assert_eq!(batch.obs[(1, j)], -x);
             assert_eq!(batch.next_obs[(0, j)], x + 1.0);
             assert_eq!(batch.rewards[j], 2.0 * x);
-            assert_eq!(batch.terminals[j], if x as usize % 3 == 0 { 1.0 } else { 0.0 });
+            assert_eq!(batch.terminals[j], if (x as usize).is_multiple_of(3) { 1.0 } else { 0.0 });
         }
     }
 

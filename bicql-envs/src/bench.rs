@@ -77,12 +77,11 @@ fn random_actions(dim: usize, n: usize, seed: u64) -> Vec<Vec<f64>> {
     (0..n).map(|_| (0..dim).map(|_| rng.gen_range(-1.0..1.0)).collect()).collect()
 }
 
+/// Where an episode was reset: the step index and the state (qpos, qvel) it was reset to.
+type Reset = (usize, Vec<f64>, Vec<f64>);
+
 /// Steps the env through `actions`, resetting when an episode ends; returns the seconds taken.
-fn time_env(
-    task: Task,
-    actions: &[Vec<f64>],
-    record: Option<&mut Vec<(usize, Vec<f64>, Vec<f64>)>>,
-) -> Result<f64, EnvError> {
+fn time_env(task: Task, actions: &[Vec<f64>], record: Option<&mut Vec<Reset>>) -> Result<f64, EnvError> {
     let mut env = task.make()?;
     let mut resets = Vec::new();
     let mut seed = 0;

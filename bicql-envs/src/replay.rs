@@ -265,12 +265,10 @@ pub fn replay(recording: &Recording, env: &mut LocomotionEnv) -> Result<ReplayRe
                     flag_mismatches.push(FlagMismatch { episode: e, step: s, flag, recorded: rec, replayed: rep });
                 }
             }
-            if step.done() {
-                if s + 1 < episode.steps.len() {
-                    // The recording goes on where this env ended: that is a flag mismatch
-                    // already counted; the rest of the episode cannot be replayed.
-                    break;
-                }
+            if step.done() && s + 1 < episode.steps.len() {
+                // The recording goes on where this env ended: that is a flag mismatch
+                // already counted; the rest of the episode cannot be replayed.
+                break;
             }
         }
     }
