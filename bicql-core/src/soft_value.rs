@@ -25,6 +25,7 @@
 use nalgebra::DMatrix;
 use rand::Rng;
 use rand_distr::StandardNormal;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Where the `M` actions per state come from.
@@ -92,49 +93,53 @@ impl Proposal {
         log_q.resize(b * m, 0.0);
         let log_uniform = -(d as f64) * std::f64::consts::LN_2;
         let gaussian = self.gaussian_count(m);
-        let mut mass = vec![0.0f64; d];
+        // The draws, in one fixed order from `rng` (so results never depend on the thread count).
         for j in 0..b {
             let centre = centres.column(j);
-            if let Proposal::Mixture { std, .. } = *self {
-                // log of the probability a N(μ_k, σ) draw lands in [−1, 1]: the truncation.
-                for (k, mass) in mass.iter_mut().enumerate() {
-                    let mu = (centre[k] as f64).clamp(-1.0, 1.0);
-                    *mass = (normal_cdf((1.0 - mu) / std) - normal_cdf((-1.0 - mu) / std)).max(1e-300).ln();
-                }
-            }
             for i in 0..m {
                 let mut column = input.column_mut(j * m + i);
                 column.rows_mut(0, o).copy_from(&states.column(j));
-                match *self {
-                    Proposal::Uniform => {
-                        for k in 0..d {
-                            column[o + k] = rng.gen::<f32>() * 2.0 - 1.0;
+                for k in 0..d {
+                    column[o + k] = match *self {
+                        Proposal::Mixture { std, .. } if i < gaussian => {
+                            truncated_normal((centre[k] as f64).clamp(-1.0, 1.0), std, rng) as f32
                         }
-                        log_q[j * m + i] = log_uniform as f32;
-                    }
-                    Proposal::Mixture { gaussian_share, std } => {
-                        for k in 0..d {
-                            column[o + k] = if i < gaussian {
-                                truncated_normal((centre[k] as f64).clamp(-1.0, 1.0), std, rng) as f32
-                            } else {
-                                rng.gen::<f32>() * 2.0 - 1.0
-                            };
-                        }
-                        // log q = logaddexp(log(1 − w) + log 2^{−d}, log w + Σ_k log N_[−1,1]).
-                        let mut log_gauss = 0.0;
-                        for k in 0..d {
-                            let mu = (centre[k] as f64).clamp(-1.0, 1.0);
-                            let z = (column[o + k] as f64 - mu) / std;
-                            log_gauss += -0.5 * z * z - std.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln() - mass[k];
-                        }
-                        let a = (1.0 - gaussian_share).ln() + log_uniform;
-                        let c = gaussian_share.ln() + log_gauss;
-                        let hi = a.max(c);
-                        log_q[j * m + i] = (hi + ((a - hi).exp() + (c - hi).exp()).ln()) as f32;
-                    }
+                        _ => rng.gen::<f32>() * 2.0 - 1.0,
+                    };
                 }
             }
         }
+        let Proposal::Mixture { gaussian_share, std } = *self else {
+            log_q.iter_mut().for_each(|l| *l = log_uniform as f32);
+            return;
+        };
+        // The densities, state by state on the pool (no randomness left, so the split cannot
+        // change a bit): log q = logaddexp(log(1 − w) + log 2^{−d}, log w + Σ_k log N_[−1,1]).
+        let (ln_std, half_ln_2pi) = (std.ln(), 0.5 * (2.0 * std::f64::consts::PI).ln());
+        let (ln_share, ln_rest) = (gaussian_share.ln(), (1.0 - gaussian_share).ln());
+        let input = &*input;
+        log_q.par_chunks_mut(m).enumerate().for_each(|(j, log_q)| {
+            let centre = centres.column(j);
+            // log of the probability a N(μ_k, σ) draw lands in [−1, 1]: the truncation.
+            let mut mass = vec![0.0f64; d];
+            for (k, mass) in mass.iter_mut().enumerate() {
+                let mu = (centre[k] as f64).clamp(-1.0, 1.0);
+                *mass = (normal_cdf((1.0 - mu) / std) - normal_cdf((-1.0 - mu) / std)).max(1e-300).ln();
+            }
+            for (i, log_q) in log_q.iter_mut().enumerate() {
+                let column = input.column(j * m + i);
+                let mut log_gauss = 0.0;
+                for k in 0..d {
+                    let mu = (centre[k] as f64).clamp(-1.0, 1.0);
+                    let z = (column[o + k] as f64 - mu) / std;
+                    log_gauss += -0.5 * z * z - ln_std - half_ln_2pi - mass[k];
+                }
+                let a = ln_rest + log_uniform;
+                let c = ln_share + log_gauss;
+                let hi = a.max(c);
+                *log_q = (hi + ((a - hi).exp() + (c - hi).exp()).ln()) as f32;
+            }
+        });
     }
 }
 
