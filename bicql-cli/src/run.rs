@@ -196,6 +196,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         trajectories: args.trajectories,
         budget: budget.clone(),
         seed: args.seed,
+        threads: rayon::current_num_threads(),
         reward_scaling: args.reward_scaling.to_string(),
         proposal: serde_json::to_value(irl_cfg.proposal)?,
         demonstrations: data.len(),
@@ -225,6 +226,9 @@ pub struct RunResult {
     pub trajectories: usize,
     pub budget: String,
     pub seed: u64,
+    /// The thread count it ran with (results are identical for the same count).
+    #[serde(default)]
+    pub threads: usize,
     pub reward_scaling: String,
     pub proposal: serde_json::Value,
     pub demonstrations: usize,
@@ -313,7 +317,9 @@ fn report_markdown(
     let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies).");
     let _ = writeln!(
         m,
-        "Reproduce: `scripts/bicql run --task {} --trajectories {} --budget {budget} --seed {}{}`.",
+        "Reproduce: `scripts/bicql --threads {} run --task {} --trajectories {} --budget {budget} --seed {}{}` \
+         (the same thread count gives the same numbers, bit for bit).",
+        rayon::current_num_threads(),
         task.name(),
         args.trajectories,
         args.seed,
