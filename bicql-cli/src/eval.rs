@@ -82,17 +82,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
 fn with_learned_reward(args: &EvalArgs, policy: &Policy, task: Task) -> anyhow::Result<ExitCode> {
     let mut models = Vec::new();
     for dir in &args.reward {
-        let model = RewardModel::load(dir)?.scaled(args.reward_scaling);
-        anyhow::ensure!(
-            model.card.obs_dim == task.observation_dim() && model.card.act_dim == task.action_dim(),
-            "{}: the reward takes {} + {} inputs, {} has {} + {}",
-            dir.display(),
-            model.card.obs_dim,
-            model.card.act_dim,
-            task.gym_id(),
-            task.observation_dim(),
-            task.action_dim()
-        );
+        let model = RewardModel::load_for(dir, task)?.scaled(args.reward_scaling);
         models.push(model);
     }
     // A yardstick: the (first) reward's mean on its own data, scaled the same way.

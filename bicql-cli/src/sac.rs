@@ -107,17 +107,7 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
     let scaling = args.reward_scaling.unwrap_or_default();
     let mut models = Vec::new();
     for dir in &args.reward {
-        let model = RewardModel::load(dir)?;
-        anyhow::ensure!(
-            model.card.obs_dim == args.task.observation_dim() && model.card.act_dim == args.task.action_dim(),
-            "{}: the reward takes {} + {} inputs, {} has {} + {}",
-            dir.display(),
-            model.card.obs_dim,
-            model.card.act_dim,
-            args.task.gym_id(),
-            args.task.observation_dim(),
-            args.task.action_dim()
-        );
+        let model = RewardModel::load_for(dir, args.task)?;
         models.push(model.scaled(scaling));
     }
     let mut reward: Box<dyn RewardSource> = match models.len() {

@@ -1125,6 +1125,24 @@ impl RewardModel {
         store::write_json(&dir.join("reward.json"), &self.card)
     }
 
+    /// [`RewardModel::load`], refusing a reward whose input sizes are not `task`'s.
+    pub fn load_for(path: &Path, task: bicql_envs::Task) -> Result<RewardModel, RewardError> {
+        let model = RewardModel::load(path)?;
+        let (o, a) = (task.observation_dim(), task.action_dim());
+        if (model.card.obs_dim, model.card.act_dim) != (o, a) {
+            return Err(RewardError::Invalid {
+                path: path.to_path_buf(),
+                message: format!(
+                    "the reward takes {} + {} inputs, {} has {o} + {a}",
+                    model.card.obs_dim,
+                    model.card.act_dim,
+                    task.gym_id()
+                ),
+            });
+        }
+        Ok(model)
+    }
+
     /// Loads a reward folder (or the path of one of its two files).
     pub fn load(path: &Path) -> Result<RewardModel, RewardError> {
         let dir =
