@@ -4,7 +4,6 @@ use bicql_core::bicql::{auc, learn, BiCqlConfig, LearnOptions, RewardModel, Targ
 use bicql_core::dataset::{generate, Behaviour};
 use bicql_core::policy::Policy;
 use bicql_envs::Task;
-use nalgebra::DMatrix;
 use rand::SeedableRng;
 
 fn main() {
@@ -30,7 +29,6 @@ fn main() {
     };
     let out = std::env::temp_dir().join(format!("irl-probe-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let (o, a) = (d.obs_dim, d.act_dim);
     let expert: Vec<usize> = (0..d.len()).filter(|&i| d.is_expert[i]).collect();
     let random: Vec<usize> = (0..d.len()).filter(|&i| !d.is_expert[i]).collect();
     let summary = learn(&d, Some(task.name()), &config, &out, &LearnOptions::default(), &mut |s| {
@@ -43,15 +41,7 @@ fn main() {
     .unwrap();
     let mut model = RewardModel::load(summary.reward_dir.as_ref().unwrap()).unwrap();
     let score = |rows: &[usize], m: &mut RewardModel| {
-        let x = DMatrix::from_fn(o + a, rows.len(), |r, c| {
-            let i = rows[c];
-            if r < o {
-                d.obs(i)[r]
-            } else {
-                d.action(i)[r - o]
-            }
-        });
-        m.evaluate(&x).iter().map(|&v| v as f64).collect::<Vec<f64>>()
+        m.evaluate(&d.state_actions(rows)).iter().map(|&v| v as f64).collect::<Vec<f64>>()
     };
     println!("AUC expert vs random: {:.3}", auc(&score(&expert, &mut model), &score(&random, &mut model)));
     let _ = std::fs::remove_dir_all(&out);

@@ -272,14 +272,11 @@ fn splits(data: &Dataset, config: &BiCqlConfig) -> Result<Splits, BiCqlError> {
 
 fn batch_of(data: &Dataset, rows: &[usize]) -> Batch {
     let (o, a, n) = (data.obs_dim, data.act_dim, rows.len());
-    let mut state_actions = DMatrix::zeros(o + a, n);
+    let state_actions = data.state_actions(rows);
     let mut next_obs = DMatrix::zeros(o, n);
     let mut not_done = DMatrix::zeros(1, n);
     let mut next_actions = DMatrix::zeros(a, n);
     for (j, &i) in rows.iter().enumerate() {
-        let mut column = state_actions.column_mut(j);
-        column.rows_mut(0, o).copy_from_slice(data.obs(i));
-        column.rows_mut(o, a).copy_from_slice(data.action(i));
         next_obs.column_mut(j).copy_from_slice(data.next_obs(i));
         not_done[j] = if data.terminals[i] { 0.0 } else { 1.0 };
         next_actions.column_mut(j).copy_from_slice(data.action(next_row(data, i)));

@@ -109,6 +109,19 @@ impl Dataset {
         &self.next_observations[i * self.obs_dim..(i + 1) * self.obs_dim]
     }
 
+    /// The inputs `[s; a]` of `rows`, one column each (`(obs_dim + act_dim) × rows.len()`): what a
+    /// critic or [`crate::bicql::RewardModel::evaluate`] takes.
+    pub fn state_actions(&self, rows: &[usize]) -> DMatrix<f32> {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        let mut x = DMatrix::zeros(o + a, rows.len());
+        for (j, &i) in rows.iter().enumerate() {
+            let mut column = x.column_mut(j);
+            column.rows_mut(0, o).copy_from_slice(self.obs(i));
+            column.rows_mut(o, a).copy_from_slice(self.action(i));
+        }
+        x
+    }
+
     /// Indices of the demonstrations D_E.
     pub fn expert_indices(&self) -> Vec<usize> {
         (0..self.len()).filter(|&i| self.is_expert[i]).collect()

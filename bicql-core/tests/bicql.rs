@@ -70,11 +70,8 @@ fn the_reward_prefers_demonstrated_actions_and_resumes_exactly() {
     );
     // The saved reward ranks demonstrator transitions above random ones.
     let mut model = RewardModel::load(&out.join("reward")).unwrap();
-    let (o, a) = (d.obs_dim, d.act_dim);
-    let column = |i: usize| d.obs(i).iter().chain(d.action(i)).copied().collect::<Vec<f32>>();
     let scores = |rows: Vec<usize>, m: &mut RewardModel| {
-        let x = DMatrix::from_fn(o + a, rows.len(), |r, c| column(rows[c])[r]);
-        m.evaluate(&x).iter().map(|&v| v as f64).collect::<Vec<f64>>()
+        m.evaluate(&d.state_actions(&rows)).iter().map(|&v| v as f64).collect::<Vec<f64>>()
     };
     let expert: Vec<usize> = (0..d.len()).filter(|&i| d.is_expert[i]).collect();
     let random: Vec<usize> = (0..d.len()).filter(|&i| !d.is_expert[i]).collect();
@@ -163,18 +160,9 @@ fn the_mixture_proposal_learns_a_reward_that_ranks_the_demonstrator_first() {
     let h = &summary.history;
     assert!(h[3].expert_log_likelihood > h[0].expert_log_likelihood, "{h:#?}");
     let mut model = RewardModel::load(&out.join("reward")).unwrap();
-    let (o, a) = (d.obs_dim, d.act_dim);
     let mut scores = |expert: bool| {
         let rows: Vec<usize> = (0..d.len()).filter(|&i| d.is_expert[i] == expert).collect();
-        let x = DMatrix::from_fn(o + a, rows.len(), |r, col| {
-            let i = rows[col];
-            if r < o {
-                d.obs(i)[r]
-            } else {
-                d.action(i)[r - o]
-            }
-        });
-        model.evaluate(&x).iter().map(|&v| v as f64).collect::<Vec<f64>>()
+        model.evaluate(&d.state_actions(&rows)).iter().map(|&v| v as f64).collect::<Vec<f64>>()
     };
     let (expert, random) = (scores(true), scores(false));
     let area = auc(&expert, &random);
