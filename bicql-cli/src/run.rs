@@ -92,6 +92,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         out.display()
     );
 
+    // One process per run folder (its stages lock their own subfolders too).
+    let _lock = store::OutputLock::acquire(&out)?;
+
     // 1. The demonstrations.
     let data_path = out.join("demonstrations.hdf5");
     let data = match Dataset::read_hdf5(&data_path) {

@@ -175,7 +175,15 @@ fn sac_killed_with_sigkill_resumes_to_the_same_result() {
         }
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    child.kill().ok(); // SIGKILL
+    // While it runs, a second process on the same folder is refused (it would interleave the logs).
+    if child.try_wait().unwrap().is_none() {
+        let second = bicql(&["sac", "--task", "hopper", "--quiet", "--resume", "--out", killed.to_str().unwrap()]);
+        if child.try_wait().unwrap().is_none() {
+            assert_eq!(second.status.code(), Some(1), "{}", stdout(&second));
+            assert!(stderr(&second).contains("in use by another bicql process"), "{}", stderr(&second));
+        }
+    }
+    child.kill().ok(); // SIGKILL; the lock goes with the process
     child.wait().unwrap();
     let out = bicql(&["sac", "--task", "hopper", "--quiet", "--resume", "--out", killed.to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));

@@ -133,7 +133,7 @@ pub fn train(
     if rows.is_empty() {
         return Err(BcError::Data("the dataset holds no transitions".into()));
     }
-    std::fs::create_dir_all(out).map_err(|source| StoreError::Io { action: "create", path: out.into(), source })?;
+    let _lock = store::OutputLock::acquire(out)?;
     store::write_json(
         &out.join("config.json"),
         &serde_json::json!({ "algorithm": "BC", "task": task.gym_id(), "config": config }),

@@ -776,6 +776,7 @@ pub fn learn(
 ) -> Result<LearnSummary, BiCqlError> {
     config.validate()?;
     let splits = splits(data, config)?;
+    let _lock = store::OutputLock::acquire(out)?;
     let checkpoints = store::Checkpoints::new(out.join("checkpoints"));
     let mut learner = BiCqlLearner::new(data.obs_dim, data.act_dim, config)?;
     let mut state = match (options.resume, checkpoints.latest()?) {

@@ -598,6 +598,7 @@ pub fn train(
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<SacSummary, SacError> {
     config.validate()?;
+    let _lock = store::OutputLock::acquire(out)?;
     let files = RunFiles { dir: out.to_path_buf() };
     let mut env = task.make()?;
     let (obs_dim, act_dim) = (env.spec().observation_space.dim(), env.spec().action_space.dim());

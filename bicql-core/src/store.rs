@@ -32,10 +32,67 @@ pub enum StoreError {
     },
     #[error("{path} is not a readable safetensors file: {message}")]
     Tensors { path: PathBuf, message: String },
+    #[error(
+        "{dir} is in use by another bicql process{}; wait for it to finish, stop it, or choose another output folder",
+        if holder.is_empty() { String::new() } else { format!(" (pid {holder})") }
+    )]
+    Busy { dir: PathBuf, holder: String },
 }
 
 fn io_error<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> StoreError + 'a {
     move |source| StoreError::Io { action, path: path.to_path_buf(), source }
+}
+
+/// An output folder held by one process: a run (SAC, BiCQL-ML, BC, `bicql run`) takes the lock
+/// before it writes, so a second process started on the same `--out` stops with an error instead
+/// of interleaving its logs and checkpoints with the first one's.
+///
+/// The lock is an advisory exclusive lock on `<dir>/.bicql.lock` (`flock` on Unix): the operating
+/// system releases it when the process ends, however it ends (kill -9 included), so a killed run
+/// never leaves a stale lock behind. The file holds the holder's process id, for the message.
+///
+/// ```
+/// let dir = std::env::temp_dir().join(format!("bicql-lock-doc-{}", std::process::id()));
+/// let held = bicql_core::store::OutputLock::acquire(&dir)?;
+/// assert!(bicql_core::store::OutputLock::acquire(&dir).is_err()); // a second holder is refused
+/// drop(held);
+/// let _again = bicql_core::store::OutputLock::acquire(&dir)?;     // free once released
+/// # std::fs::remove_dir_all(&dir).ok();
+/// # Ok::<(), bicql_core::store::StoreError>(())
+/// ```
+#[derive(Debug)]
+pub struct OutputLock {
+    _file: std::fs::File,
+}
+
+impl OutputLock {
+    /// The name of the lock file inside the output folder.
+    pub const FILE_NAME: &'static str = ".bicql.lock";
+
+    /// Creates `dir` if needed and locks it, or says which process holds it.
+    pub fn acquire(dir: &Path) -> Result<OutputLock, StoreError> {
+        std::fs::create_dir_all(dir).map_err(io_error("create the folder", dir))?;
+        let path = dir.join(Self::FILE_NAME);
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io_error("open", &path))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = std::fs::read_to_string(&path).unwrap_or_default().trim().to_string();
+                return Err(StoreError::Busy { dir: dir.to_path_buf(), holder });
+            }
+            Err(std::fs::TryLockError::Error(source)) => return Err(StoreError::Io { action: "lock", path, source }),
+        }
+        // Only the holder writes its id, so the text is never a mix of two.
+        file.set_len(0).map_err(io_error("write", &path))?;
+        file.write_all(format!("{}\n", std::process::id()).as_bytes()).map_err(io_error("write", &path))?;
+        Ok(OutputLock { _file: file })
+    }
 }
 
 /// Writes `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the folder).

@@ -156,3 +156,22 @@ fn a_run_stopped_anywhere_resumes_exactly() {
     std::fs::remove_dir_all(&whole).unwrap();
     std::fs::remove_dir_all(&parted).unwrap();
 }
+
+#[test]
+fn a_second_process_on_the_same_folder_is_refused_and_nothing_is_written() {
+    let dir = scratch("locked");
+    // Another process's hold is what this models: the lock is per open file, like a second process's.
+    let held = bicql_core::store::OutputLock::acquire(&dir).unwrap();
+    let mut reward = EnvReward;
+    let err = train(Task::Hopper, &tiny_config(), &mut reward, &dir, &TrainOptions::default(), &mut |_| {})
+        .expect_err("a locked folder must be refused");
+    let message = err.to_string();
+    assert!(message.contains("in use by another bicql process"), "{message}");
+    assert!(message.contains(&format!("pid {}", std::process::id())), "{message}");
+    assert!(!dir.join("config.json").exists() && !dir.join("train.csv").exists(), "the refused run wrote files");
+    drop(held);
+    let config = SacConfig { total_steps: 300, learning_starts: 100, ..tiny_config() };
+    train(Task::Hopper, &config, &mut reward, &dir, &TrainOptions::default(), &mut |_| {})
+        .expect("free once the holder is gone");
+    let _ = std::fs::remove_dir_all(&dir);
+}
