@@ -307,8 +307,8 @@ impl SacLearner {
         let actor_passes = 2.0 * actor.forward_flops(batch) + actor.backward_flops(batch, InputGrad::Skip);
         let critic_passes = 2.0
             * (q.forward_flops(batch) * 3.0 // target, critic step, actor step
-                + q.backward_flops(batch, InputGrad::Skip)
-                + q.backward_flops(batch, InputGrad::Compute));
+                + q.backward_flops(batch, InputGrad::Skip) // critic step
+                + q.input_grad_flops(batch)); // actor step: dQ/dã only
         actor_passes + critic_passes
     }
 
@@ -318,8 +318,14 @@ impl SacLearner {
         let inv_n = 1.0 / n as f32;
         let (o, a) = (batch.obs.nrows(), batch.actions.nrows());
 
-        // ã ~ π(·|s): one pass, used by the α loss and (after the critic step) the actor loss.
-        let head = self.actor.net.forward(&batch.obs, &mut self.actor_tape);
+        // The actor's passes on s and s', side by side (one per thread; drawn from in this order).
+        let net = &self.actor.net;
+        let (head, next_head) = rayon::join(
+            || serial(|| net.forward(&batch.obs, &mut self.actor_tape)),
+            || serial(|| net.forward(&batch.next_obs, &mut self.actor_next_tape)),
+        );
+
+        // ã ~ π(·|s): used by the α loss and (after the critic step) the actor loss.
         self.actor.head.sample(head, rng, &mut self.sample);
         let mean_log_prob = self.sample.log_prob.iter().map(|&l| l as f64).sum::<f64>() / n as f64;
         let alpha = self.log_alpha.exp();
@@ -330,8 +336,7 @@ impl SacLearner {
             self.alpha_adam.step([std::slice::from_mut(&mut self.log_alpha)], [grad.as_slice()])?;
         }
 
-        // y = r + γ (1 − d) [min_k Q̄_k(s', ã') − α log π(ã'|s')].
-        let next_head = self.actor.net.forward(&batch.next_obs, &mut self.actor_next_tape);
+        // y = r + γ (1 − d) [min_k Q̄_k(s', ã') − α log π(ã'|s')],  ã' ~ π(·|s').
         self.actor.head.sample(next_head, rng, &mut self.next_sample);
         let next_actions = &self.next_sample.action;
         let next_q = both(&mut self.critics, |c| {
@@ -441,8 +446,8 @@ fn critic_action_grad(
     let n = first_is_min.len();
     let d_q = DMatrix::from_fn(1, n, |_, j| if first_is_min[j] == is_first { -inv_n } else { 0.0 });
     c.net.output_grad_mut(&mut c.tape).copy_from(&d_q);
-    // The critic's parameter gradients are computed but not applied: the actor step moves π only.
-    c.net.backward_tape(&mut c.tape, &mut c.grads, GradMode::Overwrite, InputGrad::Compute);
+    // The actor step moves π only: the critic's parameter gradients are not computed.
+    c.net.backward_tape(&mut c.tape, &mut c.grads, GradMode::Skip, InputGrad::Compute);
     c.tape.input_grad().expect("input gradient was requested").rows(o, a).into_owned()
 }
 

@@ -63,17 +63,30 @@ impl Activation {
     }
 
     /// In place over a column-major block: `delta *= f'(z)` (from outputs `y`), and `bias_grad += row sums of delta`.
-    pub(crate) fn backward_and_sum_bias(self, delta: &mut [f32], output: &[f32], bias_grad: &mut [f32]) {
+    /// `bias_grad: None` skips the bias gradient (a pass that wants only the input gradient).
+    pub(crate) fn backward_and_sum_bias(
+        self,
+        delta: &mut [f32],
+        output: &[f32],
+        rows: usize,
+        bias_grad: Option<&mut [f32]>,
+    ) {
         super::simd::vectorized(
             #[inline(always)]
-            || self.backward_and_sum_bias_inline(delta, output, bias_grad),
+            || self.backward_and_sum_bias_inline(delta, output, rows, bias_grad),
         )
     }
 
     #[inline(always)]
-    fn backward_and_sum_bias_inline(self, delta: &mut [f32], output: &[f32], bias_grad: &mut [f32]) {
-        let rows = bias_grad.len();
+    fn backward_and_sum_bias_inline(
+        self,
+        delta: &mut [f32],
+        output: &[f32],
+        rows: usize,
+        mut bias_grad: Option<&mut [f32]>,
+    ) {
         debug_assert_eq!(delta.len(), output.len());
+        debug_assert!(bias_grad.as_ref().is_none_or(|b| b.len() == rows));
         for (d_col, y_col) in delta.chunks_exact_mut(rows).zip(output.chunks_exact(rows)) {
             match self {
                 Activation::Identity => {}
@@ -82,7 +95,9 @@ impl Activation {
                 Activation::Relu => d_col.iter_mut().zip(y_col).for_each(|(d, &y)| *d = if y > 0.0 { *d } else { 0.0 }),
                 Activation::Tanh => d_col.iter_mut().zip(y_col).for_each(|(d, &y)| *d *= 1.0 - y * y),
             }
-            bias_grad.iter_mut().zip(d_col.iter()).for_each(|(g, d)| *g += d);
+            if let Some(bias_grad) = bias_grad.as_deref_mut() {
+                bias_grad.iter_mut().zip(d_col.iter()).for_each(|(g, d)| *g += d);
+            }
         }
     }
 }

@@ -20,6 +20,10 @@ pub enum GradMode {
     Overwrite,
     /// `grad += dL/dθ` of this pass (several losses or several batches into one step).
     Accumulate,
+    /// No parameter gradients (`grad` is left as it is): only `dL/dx` is wanted, as when a loss is
+    /// differentiated through a network it does not train (SAC's actor loss through the critics).
+    /// Saves the weight-gradient GEMMs, a third of a backward pass.
+    Skip,
 }
 
 /// Weight `[out x in]` (PyTorch's orientation) and bias `[out]` of a dense layer.
@@ -113,8 +117,7 @@ impl Dense {
             y.as_slice(),
             activation,
             delta.as_mut_slice(),
-            grads,
-            mode,
+            (mode != GradMode::Skip).then_some((grads, mode)),
             input_grad.map(|dx| dx.as_mut_slice()),
             Parallelism::Auto,
         );
@@ -137,21 +140,23 @@ impl Dense {
         y: &[f32],
         activation: Activation,
         delta: &mut [f32],
-        grads: &mut DenseGrads,
-        mode: GradMode,
+        mut grads: Option<(&mut DenseGrads, GradMode)>,
         input_grad: Option<&mut [f32]>,
         par: Parallelism,
     ) {
         let batch = x.len() / self.fan_in();
-        if mode == GradMode::Overwrite {
-            grads.bias.fill(0.0);
+        if let Some((g, GradMode::Overwrite)) = &mut grads {
+            g.bias.fill(0.0);
         }
-        activation.backward_and_sum_bias(delta, y, grads.bias.as_mut_slice());
+        let bias_grad = grads.as_mut().map(|(g, _)| g.bias.as_mut_slice());
+        activation.backward_and_sum_bias(delta, y, self.fan_out(), bias_grad);
         let x = DMatrixView::from_slice(x, self.fan_in(), batch);
         let delta = DMatrixView::from_slice(delta, self.fan_out(), batch);
-        let beta = if mode == GradMode::Overwrite { 0.0 } else { 1.0 };
-        // dW = δ xᵀ (the batch is the inner dimension of this product).
-        gemm_with(1.0, &delta, Op::Id, &x, Op::Tr, beta, &mut grads.weight, par);
+        if let Some((g, mode)) = grads {
+            let beta = if mode == GradMode::Accumulate { 1.0 } else { 0.0 };
+            // dW = δ xᵀ (the batch is the inner dimension of this product).
+            gemm_with(1.0, &delta, Op::Id, &x, Op::Tr, beta, &mut g.weight, par);
+        }
         if let Some(dx) = input_grad {
             // dx = Wᵀ δ.
             let mut dx = DMatrixViewMut::from_slice(dx, self.fan_in(), batch);

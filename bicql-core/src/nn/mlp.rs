@@ -174,6 +174,11 @@ impl Mlp {
         self.layers.iter().map(|l| super::gemm::flops(l.fan_out(), batch, l.fan_in())).sum()
     }
 
+    /// GEMM flops of a backward pass with [`GradMode::Skip`] (the input gradient only): `Wᵀ δ` for every layer.
+    pub fn input_grad_flops(&self, batch: usize) -> f64 {
+        self.forward_flops(batch)
+    }
+
     /// GEMM flops of one backward pass: `δ xᵀ` for every layer, `Wᵀ δ` for all but the first unless `input_grad`.
     pub fn backward_flops(&self, batch: usize, input_grad: InputGrad) -> f64 {
         let forward = self.forward_flops(batch);
@@ -232,7 +237,8 @@ impl Mlp {
 
     /// Backward pass of the last forward pass on `tape`, given `d_output = dL/d(output)` (`output_dim x batch`).
     ///
-    /// Parameter gradients are written to (or, with [`GradMode::Accumulate`], added to) `grads`.
+    /// Parameter gradients are written to (or, with [`GradMode::Accumulate`], added to) `grads`; with
+    /// [`GradMode::Skip`] `grads` is left as it is and only the input gradient is computed.
     ///
     /// # Panics
     /// If `d_output`'s shape differs from the tape's output, or `grads` is not this network's (programmer errors).
@@ -268,9 +274,12 @@ impl Mlp {
         if chunks == 1 {
             let mut deltas: Vec<&mut [f32]> = tape.deltas.iter_mut().map(|m| m.as_mut_slice()).collect();
             let dx = (input_grad == InputGrad::Compute).then(|| tape.input_grad.as_mut_slice());
-            self.backward_chunk(tape.input.as_slice(), &outputs, &mut deltas, dx, grads, mode, Parallelism::Auto);
+            let target = (mode != GradMode::Skip).then_some((&mut *grads, mode));
+            self.backward_chunk(tape.input.as_slice(), &outputs, &mut deltas, dx, target, Parallelism::Auto);
         } else {
-            tape.scratch_grads.resize_with(chunks - 1, || self.zero_grads());
+            // Without parameter gradients the runs have nothing to sum: no scratch needed.
+            let scratch = if mode == GradMode::Skip { 0 } else { chunks - 1 };
+            tape.scratch_grads.resize_with(scratch, || self.zero_grads());
             if tape.scratch_grads.iter().any(|g| !same_shapes(g, grads)) {
                 tape.scratch_grads = vec![self.zero_grads(); chunks - 1];
             }
@@ -288,19 +297,25 @@ impl Mlp {
                 }
                 InputGrad::Skip => (0..chunks).map(|_| None).collect(),
             };
-            let grad_targets = std::iter::once((&mut *grads, mode))
-                .chain(tape.scratch_grads.iter_mut().map(|g| (g, GradMode::Overwrite)));
+            // The first run writes `grads`, the others their scratch (none of them with GradMode::Skip).
+            let grad_targets: Vec<Option<(&mut MlpGrads, GradMode)>> = if mode == GradMode::Skip {
+                (0..chunks).map(|_| None).collect()
+            } else {
+                std::iter::once(Some((&mut *grads, mode)))
+                    .chain(tape.scratch_grads.iter_mut().map(|g| Some((g, GradMode::Overwrite))))
+                    .collect()
+            };
             let work: Vec<_> = inputs
                 .zip(out_chunks.iter())
                 .zip(delta_chunks.iter_mut())
                 .zip(dx_chunks.iter_mut())
                 .zip(grad_targets)
                 .collect();
-            work.into_par_iter().for_each(|((((x, outs), deltas), dx), (g, mode))| {
-                self.backward_chunk(x, outs, deltas, dx.take(), g, mode, Parallelism::Serial);
+            work.into_par_iter().for_each(|((((x, outs), deltas), dx), g)| {
+                self.backward_chunk(x, outs, deltas, dx.take(), g, Parallelism::Serial);
             });
         }
-        if chunks > 1 {
+        if chunks > 1 && mode != GradMode::Skip {
             sum_into(grads, &tape.scratch_grads);
         }
         tape.input_grad_valid = input_grad == InputGrad::Compute;
@@ -314,8 +329,7 @@ impl Mlp {
         outputs: &[&[f32]],
         deltas: &mut [&mut [f32]],
         mut input_grad: Option<&mut [f32]>,
-        grads: &mut MlpGrads,
-        mode: GradMode,
+        mut grads: Option<(&mut MlpGrads, GradMode)>,
         par: Parallelism,
     ) {
         for i in (0..self.layers.len()).rev() {
@@ -327,8 +341,7 @@ impl Mlp {
                 outputs[i],
                 self.activation(i),
                 upper[0],
-                &mut grads.layers[i],
-                mode,
+                grads.as_mut().map(|(g, mode)| (&mut g.layers[i], *mode)),
                 dx,
                 par,
             );
@@ -429,6 +442,24 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn skipping_parameter_gradients_gives_the_same_input_gradient_and_leaves_grads_alone() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let net =
+            Mlp::new(&[7, 40, 33, 2], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
+        for batch in [1, 64, 257] {
+            let x = DMatrix::from_fn(7, batch, |_, _| rng.gen_range(-1.0f32..1.0));
+            let c = DMatrix::from_fn(2, batch, |_, _| rng.gen_range(-1.0f32..1.0));
+            let full = pass(&net, &x, &c, 1, GradMode::Overwrite);
+            for threads in [1, 2, 3] {
+                let skipped = pass(&net, &x, &c, threads, GradMode::Skip);
+                assert!((&full.0 - &skipped.0).abs().max() < 1e-6, "outputs, batch {batch}");
+                assert!((&full.1 - &skipped.1).abs().max() < 1e-6, "input grads, batch {batch}, {threads} threads");
+                assert!(skipped.2.iter().all(|&g| g == 0.5), "grads were written, batch {batch}, {threads} threads");
             }
         }
     }
