@@ -6,6 +6,7 @@ use crate::irl::{irl_config, show_iteration, Budget};
 use crate::paths::policies_dir;
 use crate::report::{svg_plot, Series};
 use crate::sac::{eval_curve, show_progress};
+use bicql_core::bc::{self, BcConfig, BcSummary};
 use bicql_core::bicql::{learn, LearnOptions, LearnSummary, RewardModel, RewardScaling};
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::eval::{normalized_score, steps_to_reach};
@@ -46,9 +47,24 @@ pub struct RunArgs {
     /// non-negative ((r − min)/std: no step the data covers is worth less than falling over).
     #[arg(long, default_value_t = RewardScaling::NonNegative)]
     reward_scaling: RewardScaling,
+    /// A JSON file of BcConfig fields replacing the budget's behavioural-cloning settings.
+    #[arg(long)]
+    bc_config: Option<PathBuf>,
+    /// Skip the behavioural-cloning baseline (by default it learns from the same demonstrations,
+    /// and its return is reported beside BiCQL-ML's).
+    #[arg(long)]
+    no_bc: bool,
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
+}
+
+/// The behavioural-cloning baseline at a budget.
+fn bc_config(budget: Budget, seed: u64) -> BcConfig {
+    match budget {
+        Budget::Quick => BcConfig { steps: 2_000, eval_every: 0, seed, ..BcConfig::default() },
+        Budget::Default | Budget::Full => BcConfig { seed, ..BcConfig::default() },
+    }
 }
 
 /// SAC on the learned reward at a budget.
@@ -116,7 +132,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     data.check(&data_path, Some(task))?;
     let demo_return = data.metadata.episodes.iter().map(|e| e.episode_return).sum::<f64>()
         / data.metadata.episodes.len().max(1) as f64;
-    println!("[1/3] demonstrations: {} transitions, mean true return {demo_return:.1}", data.len());
+    println!("[1/4] demonstrations: {} transitions, mean true return {demo_return:.1}", data.len());
 
     // 2. The reward.
     let irl_dir = out.join("irl");
@@ -142,7 +158,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     };
     let chosen = history.history.get(history.selected_iteration.wrapping_sub(1));
     println!(
-        "[2/3] BiCQL-ML: {} outer iterations, the reward of iteration {}: expert log-likelihood {}, held out {}",
+        "[2/4] BiCQL-ML: {} outer iterations, the reward of iteration {}: expert log-likelihood {}, held out {}",
         history.iterations,
         history.selected_iteration,
         chosen.map_or("-".into(), |l| format!("{:.3}", l.expert_log_likelihood)),
@@ -173,7 +189,31 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let final_return = summary.last_eval.map_or(f64::NAN, |e| e.1);
     let score = normalized_score(final_return, random, expert);
     let to_90 = steps_to_reach(&curve, random + 0.9 * (expert - random));
-    println!("[3/3] SAC on the learned reward: final true return {final_return:.1}, normalised score {score:.1}");
+    println!("[3/4] SAC on the learned reward: final true return {final_return:.1}, normalised score {score:.1}");
+
+    // 4. The behavioural-cloning baseline on the same demonstrations (seconds to a minute).
+    let bc_dir = out.join("bc");
+    let bc: Option<BcSummary> = if args.no_bc {
+        None
+    } else {
+        let summary = match store::read_json::<BcSummary>(&bc_dir.join("summary.json")) {
+            Ok(s) => s,
+            Err(_) => {
+                let bc_cfg = match &args.bc_config {
+                    Some(path) => store::read_json(path)?,
+                    None => bc_config(args.budget, args.seed),
+                };
+                bc::train(&data, task, &bc_cfg, &bc_dir, &mut |_| {})?
+            }
+        };
+        let last = summary.evals.last().map_or(f64::NAN, |e| e.mean_return);
+        println!(
+            "[4/4] BC baseline on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
+            normalized_score(last, returns.random.mean_return, returns.expert.mean_return)
+        );
+        Some(summary)
+    };
+    let bc_final = bc.as_ref().and_then(|s| s.evals.last()).map(|e| (e.mean_return, e.std_return));
 
     // The report.
     let svg = svg_plot(
@@ -187,11 +227,19 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
             },
             Series { label: "expert", color: "#2ca02c", points: vec![(0.0, expert)], reference: true },
             Series { label: "random", color: "#d62728", points: vec![(0.0, random)], reference: true },
-        ],
+        ]
+        .into_iter()
+        .chain(bc_final.map(|(r, _)| Series {
+            label: "BC (offline)",
+            color: "#ff7f0e",
+            points: vec![(0.0, r)],
+            reference: true,
+        }))
+        .collect::<Vec<_>>(),
     );
     store::write_atomic(&out.join("return.svg"), svg.as_bytes())?;
     let markdown =
-        report_markdown(&args, &budget, &data, demo_return, &history, &summary, expert, random, score, to_90);
+        report_markdown(&args, &budget, &data, demo_return, &history, &summary, bc_final, expert, random, score, to_90);
     store::write_atomic(&out.join("report.md"), markdown.as_bytes())?;
     let last = chosen;
     let result = RunResult {
@@ -216,6 +264,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         selected_iteration: history.selected_iteration,
         chosen_reward_change: last.and_then(|l| l.reward_change),
         chosen_spearman: last.and_then(|l| l.spearman_true_reward),
+        bc_final_return: bc_final.map(|b| b.0),
+        bc_normalised_score: bc_final.map(|b| normalized_score(b.0, random, expert)),
     };
     store::write_json(&out.join("result.json"), &result)?;
     println!("report: {} (plot: {})", out.join("report.md").display(), out.join("return.svg").display());
@@ -251,6 +301,11 @@ pub struct RunResult {
     pub selected_iteration: usize,
     pub chosen_reward_change: Option<f64>,
     pub chosen_spearman: Option<f64>,
+    /// The behavioural-cloning baseline on the same demonstrations (absent with --no-bc).
+    #[serde(default)]
+    pub bc_final_return: Option<f64>,
+    #[serde(default)]
+    pub bc_normalised_score: Option<f64>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -261,6 +316,7 @@ fn report_markdown(
     demo_return: f64,
     irl: &LearnSummary,
     sac: &SacSummary,
+    bc: Option<(f64, f64)>,
     expert: f64,
     random: f64,
     score: f64,
@@ -284,6 +340,13 @@ fn report_markdown(
     let _ = writeln!(m, "| learned reward as SAC sees it | {} |", args.reward_scaling);
     let _ = writeln!(m, "| demonstrations | {} transitions, mean true return {demo_return:.1} |", data.len());
     let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
+    if let Some((r, sd)) = bc {
+        let _ = writeln!(
+            m,
+            "| baseline: BC on the same demonstrations | {r:.1} ± {sd:.1} (normalised {:.1}) |",
+            normalized_score(r, random, expert)
+        );
+    }
     let _ = writeln!(m, "\n## BiCQL-ML, per outer iteration\n");
     let _ = writeln!(
         m,
@@ -317,7 +380,7 @@ fn report_markdown(
             s.soft_value_m500
         );
     }
-    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies).");
+    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies), `bc/` (the baseline's policy and `evals.csv`).");
     let _ = writeln!(
         m,
         "Reproduce: `scripts/bicql --threads {} run --task {} --trajectories {} --budget {budget} --seed {}{}` \

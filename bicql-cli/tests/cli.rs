@@ -237,6 +237,8 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
             "eval_every": 1000, "eval_episodes": 2, "checkpoint_every": 1000, "log_every": 500}"#,
     )
     .unwrap();
+    let tiny_bc = dir.join("bc.json");
+    std::fs::write(&tiny_bc, r#"{"steps": 300, "eval_every": 0, "eval_episodes": 2}"#).unwrap();
     let tiny_irl = dir.join("irl.json");
     std::fs::write(
         &tiny_irl,
@@ -271,18 +273,20 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
         Command::new(env!("CARGO_BIN_EXE_bicql"))
             .env("BICQL_ASSETS", &assets)
             .args(["run", "--quiet", "--trajectories", "2", "--out", &p(&report_dir)])
-            .args(["--irl-config", &p(&tiny_irl), "--sac-config", &p(&tiny_sac)])
+            .args(["--irl-config", &p(&tiny_irl), "--sac-config", &p(&tiny_sac), "--bc-config", &p(&tiny_bc)])
             .output()
             .unwrap()
     };
     let out = main_job();
     assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
     let text = stdout(&out);
-    assert!(text.contains("[3/3]") && text.contains("normalised score"), "{text}");
+    assert!(text.contains("[3/4]") && text.contains("normalised score"), "{text}");
+    assert!(text.contains("[4/4] BC baseline"), "{text}");
     let report = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
     assert!(report.contains("normalised score") && report.contains("| 2 (chosen) |"), "{report}");
     let svg = std::fs::read_to_string(report_dir.join("return.svg")).unwrap();
-    assert_eq!(svg.matches("<polyline").count(), 3);
+    assert_eq!(svg.matches("<polyline").count(), 4, "SAC, expert, random and BC");
+    assert!(report.contains("baseline: BC on the same demonstrations"), "{report}");
     // The run's numbers, for tables over many runs; an unfinished folder is skipped, said so.
     let out = bicql(&["results", &p(&report_dir), &p(&dir.join("unfinished"))]);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -291,6 +295,7 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
         serde_json::from_str(stdout(&bicql(&["results", "--json", &p(&report_dir)])).trim()).unwrap();
     assert_eq!(json["reward_scaling"], "non-negative");
     assert!(json["normalised_score"].is_number() && json["env_steps"] == 3000, "{json}");
+    assert!(json["bc_normalised_score"].is_number(), "{json}");
     // BC on the same demonstrations: a policy `bicql eval` loads.
     let bc_dir = dir.join("bc");
     let demos = report_dir.join("demonstrations.hdf5");
