@@ -9,6 +9,7 @@ mod dataset;
 mod envs;
 mod eval;
 mod experts;
+mod figures;
 mod irl;
 mod paths;
 mod progress;
@@ -60,6 +61,9 @@ enum Command {
     Bc(bc::BcArgs),
     /// One markdown table over finished `bicql run` folders (their result.json).
     Results(results::ResultsArgs),
+    /// The paper's figures (true return vs env steps per task, one figure per data regime, seeds
+    /// averaged, BC and the expert as levels) and their table, from finished `bicql run` folders.
+    Figures(figures::FiguresArgs),
     /// Measure speed (env steps against bare mj_step, training steps against the GEMM peak).
     Bench(bench::BenchArgs),
 }
@@ -88,6 +92,7 @@ fn main() -> ExitCode {
         Command::Irl(args) => irl::run(args),
         Command::Bc(args) => bc::run(args),
         Command::Results(args) => results::run(args),
+        Command::Figures(args) => figures::run(args),
         Command::Bench(args) => bench::run(args),
     });
     match result {

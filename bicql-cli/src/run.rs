@@ -219,22 +219,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let svg = svg_plot(
         &format!("{}: SAC on the BiCQL-ML reward ({} expert trajectories)", task.gym_id(), args.trajectories),
         &[
-            Series {
-                label: "SAC on learned r",
-                color: "#1f77b4",
-                points: curve.iter().map(|&(s, r)| (s as f64, r)).collect(),
-                reference: false,
-            },
-            Series { label: "expert", color: "#2ca02c", points: vec![(0.0, expert)], reference: true },
-            Series { label: "random", color: "#d62728", points: vec![(0.0, random)], reference: true },
+            Series::curve("SAC on learned r", "#1f77b4", curve.iter().map(|&(s, r)| (s as f64, r)).collect()),
+            Series::level("expert", "#2ca02c", expert),
+            Series::level("random", "#d62728", random),
         ]
         .into_iter()
-        .chain(bc_final.map(|(r, _)| Series {
-            label: "BC (offline)",
-            color: "#ff7f0e",
-            points: vec![(0.0, r)],
-            reference: true,
-        }))
+        .chain(bc_final.map(|(r, _)| Series::level("BC (offline)", "#ff7f0e", r)))
         .collect::<Vec<_>>(),
     );
     store::write_atomic(&out.join("return.svg"), svg.as_bytes())?;

@@ -169,7 +169,11 @@ pub fn show_progress(bar: &indicatif::ProgressBar, p: &bicql_core::sac::Progress
 
 /// `(env step, mean true return)` of a SAC run's evaluations.
 pub fn eval_curve(run: &std::path::Path) -> Vec<(u64, f64)> {
-    let evals = std::fs::read_to_string(run.join("evals.csv")).unwrap_or_default();
+    parse_eval_curve(&std::fs::read_to_string(run.join("evals.csv")).unwrap_or_default())
+}
+
+/// `(env step, mean true return)` rows of an `evals.csv` text.
+pub fn parse_eval_curve(evals: &str) -> Vec<(u64, f64)> {
     evals
         .lines()
         .skip(1)

@@ -296,6 +296,17 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     assert_eq!(json["reward_scaling"], "non-negative");
     assert!(json["normalised_score"].is_number() && json["env_steps"] == 3000, "{json}");
     assert!(json["bc_normalised_score"].is_number(), "{json}");
+    // The paper-style figure and table over the runs of a folder (the parent is searched one level down).
+    let figures = dir.join("figures");
+    let out = bicql(&["figures", &p(&dir), "--out", &p(&figures)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let svg = std::fs::read_to_string(figures.join("figure-default-2traj.svg")).unwrap();
+    assert!(svg.contains("Hopper-v4 (1 seed)") && svg.contains(">BC</text>"), "{svg}");
+    let table = std::fs::read_to_string(figures.join("figures.md")).unwrap();
+    assert!(table.contains("| default | 2 | hopper | 1 |"), "{table}");
+    let out = bicql(&["figures", &p(&dir.join("assets")), "--out", &p(&figures)]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("holds no `bicql run` folder"), "{}", stderr(&out));
     // BC on the same demonstrations: a policy `bicql eval` loads.
     let bc_dir = dir.join("bc");
     let demos = report_dir.join("demonstrations.hdf5");

@@ -1,0 +1,198 @@
+//! `bicql figures`: the paper's figures (true return vs env steps, one panel per task, one figure
+//! per data regime) and their table, from the folders of many `bicql run`s — typically the grid
+//! of `scripts/grid.sh`. Seeds of one cell are drawn as their mean with the range over seeds as
+//! a band; BC (learned from the same demonstrations) and the shipped expert and random policy
+//! are dashed levels.
+
+use crate::report::{svg_figure, Panel, Series};
+use crate::run::RunResult;
+use crate::sac::eval_curve;
+use bicql_core::store;
+use clap::Args;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct FiguresArgs {
+    /// `bicql run` folders, or folders holding them (searched one level down, e.g. runs/grid).
+    /// Unfinished runs (no result.json) are skipped and named.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Where to write `figure-<budget>-<N>traj.svg` (one per budget and regime) and `figures.md`.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// The finished runs among `paths` (each a run folder or a folder of run folders), sorted.
+fn collect(paths: &[PathBuf]) -> anyhow::Result<Vec<(PathBuf, RunResult)>> {
+    let mut dirs = Vec::new();
+    for path in paths {
+        if !path.is_dir() {
+            anyhow::bail!("{}: not a folder (pass `bicql run` output folders)", path.display());
+        }
+        if path.join("result.json").exists() || path.join("irl").exists() {
+            dirs.push(path.clone());
+        } else {
+            let mut children: Vec<PathBuf> = std::fs::read_dir(path)?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.is_dir() && (p.join("result.json").exists() || p.join("irl").exists()))
+                .collect();
+            if children.is_empty() {
+                anyhow::bail!("{}: holds no `bicql run` folder (none has result.json or irl/)", path.display());
+            }
+            children.sort();
+            dirs.extend(children);
+        }
+    }
+    let mut runs = Vec::new();
+    for dir in dirs {
+        let path = dir.join("result.json");
+        if !path.exists() {
+            eprintln!("skipped {}: no result.json (unfinished run?)", dir.display());
+            continue;
+        }
+        let result: RunResult = store::read_json(&path)?;
+        runs.push((dir, result));
+    }
+    Ok(runs)
+}
+
+/// A run's learning curve: `sac/evals.csv` of a run folder, or `sac_evals.csv` of a result
+/// committed under docs/results (which keeps the small files only).
+fn run_curve(dir: &Path) -> Vec<(u64, f64)> {
+    let curve = eval_curve(&dir.join("sac"));
+    if curve.is_empty() {
+        let committed = std::fs::read_to_string(dir.join("sac_evals.csv")).unwrap_or_default();
+        return crate::sac::parse_eval_curve(&committed);
+    }
+    curve
+}
+
+/// Mean, standard deviation (n − 1) of `xs`.
+fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let var = if xs.len() > 1 { xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (mean, var.sqrt())
+}
+
+/// The seeds' learning curves on the env steps every one of them evaluated at: `(step, mean, min, max)`.
+fn seed_band(curves: &[Vec<(u64, f64)>]) -> Vec<(f64, f64, f64, f64)> {
+    let Some(first) = curves.first() else { return Vec::new() };
+    first
+        .iter()
+        .filter_map(|&(step, _)| {
+            let values: Vec<f64> = curves.iter().filter_map(|c| c.iter().find(|p| p.0 == step).map(|p| p.1)).collect();
+            (values.len() == curves.len()).then(|| {
+                let mean = values.iter().sum::<f64>() / values.len() as f64;
+                let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                (step as f64, mean, lo, hi)
+            })
+        })
+        .collect()
+}
+
+pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
+    let runs = collect(&args.runs)?;
+    if runs.is_empty() {
+        anyhow::bail!("no finished `bicql run` among the folders given (none holds a result.json yet)");
+    }
+    // (budget, trajectories) → task → runs (seeds).
+    let mut cells: BTreeMap<(String, usize), BTreeMap<String, Vec<&(PathBuf, RunResult)>>> = BTreeMap::new();
+    for run in &runs {
+        let r = &run.1;
+        cells.entry((r.budget.clone(), r.trajectories)).or_default().entry(r.task.clone()).or_default().push(run);
+    }
+    let mut md = String::from("# Figures\n\nMade by `bicql figures`; every number is the last evaluation of each run ");
+    md.push_str("(10 deterministic episodes), averaged over the seeds of its cell.\n\n");
+    md.push_str("| budget | trajectories | task | seeds | BiCQL-ML normalised | BiCQL-ML final return | BC normalised | env steps to 90 (per seed) |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|\n");
+    let mut figures = Vec::new();
+    for ((budget, trajectories), tasks) in &cells {
+        let mut panels = Vec::new();
+        for (task, seeds) in tasks {
+            let r0 = &seeds[0].1;
+            let curves: Vec<Vec<(u64, f64)>> = seeds.iter().map(|(dir, _)| run_curve(dir)).collect();
+            let band = seed_band(&curves);
+            let scores: Vec<f64> = seeds.iter().map(|s| s.1.normalised_score).collect();
+            let finals: Vec<f64> = seeds.iter().map(|s| s.1.final_return).collect();
+            let bc_scores: Vec<f64> = seeds.iter().filter_map(|s| s.1.bc_normalised_score).collect();
+            let bc_returns: Vec<f64> = seeds.iter().filter_map(|s| s.1.bc_final_return).collect();
+            let (score, score_sd) = mean_std(&scores);
+            let (ret, ret_sd) = mean_std(&finals);
+            let _ = writeln!(
+                md,
+                "| {budget} | {trajectories} | {task} | {} | {score:.1} ± {score_sd:.1} | {ret:.1} ± {ret_sd:.1} | {} | {} |",
+                seeds.len(),
+                if bc_scores.is_empty() {
+                    "-".to_string()
+                } else {
+                    let (m, sd) = mean_std(&bc_scores);
+                    format!("{m:.1} ± {sd:.1}")
+                },
+                seeds
+                    .iter()
+                    .map(|s| s.1.steps_to_90.map_or("not reached".to_string(), |v| v.to_string()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            let mut series = vec![Series {
+                band: if seeds.len() > 1 {
+                    band.iter().map(|&(x, _, lo, hi)| (x, lo, hi)).collect()
+                } else {
+                    Vec::new()
+                },
+                ..Series::curve("BiCQL-ML → SAC", "#1f77b4", band.iter().map(|&(x, m, _, _)| (x, m)).collect())
+            }];
+            if !bc_returns.is_empty() {
+                series.push(Series::level("BC", "#ff7f0e", mean_std(&bc_returns).0));
+            }
+            series.push(Series::level("expert", "#2ca02c", r0.expert_return));
+            series.push(Series::level("random", "#d62728", r0.random_return));
+            let seeds_note = if seeds.len() == 1 { "1 seed".to_string() } else { format!("{} seeds", seeds.len()) };
+            let name = task.parse::<bicql_envs::Task>().map_or(task.clone(), |t| t.gym_id().to_string());
+            panels.push(Panel { title: format!("{name} ({seeds_note})"), series });
+        }
+        let title = format!(
+            "{trajectories} expert {} (budget {budget})",
+            if *trajectories == 1 { "trajectory" } else { "trajectories" }
+        );
+        let subtitle = "true return of SAC trained on the BiCQL-ML reward: mean over seeds, band: their range";
+        let name = format!("figure-{budget}-{trajectories}traj.svg");
+        store::write_atomic(&args.out.join(&name), svg_figure(&title, subtitle, &panels, 4).as_bytes())?;
+        figures.push(name);
+    }
+    md.push('\n');
+    for name in &figures {
+        let _ = writeln!(md, "![{name}]({name})\n");
+    }
+    let _ = writeln!(
+        md,
+        "Runs: {}.",
+        runs.iter().map(|(d, _)| format!("`{}`", d.display())).collect::<Vec<_>>().join(", ")
+    );
+    store::write_atomic(&args.out.join("figures.md"), md.as_bytes())?;
+    print!("{}", md.lines().take_while(|l| !l.starts_with("![")).collect::<Vec<_>>().join("\n"));
+    println!();
+    for name in &figures {
+        println!("wrote {}", Path::new(&args.out).join(name).display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seeds_are_averaged_on_the_steps_all_of_them_reached() {
+        let a = vec![(10, 1.0), (20, 3.0), (30, 5.0)];
+        let b = vec![(10, 3.0), (20, 7.0)];
+        assert_eq!(seed_band(&[a, b]), vec![(10.0, 2.0, 1.0, 3.0), (20.0, 5.0, 3.0, 7.0)]);
+        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 2f64.sqrt()));
+        assert_eq!(mean_std(&[4.0]), (4.0, 0.0));
+    }
+}
