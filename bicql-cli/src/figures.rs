@@ -25,6 +25,9 @@ pub struct FiguresArgs {
     out: PathBuf,
 }
 
+/// The seeds of one cell (task × regime × budget): run folder and result.
+type Seeds<'a> = Vec<&'a (PathBuf, RunResult)>;
+
 /// The finished runs among `paths` (each a run folder or a folder of run folders), sorted.
 fn collect(paths: &[PathBuf]) -> anyhow::Result<Vec<(PathBuf, RunResult)>> {
     let mut dirs = Vec::new();
@@ -101,7 +104,7 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("no finished `bicql run` among the folders given (none holds a result.json yet)");
     }
     // (budget, trajectories) → task → runs (seeds).
-    let mut cells: BTreeMap<(String, usize), BTreeMap<String, Vec<&(PathBuf, RunResult)>>> = BTreeMap::new();
+    let mut cells: BTreeMap<(String, usize), BTreeMap<String, Seeds<'_>>> = BTreeMap::new();
     for run in &runs {
         let r = &run.1;
         cells.entry((r.budget.clone(), r.trajectories)).or_default().entry(r.task.clone()).or_default().push(run);
