@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The paper's grid: `bicql run` on every task with a shipped expert × {1, 10} expert trajectories × seeds,
 # then one table of all of them (docs/results.md) and the paper-style figures (bicql figures, in <out>/figures).
-# Every run resumes where it stopped, so the script can be killed and started again. Runs go two at a time with one thread each (two 1-thread runs side by side use the
-# two cores better than one 2-thread run; docs/benchmarks.md).
+# Every run resumes where it stopped, so the script can be killed and started again. Runs go two at a time
+# with one thread each (two 1-thread runs side by side use the two cores better than one 2-thread run;
+# docs/benchmarks.md).
 #
 #   scripts/grid.sh [--budget default] [--seeds "0 1 2"] [--tasks "hopper walker2d halfcheetah ant"] [--out runs/grid]
 set -euo pipefail
