@@ -18,6 +18,7 @@ mod results;
 mod rollout;
 mod run;
 mod sac;
+mod valuedice;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -59,6 +60,8 @@ enum Command {
     Irl(irl::IrlArgs),
     /// The behavioural-cloning baseline: regress a dataset's expert actions, measure the true return.
     Bc(bc::BcArgs),
+    /// The offline ValueDICE baseline: match the expert's state-action distribution, measure the true return.
+    Valuedice(valuedice::ValueDiceArgs),
     /// One markdown table over finished `bicql run` folders (their result.json).
     Results(results::ResultsArgs),
     /// The paper's figures (true return vs env steps per task, one figure per data regime, seeds
@@ -91,6 +94,7 @@ fn main() -> ExitCode {
         Command::Dataset(args) => dataset::run(args),
         Command::Irl(args) => irl::run(args),
         Command::Bc(args) => bc::run(args),
+        Command::Valuedice(args) => valuedice::run(args),
         Command::Results(args) => results::run(args),
         Command::Figures(args) => figures::run(args),
         Command::Bench(args) => bench::run(args),

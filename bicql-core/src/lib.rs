@@ -5,6 +5,7 @@
 //!   the tanh-squashed Gaussian policy head, named parameters.
 //! * [`bicql`]: BiCQL-ML, the bi-level reward learner, and the saved [`bicql::RewardModel`].
 //! * [`bc`]: behavioural cloning, the baseline that regresses the expert's actions.
+//! * [`valuedice`]: offline ValueDICE, the baseline that matches the expert's state-action distribution.
 //! * [`soft_value`]: the importance-sampled soft value over the action box.
 //! * [`sac`]: Soft Actor-Critic, one file top to bottom, with exact checkpoints.
 //! * [`policy`]: a saved policy (safetensors + JSON card); [`eval`]: true returns of a policy.
@@ -26,3 +27,4 @@ pub mod reward;
 pub mod sac;
 pub mod soft_value;
 pub mod store;
+pub mod valuedice;

@@ -1,0 +1,102 @@
+//! `bicql valuedice`: the offline ValueDICE baseline on a dataset's expert transitions.
+
+use bicql_core::dataset::Dataset;
+use bicql_core::eval::normalized_score;
+use bicql_core::experts::load_returns;
+use bicql_core::store;
+use bicql_core::valuedice::{train, ValueDiceConfig, ValueDiceOptions};
+use bicql_envs::Task;
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct ValueDiceArgs {
+    /// The dataset (HDF5, D4RL's layout); ValueDICE learns from its expert transitions (all of
+    /// them when none are marked).
+    #[arg(long)]
+    data: PathBuf,
+    /// The task (default: the dataset's own, from its metadata).
+    #[arg(long)]
+    task: Option<Task>,
+    /// Output folder: policy/, evals.csv, checkpoints/, summary.json.
+    #[arg(long)]
+    out: PathBuf,
+    /// Gradient steps (default 100,000).
+    #[arg(long)]
+    steps: Option<usize>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// A JSON file of ValueDiceConfig fields (the rest keep their defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Continue the run in --out from its latest checkpoint (its configuration is reused; --steps may extend it).
+    #[arg(long)]
+    resume: bool,
+    /// Stop after this step as if interrupted (resume later with --resume).
+    #[arg(long)]
+    stop_at: Option<usize>,
+    /// No progress lines.
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn run(args: ValueDiceArgs) -> anyhow::Result<ExitCode> {
+    let data = Dataset::read_hdf5(&args.data)?;
+    let task = match args.task.or_else(|| data.metadata.task.as_deref().and_then(|t| t.parse().ok())) {
+        Some(t) => t,
+        None => anyhow::bail!("{}: the dataset names no task; pass --task", args.data.display()),
+    };
+    data.check(&args.data, Some(task))?;
+    let mut config = if args.resume {
+        let path = args.out.join("config.json");
+        let saved: serde_json::Value = store::read_json(&path)?;
+        anyhow::ensure!(
+            args.config.is_none() && args.seed.is_none(),
+            "--resume continues the run's own configuration ({}); only --steps may change it",
+            path.display()
+        );
+        serde_json::from_value(saved["config"].clone())
+            .map_err(|e| anyhow::anyhow!("{}: field `config`: {e}", path.display()))?
+    } else {
+        match &args.config {
+            Some(path) => store::read_json::<ValueDiceConfig>(path)?,
+            None => ValueDiceConfig::default(),
+        }
+    };
+    if let Some(steps) = args.steps {
+        config.steps = steps;
+    }
+    if let Some(seed) = args.seed {
+        config.seed = seed;
+    }
+    let quiet = args.quiet;
+    let options = ValueDiceOptions { resume: args.resume, stop_at: args.stop_at };
+    let summary = train(&data, task, &config, &args.out, &options, &mut |e| {
+        if !quiet {
+            eprintln!(
+                "step {:>7}  J {:+.4}  action MSE on D_E {:.4}  true return {:.1} ± {:.1} (length {:.0})",
+                e.step, e.objective, e.action_mse, e.mean_return, e.std_return, e.mean_length
+            );
+        }
+    })?;
+    let Some(last) = summary.evals.last() else {
+        println!("stopped before the first evaluation; resume with --resume");
+        return Ok(ExitCode::SUCCESS);
+    };
+    println!(
+        "ValueDICE on {} expert transitions of {}: true return {:.1} ± {:.1} at step {}",
+        summary.expert_transitions, summary.task, last.mean_return, last.std_return, last.step
+    );
+    if let Ok(returns) = load_returns(&crate::paths::policies_dir(task)) {
+        let score = normalized_score(last.mean_return, returns.random.mean_return, returns.expert.mean_return);
+        println!(
+            "normalised score {score:.1} (shipped expert {:.1}, random {:.1})",
+            returns.expert.mean_return, returns.random.mean_return
+        );
+    }
+    if last.step == config.steps {
+        println!("policy written to {}", summary.policy_dir.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
