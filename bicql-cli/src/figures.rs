@@ -1,8 +1,8 @@
 //! `bicql figures`: the paper's figures (true return vs env steps, one panel per task, one figure
 //! per data regime) and their table, from the folders of many `bicql run`s — typically the grid
 //! of `scripts/grid.sh`. Seeds of one cell are drawn as their mean with the range over seeds as
-//! a band; BC (learned from the same demonstrations) and the shipped expert and random policy
-//! are dashed levels.
+//! a band; BC and ValueDICE (learned offline from the same demonstrations) and the shipped expert
+//! and random policy are dashed levels.
 
 use crate::report::{svg_figure, Panel, Series};
 use crate::run::RunResult;
@@ -110,9 +110,12 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
         cells.entry((r.budget.clone(), r.trajectories)).or_default().entry(r.task.clone()).or_default().push(run);
     }
     let mut md = String::from("# Figures\n\nMade by `bicql figures`; every number is the last evaluation of each run ");
-    md.push_str("(10 deterministic episodes), averaged over the seeds of its cell.\n\n");
-    md.push_str("| budget | trajectories | task | seeds | BiCQL-ML normalised | BiCQL-ML final return | BC normalised | env steps to 90 (per seed) |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|\n");
+    md.push_str("(10 deterministic episodes), mean ± std over the seeds of its cell (for the baselines: over the\n");
+    md.push_str(
+        "seeds that ran them, their count in brackets). BC and ValueDICE learn from the same demonstrations.\n\n",
+    );
+    md.push_str("| budget | trajectories | task | seeds | BiCQL-ML normalised | BiCQL-ML final return | BC normalised | ValueDICE normalised | env steps to 90 (per seed) |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|\n");
     let mut figures = Vec::new();
     for ((budget, trajectories), tasks) in &cells {
         let mut panels = Vec::new();
@@ -124,18 +127,24 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
             let finals: Vec<f64> = seeds.iter().map(|s| s.1.final_return).collect();
             let bc_scores: Vec<f64> = seeds.iter().filter_map(|s| s.1.bc_normalised_score).collect();
             let bc_returns: Vec<f64> = seeds.iter().filter_map(|s| s.1.bc_final_return).collect();
+            let vd_scores: Vec<f64> = seeds.iter().filter_map(|s| s.1.valuedice_normalised_score).collect();
+            let vd_returns: Vec<f64> = seeds.iter().filter_map(|s| s.1.valuedice_final_return).collect();
+            let summary = |xs: &[f64]| {
+                if xs.is_empty() {
+                    "-".to_string()
+                } else {
+                    let (m, sd) = mean_std(xs);
+                    format!("{m:.1} ± {sd:.1} ({})", xs.len())
+                }
+            };
             let (score, score_sd) = mean_std(&scores);
             let (ret, ret_sd) = mean_std(&finals);
             let _ = writeln!(
                 md,
-                "| {budget} | {trajectories} | {task} | {} | {score:.1} ± {score_sd:.1} | {ret:.1} ± {ret_sd:.1} | {} | {} |",
+                "| {budget} | {trajectories} | {task} | {} | {score:.1} ± {score_sd:.1} | {ret:.1} ± {ret_sd:.1} | {} | {} | {} |",
                 seeds.len(),
-                if bc_scores.is_empty() {
-                    "-".to_string()
-                } else {
-                    let (m, sd) = mean_std(&bc_scores);
-                    format!("{m:.1} ± {sd:.1}")
-                },
+                summary(&bc_scores),
+                summary(&vd_scores),
                 seeds
                     .iter()
                     .map(|s| s.1.steps_to_90.map_or("not reached".to_string(), |v| v.to_string()))
@@ -152,6 +161,9 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
             }];
             if !bc_returns.is_empty() {
                 series.push(Series::level("BC", "#ff7f0e", mean_std(&bc_returns).0));
+            }
+            if !vd_returns.is_empty() {
+                series.push(Series::level("ValueDICE", "#9467bd", mean_std(&vd_returns).0));
             }
             series.push(Series::level("expert", "#2ca02c", r0.expert_return));
             series.push(Series::level("random", "#d62728", r0.random_return));

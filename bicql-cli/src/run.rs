@@ -14,6 +14,7 @@ use bicql_core::experts::load_returns;
 use bicql_core::policy::Policy;
 use bicql_core::sac::{train, SacConfig, SacSummary, TrainOptions};
 use bicql_core::store;
+use bicql_core::valuedice::{self, ValueDiceConfig, ValueDiceOptions, ValueDiceSummary};
 use bicql_envs::Task;
 use clap::Args;
 use std::fmt::Write as _;
@@ -54,6 +55,13 @@ pub struct RunArgs {
     /// and its return is reported beside BiCQL-ML's).
     #[arg(long)]
     no_bc: bool,
+    /// Also run the offline ValueDICE baseline on the same demonstrations (about 10 minutes per
+    /// core at the default budget), reported beside BiCQL-ML's return.
+    #[arg(long)]
+    valuedice: bool,
+    /// A JSON file of ValueDiceConfig fields replacing the budget's ValueDICE settings.
+    #[arg(long)]
+    valuedice_config: Option<PathBuf>,
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
@@ -64,6 +72,15 @@ fn bc_config(budget: Budget, seed: u64) -> BcConfig {
     match budget {
         Budget::Quick => BcConfig { steps: 2_000, eval_every: 0, seed, ..BcConfig::default() },
         Budget::Default | Budget::Full => BcConfig { seed, ..BcConfig::default() },
+    }
+}
+
+/// The ValueDICE baseline at a budget.
+fn valuedice_config(budget: Budget, seed: u64) -> ValueDiceConfig {
+    match budget {
+        Budget::Quick => ValueDiceConfig { steps: 2_000, eval_every: 0, seed, ..ValueDiceConfig::default() },
+        Budget::Default => ValueDiceConfig { seed, ..ValueDiceConfig::default() },
+        Budget::Full => ValueDiceConfig { steps: 300_000, seed, ..ValueDiceConfig::default() },
     }
 }
 
@@ -108,6 +125,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         out.display()
     );
 
+    let stages = 3 + usize::from(!args.no_bc) + usize::from(args.valuedice);
+
     // One process per run folder (its stages lock their own subfolders too).
     let _lock = store::OutputLock::acquire(&out)?;
 
@@ -132,7 +151,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     data.check(&data_path, Some(task))?;
     let demo_return = data.metadata.episodes.iter().map(|e| e.episode_return).sum::<f64>()
         / data.metadata.episodes.len().max(1) as f64;
-    println!("[1/4] demonstrations: {} transitions, mean true return {demo_return:.1}", data.len());
+    println!("[1/{stages}] demonstrations: {} transitions, mean true return {demo_return:.1}", data.len());
 
     // 2. The reward.
     let irl_dir = out.join("irl");
@@ -158,7 +177,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     };
     let chosen = history.history.get(history.selected_iteration.wrapping_sub(1));
     println!(
-        "[2/4] BiCQL-ML: {} outer iterations, the reward of iteration {}: expert log-likelihood {}, held out {}",
+        "[2/{stages}] BiCQL-ML: {} outer iterations, the reward of iteration {}: expert log-likelihood {}, held out {}",
         history.iterations,
         history.selected_iteration,
         chosen.map_or("-".into(), |l| format!("{:.3}", l.expert_log_likelihood)),
@@ -189,7 +208,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let final_return = summary.last_eval.map_or(f64::NAN, |e| e.1);
     let score = normalized_score(final_return, random, expert);
     let to_90 = steps_to_reach(&curve, random + 0.9 * (expert - random));
-    println!("[3/4] SAC on the learned reward: final true return {final_return:.1}, normalised score {score:.1}");
+    println!(
+        "[3/{stages}] SAC on the learned reward: final true return {final_return:.1}, normalised score {score:.1}"
+    );
 
     // 4. The behavioural-cloning baseline on the same demonstrations (seconds to a minute).
     let bc_dir = out.join("bc");
@@ -208,12 +229,50 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         };
         let last = summary.evals.last().map_or(f64::NAN, |e| e.mean_return);
         println!(
-            "[4/4] BC baseline on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
+            "[4/{stages}] BC baseline on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
             normalized_score(last, returns.random.mean_return, returns.expert.mean_return)
         );
         Some(summary)
     };
     let bc_final = bc.as_ref().and_then(|s| s.evals.last()).map(|e| (e.mean_return, e.std_return));
+
+    // 5. The offline ValueDICE baseline on the same demonstrations (on request; resumable).
+    let vd_dir = out.join("valuedice");
+    let vd: Option<ValueDiceSummary> = if !args.valuedice {
+        None
+    } else {
+        let summary = match store::read_json::<ValueDiceSummary>(&vd_dir.join("summary.json")) {
+            Ok(s) => s,
+            Err(_) => {
+                let vd_cfg = match &args.valuedice_config {
+                    Some(path) => store::read_json(path)?,
+                    None => valuedice_config(args.budget, args.seed),
+                };
+                let resume = store::Checkpoints::new(vd_dir.join("checkpoints")).latest()?.is_some();
+                let bar = crate::progress::bar(vd_cfg.steps as u64, "ValueDICE steps", args.quiet);
+                let s = valuedice::train(
+                    &data,
+                    task,
+                    &vd_cfg,
+                    &vd_dir,
+                    &ValueDiceOptions { resume, stop_at: None },
+                    &mut |e| {
+                        bar.set_position(e.step as u64);
+                        bar.set_message(format!("true return {:.1}", e.mean_return));
+                    },
+                )?;
+                bar.finish_and_clear();
+                s
+            }
+        };
+        let last = summary.evals.last().map_or(f64::NAN, |e| e.mean_return);
+        println!(
+            "[{stages}/{stages}] ValueDICE baseline on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
+            normalized_score(last, returns.random.mean_return, returns.expert.mean_return)
+        );
+        Some(summary)
+    };
+    let vd_final = vd.as_ref().and_then(|s| s.evals.last()).map(|e| (e.mean_return, e.std_return));
 
     // The report.
     let svg = svg_plot(
@@ -225,11 +284,23 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         ]
         .into_iter()
         .chain(bc_final.map(|(r, _)| Series::level("BC (offline)", "#ff7f0e", r)))
+        .chain(vd_final.map(|(r, _)| Series::level("ValueDICE (offline)", "#9467bd", r)))
         .collect::<Vec<_>>(),
     );
     store::write_atomic(&out.join("return.svg"), svg.as_bytes())?;
-    let markdown =
-        report_markdown(&args, &budget, &data, demo_return, &history, &summary, bc_final, expert, random, score, to_90);
+    let markdown = report_markdown(
+        &args,
+        &budget,
+        &data,
+        demo_return,
+        &history,
+        &summary,
+        [bc_final, vd_final],
+        expert,
+        random,
+        score,
+        to_90,
+    );
     store::write_atomic(&out.join("report.md"), markdown.as_bytes())?;
     let last = chosen;
     let result = RunResult {
@@ -256,6 +327,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         chosen_spearman: last.and_then(|l| l.spearman_true_reward),
         bc_final_return: bc_final.map(|b| b.0),
         bc_normalised_score: bc_final.map(|b| normalized_score(b.0, random, expert)),
+        valuedice_final_return: vd_final.map(|b| b.0),
+        valuedice_normalised_score: vd_final.map(|b| normalized_score(b.0, random, expert)),
     };
     store::write_json(&out.join("result.json"), &result)?;
     println!("report: {} (plot: {})", out.join("report.md").display(), out.join("return.svg").display());
@@ -296,6 +369,11 @@ pub struct RunResult {
     pub bc_final_return: Option<f64>,
     #[serde(default)]
     pub bc_normalised_score: Option<f64>,
+    /// The offline ValueDICE baseline on the same demonstrations (with --valuedice).
+    #[serde(default)]
+    pub valuedice_final_return: Option<f64>,
+    #[serde(default)]
+    pub valuedice_normalised_score: Option<f64>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -306,7 +384,7 @@ fn report_markdown(
     demo_return: f64,
     irl: &LearnSummary,
     sac: &SacSummary,
-    bc: Option<(f64, f64)>,
+    baselines: [Option<(f64, f64)>; 2],
     expert: f64,
     random: f64,
     score: f64,
@@ -330,12 +408,14 @@ fn report_markdown(
     let _ = writeln!(m, "| learned reward as SAC sees it | {} |", args.reward_scaling);
     let _ = writeln!(m, "| demonstrations | {} transitions, mean true return {demo_return:.1} |", data.len());
     let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
-    if let Some((r, sd)) = bc {
-        let _ = writeln!(
-            m,
-            "| baseline: BC on the same demonstrations | {r:.1} ± {sd:.1} (normalised {:.1}) |",
-            normalized_score(r, random, expert)
-        );
+    for (name, result) in ["BC", "ValueDICE"].iter().zip(baselines) {
+        if let Some((r, sd)) = result {
+            let _ = writeln!(
+                m,
+                "| baseline: {name} on the same demonstrations | {r:.1} ± {sd:.1} (normalised {:.1}) |",
+                normalized_score(r, random, expert)
+            );
+        }
     }
     let _ = writeln!(m, "\n## BiCQL-ML, per outer iteration\n");
     let _ = writeln!(
@@ -370,10 +450,10 @@ fn report_markdown(
             s.soft_value_m500
         );
     }
-    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies), `bc/` (the baseline's policy and `evals.csv`).");
+    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies), `bc/` and `valuedice/` (the baselines' policies and `evals.csv`).");
     let _ = writeln!(
         m,
-        "Reproduce: `scripts/bicql --threads {} run --task {} --trajectories {} --budget {budget} --seed {}{}` \
+        "Reproduce: `scripts/bicql --threads {} run --task {} --trajectories {} --budget {budget} --seed {}{}{}{}` \
          (the same thread count gives the same numbers, bit for bit).",
         rayon::current_num_threads(),
         task.name(),
@@ -383,7 +463,9 @@ fn report_markdown(
             String::new()
         } else {
             format!(" --reward-scaling {}", args.reward_scaling)
-        }
+        },
+        if args.no_bc { " --no-bc" } else { "" },
+        if args.valuedice { " --valuedice" } else { "" }
     );
     m
 }

@@ -239,6 +239,12 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     .unwrap();
     let tiny_bc = dir.join("bc.json");
     std::fs::write(&tiny_bc, r#"{"steps": 300, "eval_every": 0, "eval_episodes": 2}"#).unwrap();
+    let tiny_vd = dir.join("valuedice.json");
+    std::fs::write(
+        &tiny_vd,
+        r#"{"steps": 200, "batch_size": 32, "hidden": [32, 32], "eval_every": 0, "eval_episodes": 2}"#,
+    )
+    .unwrap();
     let tiny_irl = dir.join("irl.json");
     std::fs::write(
         &tiny_irl,
@@ -274,18 +280,19 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
             .env("BICQL_ASSETS", &assets)
             .args(["run", "--quiet", "--trajectories", "2", "--out", &p(&report_dir)])
             .args(["--irl-config", &p(&tiny_irl), "--sac-config", &p(&tiny_sac), "--bc-config", &p(&tiny_bc)])
+            .args(["--valuedice", "--valuedice-config", &p(&tiny_vd)])
             .output()
             .unwrap()
     };
     let out = main_job();
     assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
     let text = stdout(&out);
-    assert!(text.contains("[3/4]") && text.contains("normalised score"), "{text}");
-    assert!(text.contains("[4/4] BC baseline"), "{text}");
+    assert!(text.contains("[3/5]") && text.contains("normalised score"), "{text}");
+    assert!(text.contains("[4/5] BC baseline") && text.contains("[5/5] ValueDICE baseline"), "{text}");
     let report = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
     assert!(report.contains("normalised score") && report.contains("| 2 (chosen) |"), "{report}");
     let svg = std::fs::read_to_string(report_dir.join("return.svg")).unwrap();
-    assert_eq!(svg.matches("<polyline").count(), 4, "SAC, expert, random and BC");
+    assert_eq!(svg.matches("<polyline").count(), 5, "SAC, expert, random, BC and ValueDICE");
     assert!(report.contains("baseline: BC on the same demonstrations"), "{report}");
     // The run's numbers, for tables over many runs; an unfinished folder is skipped, said so.
     let out = bicql(&["results", &p(&report_dir), &p(&dir.join("unfinished"))]);
@@ -295,13 +302,13 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
         serde_json::from_str(stdout(&bicql(&["results", "--json", &p(&report_dir)])).trim()).unwrap();
     assert_eq!(json["reward_scaling"], "non-negative");
     assert!(json["normalised_score"].is_number() && json["env_steps"] == 3000, "{json}");
-    assert!(json["bc_normalised_score"].is_number(), "{json}");
+    assert!(json["bc_normalised_score"].is_number() && json["valuedice_normalised_score"].is_number(), "{json}");
     // The paper-style figure and table over the runs of a folder (the parent is searched one level down).
     let figures = dir.join("figures");
     let out = bicql(&["figures", &p(&dir), "--out", &p(&figures)]);
     assert!(out.status.success(), "{}", stderr(&out));
     let svg = std::fs::read_to_string(figures.join("figure-default-2traj.svg")).unwrap();
-    assert!(svg.contains("Hopper-v4 (1 seed)") && svg.contains(">BC</text>"), "{svg}");
+    assert!(svg.contains("Hopper-v4 (1 seed)") && svg.contains(">BC</text>") && svg.contains(">ValueDICE</text>"));
     let table = std::fs::read_to_string(figures.join("figures.md")).unwrap();
     assert!(table.contains("| default | 2 | hopper | 1 |"), "{table}");
     let out = bicql(&["figures", &p(&dir.join("assets")), "--out", &p(&figures)]);
