@@ -1,9 +1,6 @@
 //! `bicql bc`: the behavioural-cloning baseline on a dataset's expert transitions.
 
 use bicql_core::bc::{train, BcConfig};
-use bicql_core::dataset::Dataset;
-use bicql_core::eval::normalized_score;
-use bicql_core::experts::load_returns;
 use bicql_core::store;
 use bicql_envs::Task;
 use clap::Args;
@@ -36,12 +33,7 @@ pub struct BcArgs {
 }
 
 pub fn run(args: BcArgs) -> anyhow::Result<ExitCode> {
-    let data = Dataset::read_hdf5(&args.data)?;
-    let task = match args.task.or_else(|| data.metadata.task.as_deref().and_then(|t| t.parse().ok())) {
-        Some(t) => t,
-        None => anyhow::bail!("{}: the dataset names no task; pass --task", args.data.display()),
-    };
-    data.check(&args.data, Some(task))?;
+    let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
     let mut config = match &args.config {
         Some(path) => store::read_json::<BcConfig>(path)?,
         None => BcConfig::default(),
@@ -66,13 +58,7 @@ pub fn run(args: BcArgs) -> anyhow::Result<ExitCode> {
         "BC on {} expert transitions of {}: final true return {:.1} ± {:.1} after {} steps",
         summary.expert_transitions, summary.task, last.mean_return, last.std_return, last.step
     );
-    if let Ok(returns) = load_returns(&crate::paths::policies_dir(task)) {
-        let score = normalized_score(last.mean_return, returns.random.mean_return, returns.expert.mean_return);
-        println!(
-            "normalised score {score:.1} (shipped expert {:.1}, random {:.1})",
-            returns.expert.mean_return, returns.random.mean_return
-        );
-    }
+    crate::offline::print_normalised_score(task, last.mean_return);
     println!("policy written to {}", summary.policy_dir.display());
     Ok(ExitCode::SUCCESS)
 }

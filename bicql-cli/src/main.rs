@@ -11,6 +11,7 @@ mod eval;
 mod experts;
 mod figures;
 mod irl;
+mod offline;
 mod paths;
 mod progress;
 mod report;

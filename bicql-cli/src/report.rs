@@ -38,7 +38,7 @@ pub fn svg_plot(title: &str, series: &[Series<'_>]) -> String {
     let (w, h, legend) = (780.0, 420.0, 190.0);
     let mut s = header(w, h);
     draw_panel(&mut s, (0.0, 0.0, w - legend, h), title, series, true);
-    draw_legend(&mut s, w - legend + 10.0, 48.0, series);
+    draw_legend(&mut s, w - legend + 10.0, 48.0, &series.iter().collect::<Vec<_>>(), Layout::Column);
     s.push_str("</svg>\n");
     s
 }
@@ -66,19 +66,7 @@ pub fn svg_figure(title: &str, subtitle: &str, panels: &[Panel<'_>], columns: us
             seen.push(series);
         }
     }
-    let mut x = 20.0;
-    let y = h - legend / 2.0;
-    for series in seen {
-        let dash = if series.reference { r#" stroke-dasharray="6 4""# } else { "" };
-        let _ = writeln!(
-            s,
-            r#"<line x1="{x}" y1="{y}" x2="{}" y2="{y}" stroke="{}" stroke-width="2"{dash}/>"#,
-            x + 24.0,
-            series.color
-        );
-        let _ = writeln!(s, r#"<text x="{}" y="{}">{}</text>"#, x + 30.0, y + 4.0, escape(series.label));
-        x += 50.0 + 7.0 * series.label.chars().count() as f64;
-    }
+    draw_legend(&mut s, 20.0, h - legend / 2.0, &seen, Layout::Row);
     s.push_str("</svg>\n");
     s
 }
@@ -180,18 +168,29 @@ fn draw_panel(s: &mut String, (x0, y0, w, h): (f64, f64, f64, f64), title: &str,
     }
 }
 
-/// A legend column at `(x, y)`: one row per series.
-fn draw_legend(s: &mut String, x: f64, y: f64, series: &[Series<'_>]) {
-    for (k, series) in series.iter().enumerate() {
-        let ly = y + 16.0 * k as f64;
+/// How a legend's entries follow each other.
+#[derive(Clone, Copy, PartialEq)]
+enum Layout {
+    Column,
+    Row,
+}
+
+/// A legend starting at `(x, y)`: a line sample and the label of each series.
+fn draw_legend(s: &mut String, x: f64, y: f64, series: &[&Series<'_>], layout: Layout) {
+    let (mut x, mut y) = (x, y);
+    for series in series {
         let dash = if series.reference { r#" stroke-dasharray="6 4""# } else { "" };
         let _ = writeln!(
             s,
-            r#"<line x1="{x}" y1="{ly}" x2="{}" y2="{ly}" stroke="{}" stroke-width="2"{dash}/>"#,
+            r#"<line x1="{x}" y1="{y}" x2="{}" y2="{y}" stroke="{}" stroke-width="2"{dash}/>"#,
             x + 24.0,
             series.color
         );
-        let _ = writeln!(s, r#"<text x="{}" y="{}">{}</text>"#, x + 30.0, ly + 4.0, escape(series.label));
+        let _ = writeln!(s, r#"<text x="{}" y="{}">{}</text>"#, x + 30.0, y + 4.0, escape(series.label));
+        match layout {
+            Layout::Column => y += 16.0,
+            Layout::Row => x += 50.0 + 7.0 * series.label.chars().count() as f64,
+        }
     }
 }
 

@@ -1,8 +1,5 @@
 //! `bicql valuedice`: the offline ValueDICE baseline on a dataset's expert transitions.
 
-use bicql_core::dataset::Dataset;
-use bicql_core::eval::normalized_score;
-use bicql_core::experts::load_returns;
 use bicql_core::store;
 use bicql_core::valuedice::{train, ValueDiceConfig, ValueDiceOptions};
 use bicql_envs::Task;
@@ -42,12 +39,7 @@ pub struct ValueDiceArgs {
 }
 
 pub fn run(args: ValueDiceArgs) -> anyhow::Result<ExitCode> {
-    let data = Dataset::read_hdf5(&args.data)?;
-    let task = match args.task.or_else(|| data.metadata.task.as_deref().and_then(|t| t.parse().ok())) {
-        Some(t) => t,
-        None => anyhow::bail!("{}: the dataset names no task; pass --task", args.data.display()),
-    };
-    data.check(&args.data, Some(task))?;
+    let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
     let mut config = if args.resume {
         let path = args.out.join("config.json");
         let saved: serde_json::Value = store::read_json(&path)?;
@@ -88,13 +80,7 @@ pub fn run(args: ValueDiceArgs) -> anyhow::Result<ExitCode> {
         "ValueDICE on {} expert transitions of {}: true return {:.1} ± {:.1} at step {}",
         summary.expert_transitions, summary.task, last.mean_return, last.std_return, last.step
     );
-    if let Ok(returns) = load_returns(&crate::paths::policies_dir(task)) {
-        let score = normalized_score(last.mean_return, returns.random.mean_return, returns.expert.mean_return);
-        println!(
-            "normalised score {score:.1} (shipped expert {:.1}, random {:.1})",
-            returns.expert.mean_return, returns.random.mean_return
-        );
-    }
+    crate::offline::print_normalised_score(task, last.mean_return);
     if last.step == config.steps {
         println!("policy written to {}", summary.policy_dir.display());
     }

@@ -120,19 +120,8 @@ pub fn train(
     if !(config.lr.is_finite() && config.lr > 0.0) {
         return Err(BcError::Config(format!("lr is {}; it must be a positive number", config.lr)));
     }
+    let rows = data.demonstrations_for(task).map_err(BcError::Data)?;
     let (o, d) = (task.observation_dim(), task.action_dim());
-    if data.obs_dim != o || data.act_dim != d {
-        return Err(BcError::Data(format!(
-            "the dataset has {} + {} dims, {} has {o} + {d}",
-            data.obs_dim,
-            data.act_dim,
-            task.gym_id()
-        )));
-    }
-    let rows = data.expert_indices();
-    if rows.is_empty() {
-        return Err(BcError::Data("the dataset holds no transitions".into()));
-    }
     let _lock = store::OutputLock::acquire(out)?;
     store::write_json(
         &out.join("config.json"),

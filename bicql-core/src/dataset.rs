@@ -127,6 +127,25 @@ impl Dataset {
         (0..self.len()).filter(|&i| self.is_expert[i]).collect()
     }
 
+    /// The demonstrations D_E for a learner of `task`: their indices, or why this dataset cannot
+    /// serve (another task's sizes, no transitions). The baselines (BC, ValueDICE) start here.
+    pub fn demonstrations_for(&self, task: Task) -> Result<Vec<usize>, String> {
+        let (o, d) = (task.observation_dim(), task.action_dim());
+        if self.obs_dim != o || self.act_dim != d {
+            return Err(format!(
+                "the dataset has {} + {} dims, {} has {o} + {d}",
+                self.obs_dim,
+                self.act_dim,
+                task.gym_id()
+            ));
+        }
+        let rows = self.expert_indices();
+        if rows.is_empty() {
+            return Err("the dataset holds no transitions".into());
+        }
+        Ok(rows)
+    }
+
     /// Episodes as row ranges: an episode ends at a terminal or a time-out (or the file's end).
     pub fn episodes(&self) -> Vec<Range<usize>> {
         let mut out = Vec::new();

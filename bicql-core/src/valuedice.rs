@@ -339,19 +339,8 @@ pub fn train(
     progress: &mut dyn FnMut(&ValueDiceEval),
 ) -> Result<ValueDiceSummary, ValueDiceError> {
     config.validate()?;
+    let rows = data.demonstrations_for(task).map_err(ValueDiceError::Data)?;
     let (o, d) = (task.observation_dim(), task.action_dim());
-    if data.obs_dim != o || data.act_dim != d {
-        return Err(ValueDiceError::Data(format!(
-            "the dataset has {} + {} dims, {} has {o} + {d}",
-            data.obs_dim,
-            data.act_dim,
-            task.gym_id()
-        )));
-    }
-    let rows = data.expert_indices();
-    if rows.is_empty() {
-        return Err(ValueDiceError::Data("the dataset holds no transitions".into()));
-    }
     let _lock = store::OutputLock::acquire(out)?;
     let checkpoints = store::Checkpoints::new(out.join("checkpoints"));
 

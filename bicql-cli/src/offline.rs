@@ -1,0 +1,30 @@
+//! What the commands of the offline baselines (`bc`, `valuedice`) share: the dataset with its
+//! task, and the score of a return against the shipped expert and random policy.
+
+use bicql_core::dataset::Dataset;
+use bicql_core::eval::normalized_score;
+use bicql_core::experts::load_returns;
+use bicql_envs::Task;
+use std::path::Path;
+
+/// Reads and checks the dataset at `path` for `task` (default: the task its metadata names).
+pub fn dataset_and_task(path: &Path, task: Option<Task>) -> anyhow::Result<(Dataset, Task)> {
+    let data = Dataset::read_hdf5(path)?;
+    let task = match task.or_else(|| data.metadata.task.as_deref().and_then(|t| t.parse().ok())) {
+        Some(t) => t,
+        None => anyhow::bail!("{}: the dataset names no task; pass --task", path.display()),
+    };
+    data.check(path, Some(task))?;
+    Ok((data, task))
+}
+
+/// Prints the normalised score of `mean_return` when `task` has shipped policies to score against.
+pub fn print_normalised_score(task: Task, mean_return: f64) {
+    if let Ok(returns) = load_returns(&crate::paths::policies_dir(task)) {
+        let score = normalized_score(mean_return, returns.random.mean_return, returns.expert.mean_return);
+        println!(
+            "normalised score {score:.1} (shipped expert {:.1}, random {:.1})",
+            returns.expert.mean_return, returns.random.mean_return
+        );
+    }
+}
