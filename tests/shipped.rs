@@ -52,3 +52,24 @@ fn the_committed_main_result_reproduces() {
     assert_eq!((reward.card.obs_dim, reward.card.act_dim), (11, 3));
     println!("main result: {:.1} ± {:.1}, as committed", again.mean_return, again.std_return);
 }
+
+/// Every result kept under docs/results/ (by scripts/keep-result.sh) re-evaluates to its
+/// result.json bit for bit, whatever its score: the numbers in docs/results.md are the files'.
+#[test]
+fn every_kept_result_reproduces() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&root).unwrap() {
+        let dir = entry.unwrap().path();
+        let (Ok(text), true) = (std::fs::read_to_string(dir.join("result.json")), dir.join("policy").is_dir()) else {
+            continue;
+        };
+        let result: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let task: Task = result["task"].as_str().unwrap().parse().unwrap();
+        let policy = Policy::load(&dir.join("policy")).unwrap();
+        let again = evaluate_summary(&policy, task, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();
+        assert_eq!(again.mean_return, result["final_return"].as_f64().unwrap(), "{}", dir.display());
+        checked += 1;
+    }
+    assert!(checked >= 2, "expected the kept results of two seeds at least, found {checked}");
+}

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Copies the small artifacts of a finished `bicql run` folder into docs/results/<name>/ (what the repo keeps of
+# a result: report, plot, result.json, both configs, the per-iteration and evaluation logs, the learned reward and
+# the final SAC policy; not the demonstrations, checkpoints or policy snapshots). `bicql figures docs/results`
+# reads the kept folders.
+#
+#   scripts/keep-result.sh RUN [NAME]     (NAME defaults to the run folder's name)
+set -euo pipefail
+run=${1:?usage: scripts/keep-result.sh RUN [NAME]}
+root="$(cd "$(dirname "$0")/.." && pwd)"
+name=${2:-$(basename "$run")}
+[ -f "$run/result.json" ] || { echo "keep-result.sh: $run has no result.json (an unfinished run?)" >&2; exit 1; }
+dest="$root/docs/results/$name"
+mkdir -p "$dest"
+cp "$run/report.md" "$run/result.json" "$run/return.svg" "$dest/"
+cp "$run/irl/config.json" "$dest/irl_config.json"
+cp "$run/irl/iterations.csv" "$dest/irl_iterations.csv"
+cp "$run/sac/config.json" "$dest/sac_config.json"
+cp "$run/sac/evals.csv" "$dest/sac_evals.csv"
+for baseline in bc valuedice; do
+  if [ -f "$run/$baseline/evals.csv" ]; then cp "$run/$baseline/evals.csv" "$dest/${baseline}_evals.csv"; fi
+done
+rm -rf "$dest/reward" "$dest/policy"
+cp -r "$run/irl/reward" "$dest/reward"
+cp -r "$run/sac/policy" "$dest/policy"
+rm -f "$dest"/*/.bicql.lock
+echo "kept $run in $dest"
