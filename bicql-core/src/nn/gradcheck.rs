@@ -1,5 +1,6 @@
 //! Finite-difference checks of every backward pass: Dense with each activation, whole MLPs (parameter and input
-//! gradients, overwrite and accumulate), and the squashed Gaussian head's sample and log-prob.
+//! gradients, overwrite and accumulate), the input-gradient penalty, and the squashed Gaussian head's sample and
+//! log-prob.
 //!
 //! Losses are linear functionals `L = sum C ⊙ y` of the outputs with random `C`, summed in f64; derivatives are
 //! central differences in f32 parameters with step `H`, the actual (rounded) step used as the denominator.
@@ -214,4 +215,62 @@ fn policy_log_prob_matches_the_change_of_variables_formula() {
     let mut det = DMatrix::zeros(0, 0);
     head.deterministic(&out, &mut det);
     assert_eq!(det[(0, 1)], 4.0f32.tanh());
+}
+
+#[test]
+fn input_gradient_penalty_params_match_numeric() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let net = Mlp::new(&[5, 12, 9, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
+    // ∇ₓ f jumps where a ReLU switches, so finite differences are only valid away from the kinks: inputs
+    // whose every hidden pre-activation is at least 0.03 from 0 (a step of H moves them by < 0.01).
+    let smallest_preactivation = |x: &DMatrix<f32>| {
+        let mut h = x.clone();
+        let mut smallest = f32::INFINITY;
+        for layer in &net.layers[..2] {
+            let mut z = &layer.weight * &h;
+            for mut c in z.column_iter_mut() {
+                c += &layer.bias;
+            }
+            smallest = smallest.min(z.iter().fold(f32::INFINITY, |m, v| m.min(v.abs())));
+            h = z.map(|v| v.max(0.0));
+        }
+        smallest
+    };
+    let x = (0..10_000)
+        .map(|_| random(5, 4, &mut rng) * 2.0)
+        .find(|x| smallest_preactivation(x) > 0.03)
+        .expect("inputs away from the kinks");
+    let weight = 10.0;
+    let penalty_of = |net: &Mlp| -> f64 {
+        let mut tape = MlpTape::default();
+        let mut grads = net.zero_grads();
+        net.forward(&x, &mut tape);
+        net.input_gradient_penalty(&mut tape, &mut grads, weight).unwrap().0
+    };
+    // P itself: weight · mean (‖∇ₓ f‖ − 1)², with ∇ₓ f from an ordinary backward pass.
+    let mut tape = MlpTape::default();
+    let mut grads = net.zero_grads();
+    net.forward(&x, &mut tape);
+    net.backward(&mut tape, &DMatrix::from_element(1, 4, 1.0), &mut grads, GradMode::Skip, InputGrad::Compute);
+    let g = tape.input_grad().unwrap().clone();
+    let direct = weight as f64
+        * g.column_iter()
+            .map(|c| (c.iter().map(|&v| (v as f64).powi(2)).sum::<f64>().sqrt() - 1.0).powi(2))
+            .sum::<f64>()
+        / 4.0;
+    assert!((penalty_of(&net) - direct).abs() < 1e-5 * (1.0 + direct), "{} vs {direct}", penalty_of(&net));
+    // dP/dθ against central differences (the ReLU masks do not flip under steps of H here).
+    let mut grads = net.zero_grads();
+    net.forward(&x, &mut tape);
+    net.input_gradient_penalty(&mut tape, &mut grads, weight).unwrap();
+    let numeric = numeric(&net, |n| params_of(n), penalty_of);
+    let analytic: Vec<&[f32]> = grads.tensors().collect();
+    assert_close(&analytic, &numeric, "gradient penalty");
+    // Biases only move the masks: no gradient.
+    assert!(grads.layers.iter().all(|l| l.bias.iter().all(|&b| b == 0.0)));
+    // Networks it would be wrong for are refused.
+    let tanh = Mlp::new(&[5, 8, 1], Activation::Tanh, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
+    let mut tape = MlpTape::default();
+    tanh.forward(&x, &mut tape);
+    assert!(tanh.input_gradient_penalty(&mut tape, &mut tanh.zero_grads(), 1.0).is_err());
 }

@@ -21,7 +21,7 @@
 use super::activation::Activation;
 use super::dense::{Dense, DenseGrads, GradMode};
 use super::error::NnError;
-use super::gemm::Parallelism;
+use super::gemm::{gemm, Op, Parallelism};
 use super::init::Init;
 use nalgebra::DMatrix;
 use rand::Rng;
@@ -346,6 +346,61 @@ impl Mlp {
                 par,
             );
         }
+    }
+
+    /// The gradient penalty of WGAN-GP / DAC on the inputs of the last forward pass: adds
+    /// `dP/dθ` of `P = weight · mean_j (‖∇ₓ f(x_j)‖ − 1)²` to `grads` and returns `P` and the mean
+    /// input-gradient norm. The network must be scalar-valued with ReLU (or identity) hidden layers
+    /// and an identity output.
+    ///
+    /// How, without a second backward pass: with the ReLU masks fixed (their derivative is zero
+    /// almost everywhere), `uᵀ ∇ₓ f(x)` for a fixed vector `u` is a linear network
+    /// `W_L M_{L-1} W_{L-1} … M_1 W_1 u`, so with `u_j = ∂P/∂g_j` the chain rule gives
+    /// `dP/dW_l = Σ_j δ_l(j) t_{l-1}(j)ᵀ`: `δ_l` the ordinary backward deltas of `f` (output gradient 1)
+    /// and `t` the forward tangent `t_0 = u`, `t_l = M_l W_l t_{l-1}`. Biases get no gradient (they only
+    /// move the masks). Two GEMMs per layer on top of a backward pass.
+    ///
+    /// Overwrites the tape's deltas and input gradient (a backward pass of `f` itself).
+    pub fn input_gradient_penalty(
+        &self,
+        tape: &mut MlpTape,
+        grads: &mut MlpGrads,
+        weight: f32,
+    ) -> Result<(f64, f64), NnError> {
+        if self.output_dim() != 1 || self.output_activation != Activation::Identity {
+            return Err(NnError::InvalidConfig("the gradient penalty needs a scalar, identity output".into()));
+        }
+        if !matches!(self.hidden_activation, Activation::Relu | Activation::Identity) {
+            return Err(NnError::InvalidConfig(
+                "the gradient penalty is exact for ReLU (piecewise-linear) hidden layers only".into(),
+            ));
+        }
+        let n = tape.input.ncols();
+        self.output_grad_mut(tape).fill(1.0);
+        self.backward_tape(tape, grads, GradMode::Skip, InputGrad::Compute);
+        // u_j = weight/n · 2 (‖g_j‖ − 1) g_j / ‖g_j‖.
+        let mut tangent = tape.input_grad.clone();
+        let (mut penalty, mut mean_norm) = (0.0f64, 0.0f64);
+        for mut g in tangent.column_iter_mut() {
+            let norm = (g.iter().map(|&v| (v as f64) * (v as f64)).sum::<f64>() + 1e-12).sqrt();
+            penalty += (norm - 1.0).powi(2);
+            mean_norm += norm;
+            let scale = (weight as f64 / n as f64 * 2.0 * (norm - 1.0) / norm) as f32;
+            g.iter_mut().for_each(|v| *v *= scale);
+        }
+        for (l, layer) in self.layers.iter().enumerate() {
+            // dW_l += δ_l t_{l-1}ᵀ, then t_l = M_l (W_l t_{l-1}).
+            gemm(1.0, &tape.deltas[l], Op::Id, &tangent, Op::Tr, 1.0, &mut grads.layers[l].weight);
+            if l + 1 < self.layers.len() {
+                let mut next = DMatrix::<f32>::zeros(layer.fan_out(), n);
+                gemm(1.0, &layer.weight, Op::Id, &tangent, Op::Id, 0.0, &mut next);
+                if self.hidden_activation == Activation::Relu {
+                    next.iter_mut().zip(tape.outputs[l].iter()).for_each(|(t, &y)| *t = if y > 0.0 { *t } else { 0.0 });
+                }
+                tangent = next;
+            }
+        }
+        Ok((weight as f64 * penalty / n as f64, mean_norm / n as f64))
     }
 
     /// The tape's `dL/d(output)` buffer (`output_dim x batch`), to be filled in place before
