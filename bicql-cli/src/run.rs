@@ -55,7 +55,7 @@ pub struct RunArgs {
     /// and its return is reported beside BiCQL-ML's).
     #[arg(long)]
     no_bc: bool,
-    /// Also run the offline ValueDICE baseline on the same demonstrations (about 10 minutes per
+    /// Also run the offline ValueDICE baseline on the same demonstrations (about 20 minutes per
     /// core at the default budget), reported beside BiCQL-ML's return.
     #[arg(long)]
     valuedice: bool,
@@ -80,7 +80,7 @@ fn valuedice_config(budget: Budget, seed: u64) -> ValueDiceConfig {
     match budget {
         Budget::Quick => ValueDiceConfig { steps: 2_000, eval_every: 0, seed, ..ValueDiceConfig::default() },
         Budget::Default => ValueDiceConfig { seed, ..ValueDiceConfig::default() },
-        Budget::Full => ValueDiceConfig { steps: 300_000, seed, ..ValueDiceConfig::default() },
+        Budget::Full => ValueDiceConfig { steps: 500_000, seed, ..ValueDiceConfig::default() },
     }
 }
 

@@ -19,7 +19,7 @@ pub struct ValueDiceArgs {
     /// Output folder: policy/, evals.csv, checkpoints/, summary.json.
     #[arg(long)]
     out: PathBuf,
-    /// Gradient steps (default 100,000).
+    /// Gradient steps (default 200,000).
     #[arg(long)]
     steps: Option<usize>,
     #[arg(long)]

@@ -68,7 +68,7 @@ pub struct ValueDiceConfig {
 impl Default for ValueDiceConfig {
     fn default() -> Self {
         ValueDiceConfig {
-            steps: 100_000,
+            steps: 200_000,
             batch_size: 256,
             gamma: 0.99,
             nu_lr: 1e-3,
