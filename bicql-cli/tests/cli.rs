@@ -326,6 +326,37 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     assert!(stdout(&out).contains("normalised score"), "{}", stdout(&out));
     let out = bicql(&["eval", "--policy", &p(&bc_dir.join("policy")), "--task", "hopper", "--episodes", "2"]);
     assert!(out.status.success(), "{}", stderr(&out));
+    // ValueDICE from the command line: stopped, refused without --resume, resumed; a bad config names its field.
+    let vd_dir = dir.join("valuedice");
+    let vd = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_bicql"))
+            .env("BICQL_ASSETS", &assets)
+            .args(["valuedice", "--quiet", "--data", &p(&demos), "--out", &p(&vd_dir)])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = vd(&["--config", &p(&tiny_vd), "--stop-at", "100"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("stopped before the first evaluation"), "{}", stdout(&out));
+    let out = vd(&["--config", &p(&tiny_vd)]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("--resume"), "{}", stderr(&out));
+    let out = vd(&["--resume"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("at step 200") && stdout(&out).contains("normalised score"), "{}", stdout(&out));
+    std::fs::write(dir.join("bad-vd.json"), r#"{"policy_learning_rate": 1e-5}"#).unwrap();
+    let out = bicql(&[
+        "valuedice",
+        "--data",
+        &p(&demos),
+        "--config",
+        &p(&dir.join("bad-vd.json")),
+        "--out",
+        &p(&dir.join("vd-bad")),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("policy_learning_rate") && stderr(&out).contains("bad-vd.json"), "{}", stderr(&out));
     // What the learned reward thinks of a policy, beside the true return.
     let reward = report_dir.join("irl/reward");
     let out =
