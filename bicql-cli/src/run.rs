@@ -67,6 +67,11 @@ pub struct RunArgs {
     quiet: bool,
 }
 
+/// "1 expert trajectory", "10 expert trajectories".
+fn trajectories(n: usize) -> String {
+    format!("{n} expert {}", if n == 1 { "trajectory" } else { "trajectories" })
+}
+
 /// The behavioural-cloning baseline at a budget.
 fn bc_config(budget: Budget, seed: u64) -> BcConfig {
     match budget {
@@ -119,9 +124,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         )
     })?;
     println!(
-        "bicql run: {} with {} expert trajectories, budget {budget}, into {}",
+        "bicql run: {} with {}, budget {budget}, into {}",
         task.gym_id(),
-        args.trajectories,
+        trajectories(args.trajectories),
         out.display()
     );
 
@@ -276,7 +281,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
 
     // The report.
     let svg = svg_plot(
-        &format!("{}: SAC on the BiCQL-ML reward ({} expert trajectories)", task.gym_id(), args.trajectories),
+        &format!("{}: SAC on the BiCQL-ML reward ({})", task.gym_id(), trajectories(args.trajectories)),
         &[
             Series::curve("SAC on learned r", "#1f77b4", curve.iter().map(|&(s, r)| (s as f64, r)).collect()),
             Series::level("expert", "#2ca02c", expert),
@@ -392,7 +397,7 @@ fn report_markdown(
 ) -> String {
     let mut m = String::new();
     let task = args.task;
-    let _ = writeln!(m, "# bicql run: {}, {} expert trajectories, budget {budget}\n", task.gym_id(), args.trajectories);
+    let _ = writeln!(m, "# bicql run: {}, {}, budget {budget}\n", task.gym_id(), trajectories(args.trajectories));
     let _ = writeln!(m, "![true return vs env steps](return.svg)\n");
     let _ = writeln!(m, "| quantity | value |\n|---|---|");
     let final_eval = sac.last_eval.map_or("-".into(), |(s, r, sd)| format!("{r:.1} ± {sd:.1} (at {s} env steps)"));
