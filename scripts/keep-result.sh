@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Copies the small artifacts of a finished `bicql run` folder into docs/results/<name>/ (what the repo keeps of
 # a result: report, plot, result.json, both configs, the per-iteration and evaluation logs, the learned reward and
-# the final SAC policy; not the demonstrations, checkpoints or policy snapshots). `bicql figures docs/results`
+# the final SAC policy, and DAC's when it ran; not the demonstrations, checkpoints or policy snapshots). `bicql figures docs/results`
 # reads the kept folders.
 #
 #   scripts/keep-result.sh RUN [NAME]     (NAME defaults to the run folder's name)
@@ -17,11 +17,16 @@ cp "$run/irl/config.json" "$dest/irl_config.json"
 cp "$run/irl/iterations.csv" "$dest/irl_iterations.csv"
 cp "$run/sac/config.json" "$dest/sac_config.json"
 cp "$run/sac/evals.csv" "$dest/sac_evals.csv"
-for baseline in bc valuedice; do
+for baseline in bc valuedice dac; do
   if [ -f "$run/$baseline/evals.csv" ]; then cp "$run/$baseline/evals.csv" "$dest/${baseline}_evals.csv"; fi
 done
-rm -rf "$dest/reward" "$dest/policy"
+rm -rf "$dest/reward" "$dest/policy" "$dest/dac_policy"
 cp -r "$run/irl/reward" "$dest/reward"
 cp -r "$run/sac/policy" "$dest/policy"
+if [ -d "$run/dac/policy" ]; then
+  cp "$run/dac/config.json" "$dest/dac_sac_config.json"
+  cp "$run/dac/dac.json" "$dest/dac_config.json"
+  cp -r "$run/dac/policy" "$dest/dac_policy"
+fi
 rm -f "$dest"/*/.bicql.lock
 echo "kept $run in $dest"

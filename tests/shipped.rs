@@ -69,6 +69,11 @@ fn every_kept_result_reproduces() {
         let policy = Policy::load(&dir.join("policy")).unwrap();
         let again = evaluate_summary(&policy, task, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();
         assert_eq!(again.mean_return, result["final_return"].as_f64().unwrap(), "{}", dir.display());
+        // The DAC baseline's final policy, when the run had one.
+        if let (Ok(dac), Some(kept)) = (Policy::load(&dir.join("dac_policy")), result["dac_final_return"].as_f64()) {
+            let again = evaluate_summary(&dac, task, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();
+            assert_eq!(again.mean_return, kept, "{}: DAC", dir.display());
+        }
         checked += 1;
     }
     assert!(checked >= 2, "expected the kept results of two seeds at least, found {checked}");

@@ -1,8 +1,8 @@
 //! `bicql figures`: the paper's figures (true return vs env steps, one panel per task, one figure
 //! per data regime) and their table, from the folders of many `bicql run`s — typically the grid
 //! of `scripts/grid.sh`. Seeds of one cell are drawn as their mean with the range over seeds as
-//! a band; BC and ValueDICE (learned offline from the same demonstrations) and the shipped expert
-//! and random policy are dashed levels.
+//! a band; DAC (online, on the same env steps) is a curve too; BC and ValueDICE (learned offline
+//! from the same demonstrations) and the shipped expert and random policy are dashed levels.
 
 use crate::report::{svg_figure, Panel, Series};
 use crate::run::RunResult;
@@ -62,12 +62,13 @@ fn collect(paths: &[PathBuf]) -> anyhow::Result<Vec<(PathBuf, RunResult)>> {
     Ok(runs)
 }
 
-/// A run's learning curve: `sac/evals.csv` of a run folder, or `sac_evals.csv` of a result
-/// committed under docs/results (which keeps the small files only).
-fn run_curve(dir: &Path) -> Vec<(u64, f64)> {
-    let curve = eval_curve(&dir.join("sac"));
+/// A learning curve of a run (`stage`: `sac` for SAC on the learned reward, `dac`): its
+/// `<stage>/evals.csv`, or `<stage>_evals.csv` of a result committed under docs/results (which
+/// keeps the small files only).
+fn run_curve(dir: &Path, stage: &str) -> Vec<(u64, f64)> {
+    let curve = eval_curve(&dir.join(stage));
     if curve.is_empty() {
-        let committed = std::fs::read_to_string(dir.join("sac_evals.csv")).unwrap_or_default();
+        let committed = std::fs::read_to_string(dir.join(format!("{stage}_evals.csv"))).unwrap_or_default();
         return crate::sac::parse_eval_curve(&committed);
     }
     curve
@@ -112,16 +113,23 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
     let mut md = String::from("# Figures\n\nMade by `bicql figures`; every number is the last evaluation of each run ");
     md.push_str("(10 deterministic episodes), mean ± std over the seeds of its cell (for the baselines: over the\n");
     md.push_str(
-        "seeds that ran them, their count in brackets). BC and ValueDICE learn from the same demonstrations.\n\n",
+        "seeds that ran them, their count in brackets). BC and ValueDICE learn offline from the same\n\
+         demonstrations; DAC learns online from them, on the same env steps as SAC on the learned reward.\n\n",
     );
-    md.push_str("| budget | trajectories | task | seeds | BiCQL-ML normalised | BiCQL-ML final return | BC normalised | ValueDICE normalised | env steps to 90 (per seed) |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("| budget | trajectories | task | seeds | BiCQL-ML normalised | BiCQL-ML final return | BC normalised | ValueDICE normalised | DAC normalised | env steps to 90 (per seed) |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
     let mut figures = Vec::new();
     for ((budget, trajectories), tasks) in &cells {
         let mut panels = Vec::new();
         for (task, seeds) in tasks {
             let r0 = &seeds[0].1;
-            let curves: Vec<Vec<(u64, f64)>> = seeds.iter().map(|(dir, _)| run_curve(dir)).collect();
+            let curves: Vec<Vec<(u64, f64)>> = seeds.iter().map(|(dir, _)| run_curve(dir, "sac")).collect();
+            let dac_curves: Vec<Vec<(u64, f64)>> = seeds
+                .iter()
+                .filter(|s| s.1.dac_final_return.is_some())
+                .map(|(dir, _)| run_curve(dir, "dac"))
+                .filter(|c| !c.is_empty())
+                .collect();
             let band = seed_band(&curves);
             let scores: Vec<f64> = seeds.iter().map(|s| s.1.normalised_score).collect();
             let finals: Vec<f64> = seeds.iter().map(|s| s.1.final_return).collect();
@@ -129,6 +137,7 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
             let bc_returns: Vec<f64> = seeds.iter().filter_map(|s| s.1.bc_final_return).collect();
             let vd_scores: Vec<f64> = seeds.iter().filter_map(|s| s.1.valuedice_normalised_score).collect();
             let vd_returns: Vec<f64> = seeds.iter().filter_map(|s| s.1.valuedice_final_return).collect();
+            let dac_scores: Vec<f64> = seeds.iter().filter_map(|s| s.1.dac_normalised_score).collect();
             let summary = |xs: &[f64]| {
                 if xs.is_empty() {
                     "-".to_string()
@@ -141,10 +150,11 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
             let (ret, ret_sd) = mean_std(&finals);
             let _ = writeln!(
                 md,
-                "| {budget} | {trajectories} | {task} | {} | {score:.1} ± {score_sd:.1} | {ret:.1} ± {ret_sd:.1} | {} | {} | {} |",
+                "| {budget} | {trajectories} | {task} | {} | {score:.1} ± {score_sd:.1} | {ret:.1} ± {ret_sd:.1} | {} | {} | {} | {} |",
                 seeds.len(),
                 summary(&bc_scores),
                 summary(&vd_scores),
+                summary(&dac_scores),
                 seeds
                     .iter()
                     .map(|s| s.1.steps_to_90.map_or("not reached".to_string(), |v| v.to_string()))
@@ -159,6 +169,17 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
                 },
                 ..Series::curve("BiCQL-ML → SAC", "#1f77b4", band.iter().map(|&(x, m, _, _)| (x, m)).collect())
             }];
+            if !dac_curves.is_empty() {
+                let dac_band = seed_band(&dac_curves);
+                series.push(Series {
+                    band: if dac_curves.len() > 1 {
+                        dac_band.iter().map(|&(x, _, lo, hi)| (x, lo, hi)).collect()
+                    } else {
+                        Vec::new()
+                    },
+                    ..Series::curve("DAC (online)", "#8c564b", dac_band.iter().map(|&(x, m, _, _)| (x, m)).collect())
+                });
+            }
             if !bc_returns.is_empty() {
                 series.push(Series::level("BC", "#ff7f0e", mean_std(&bc_returns).0));
             }

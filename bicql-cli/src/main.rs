@@ -5,6 +5,7 @@
 
 mod bc;
 mod bench;
+mod dac;
 mod dataset;
 mod envs;
 mod eval;
@@ -63,6 +64,8 @@ enum Command {
     Bc(bc::BcArgs),
     /// The offline ValueDICE baseline: match the expert's state-action distribution, measure the true return.
     Valuedice(valuedice::ValueDiceArgs),
+    /// The online DAC baseline: SAC on a discriminator learnt against a dataset's expert transitions.
+    Dac(dac::DacArgs),
     /// One markdown table over finished `bicql run` folders (their result.json).
     Results(results::ResultsArgs),
     /// The paper's figures (true return vs env steps per task, one figure per data regime, seeds
@@ -96,6 +99,7 @@ fn main() -> ExitCode {
         Command::Irl(args) => irl::run(args),
         Command::Bc(args) => bc::run(args),
         Command::Valuedice(args) => valuedice::run(args),
+        Command::Dac(args) => dac::run(args),
         Command::Results(args) => results::run(args),
         Command::Figures(args) => figures::run(args),
         Command::Bench(args) => bench::run(args),

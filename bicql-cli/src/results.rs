@@ -41,12 +41,12 @@ pub fn run(args: ResultsArgs) -> anyhow::Result<ExitCode> {
 /// The markdown table of `rows` (folder, result).
 pub fn table(rows: &[(String, &RunResult)]) -> String {
     let mut m = String::new();
-    let _ = writeln!(m, "| task | trajectories | seed | budget | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | run |");
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(m, "| task | trajectories | seed | budget | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | run |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (dir, r) in rows {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | `{}` |",
+            "| {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | `{}` |",
             r.task,
             r.trajectories,
             r.seed,
@@ -59,6 +59,7 @@ pub fn table(rows: &[(String, &RunResult)]) -> String {
             r.env_steps,
             r.bc_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
             r.valuedice_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
+            r.dac_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
             dir
         );
     }

@@ -7,6 +7,7 @@ use crate::paths::policies_dir;
 use crate::report::{svg_plot, Series};
 use crate::sac::{eval_curve, show_progress};
 use bicql_core::bc::{self, BcConfig, BcSummary};
+use bicql_core::dac::DacConfig;
 use bicql_core::bicql::{learn, LearnOptions, LearnSummary, RewardModel, RewardScaling};
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::eval::{normalized_score, steps_to_reach};
@@ -62,6 +63,13 @@ pub struct RunArgs {
     /// A JSON file of ValueDiceConfig fields replacing the budget's ValueDICE settings.
     #[arg(long)]
     valuedice_config: Option<PathBuf>,
+    /// Also run the online DAC baseline: SAC, on the same budget of env steps as SAC on the
+    /// learned reward, trained on a discriminator learnt against the same demonstrations.
+    #[arg(long)]
+    dac: bool,
+    /// A JSON file of DacConfig fields (the discriminator; its agent is SAC on the budget's settings).
+    #[arg(long)]
+    dac_config: Option<PathBuf>,
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
@@ -89,8 +97,8 @@ fn valuedice_config(budget: Budget, seed: u64) -> ValueDiceConfig {
     }
 }
 
-/// SAC on the learned reward at a budget.
-fn sac_config(budget: Budget, task: Task, seed: u64) -> SacConfig {
+/// SAC on the learned reward at a budget (and the agent of DAC, on the same budget).
+pub(crate) fn sac_config(budget: Budget, task: Task, seed: u64) -> SacConfig {
     let base = SacConfig { seed, ..SacConfig::preset(task) };
     match budget {
         Budget::Quick => SacConfig {
@@ -130,7 +138,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         out.display()
     );
 
-    let stages = 3 + usize::from(!args.no_bc) + usize::from(args.valuedice);
+    let stages = 3 + usize::from(!args.no_bc) + usize::from(args.valuedice) + usize::from(args.dac);
 
     // One process per run folder (its stages lock their own subfolders too).
     let _lock = store::OutputLock::acquire(&out)?;
@@ -272,12 +280,51 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         };
         let last = summary.evals.last().map_or(f64::NAN, |e| e.mean_return);
         println!(
-            "[{stages}/{stages}] ValueDICE baseline on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
+            "[{}/{stages}] ValueDICE baseline on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
+            4 + usize::from(!args.no_bc),
             normalized_score(last, returns.random.mean_return, returns.expert.mean_return)
         );
         Some(summary)
     };
     let vd_final = vd.as_ref().and_then(|s| s.evals.last()).map(|e| (e.mean_return, e.std_return));
+
+    // 6. The online DAC baseline on the same demonstrations and env-step budget (on request; resumable).
+    let dac_dir = out.join("dac");
+    let dac: Option<SacSummary> = if !args.dac {
+        None
+    } else {
+        let summary = match store::read_json::<SacSummary>(&dac_dir.join("summary.json")) {
+            Ok(s) => s,
+            Err(_) => {
+                let dac_cfg = match &args.dac_config {
+                    Some(path) => store::read_json(path)?,
+                    None => DacConfig { seed: args.seed, ..DacConfig::default() },
+                };
+                let resume = store::Checkpoints::new(dac_dir.join("checkpoints")).latest()?.is_some();
+                let bar = crate::progress::bar(sac_cfg.total_steps, "DAC env steps", args.quiet);
+                let s = bicql_core::dac::train(
+                    &data,
+                    task,
+                    &sac_cfg,
+                    &dac_cfg,
+                    &dac_dir,
+                    &TrainOptions { resume, stop_at: None },
+                    &mut |p| show_progress(&bar, p),
+                )?;
+                bar.finish_and_clear();
+                s
+            }
+        };
+        let last = summary.last_eval.map_or(f64::NAN, |e| e.1);
+        println!(
+            "[{stages}/{stages}] DAC baseline (online, {} env steps) on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
+            summary.env_steps,
+            normalized_score(last, returns.random.mean_return, returns.expert.mean_return)
+        );
+        Some(summary)
+    };
+    let dac_curve = if dac.is_some() { eval_curve(&dac_dir) } else { Vec::new() };
+    let dac_final = dac.as_ref().and_then(|s| s.last_eval).map(|e| (e.1, e.2));
 
     // The report.
     let svg = svg_plot(
@@ -290,6 +337,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         .into_iter()
         .chain(bc_final.map(|(r, _)| Series::level("BC (offline)", "#ff7f0e", r)))
         .chain(vd_final.map(|(r, _)| Series::level("ValueDICE (offline)", "#9467bd", r)))
+        .chain((!dac_curve.is_empty()).then(|| {
+            Series::curve("DAC (online)", "#8c564b", dac_curve.iter().map(|&(s, r)| (s as f64, r)).collect())
+        }))
         .collect::<Vec<_>>(),
     );
     store::write_atomic(&out.join("return.svg"), svg.as_bytes())?;
@@ -300,7 +350,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         demo_return,
         &history,
         &summary,
-        [bc_final, vd_final],
+        [bc_final, vd_final, dac_final],
         expert,
         random,
         score,
@@ -334,6 +384,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         bc_normalised_score: bc_final.map(|b| normalized_score(b.0, random, expert)),
         valuedice_final_return: vd_final.map(|b| b.0),
         valuedice_normalised_score: vd_final.map(|b| normalized_score(b.0, random, expert)),
+        dac_final_return: dac_final.map(|b| b.0),
+        dac_normalised_score: dac_final.map(|b| normalized_score(b.0, random, expert)),
+        dac_steps_to_90: dac.as_ref().and_then(|_| steps_to_reach(&dac_curve, random + 0.9 * (expert - random))),
     };
     store::write_json(&out.join("result.json"), &result)?;
     println!("report: {} (plot: {})", out.join("report.md").display(), out.join("return.svg").display());
@@ -379,6 +432,13 @@ pub struct RunResult {
     pub valuedice_final_return: Option<f64>,
     #[serde(default)]
     pub valuedice_normalised_score: Option<f64>,
+    /// The online DAC baseline on the same demonstrations and env-step budget (with --dac).
+    #[serde(default)]
+    pub dac_final_return: Option<f64>,
+    #[serde(default)]
+    pub dac_normalised_score: Option<f64>,
+    #[serde(default)]
+    pub dac_steps_to_90: Option<u64>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -389,7 +449,7 @@ fn report_markdown(
     demo_return: f64,
     irl: &LearnSummary,
     sac: &SacSummary,
-    baselines: [Option<(f64, f64)>; 2],
+    baselines: [Option<(f64, f64)>; 3],
     expert: f64,
     random: f64,
     score: f64,
@@ -413,7 +473,7 @@ fn report_markdown(
     let _ = writeln!(m, "| learned reward as SAC sees it | {} |", args.reward_scaling);
     let _ = writeln!(m, "| demonstrations | {} transitions, mean true return {demo_return:.1} |", data.len());
     let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
-    for (name, result) in ["BC", "ValueDICE"].iter().zip(baselines) {
+    for (name, result) in ["BC (offline)", "ValueDICE (offline)", "DAC (online, same env steps)"].iter().zip(baselines) {
         if let Some((r, sd)) = result {
             let _ = writeln!(
                 m,
@@ -455,10 +515,10 @@ fn report_markdown(
             s.soft_value_m500
         );
     }
-    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies), `bc/` and `valuedice/` (the baselines' policies and `evals.csv`).");
+    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies), `bc/`, `valuedice/` and `dac/` (the baselines' policies and `evals.csv`).");
     let _ = writeln!(
         m,
-        "Reproduce: `scripts/bicql --threads {} run --task {} --trajectories {} --budget {budget} --seed {}{}{}{}` \
+        "Reproduce: `scripts/bicql --threads {} run --task {} --trajectories {} --budget {budget} --seed {}{}{}{}{}` \
          (the same thread count gives the same numbers, bit for bit).",
         rayon::current_num_threads(),
         task.name(),
@@ -470,7 +530,8 @@ fn report_markdown(
             format!(" --reward-scaling {}", args.reward_scaling)
         },
         if args.no_bc { " --no-bc" } else { "" },
-        if args.valuedice { " --valuedice" } else { "" }
+        if args.valuedice { " --valuedice" } else { "" },
+        if args.dac { " --dac" } else { "" }
     );
     m
 }

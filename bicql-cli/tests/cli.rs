@@ -245,6 +245,8 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
         r#"{"steps": 200, "batch_size": 32, "hidden": [32, 32], "eval_every": 0, "eval_episodes": 2}"#,
     )
     .unwrap();
+    let tiny_dac = dir.join("dac.json");
+    std::fs::write(&tiny_dac, r#"{"batch_size": 64, "hidden": [32, 32]}"#).unwrap();
     let tiny_irl = dir.join("irl.json");
     std::fs::write(
         &tiny_irl,
@@ -280,20 +282,23 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
             .env("BICQL_ASSETS", &assets)
             .args(["run", "--quiet", "--trajectories", "2", "--out", &p(&report_dir)])
             .args(["--irl-config", &p(&tiny_irl), "--sac-config", &p(&tiny_sac), "--bc-config", &p(&tiny_bc)])
-            .args(["--valuedice", "--valuedice-config", &p(&tiny_vd)])
+            .args(["--valuedice", "--valuedice-config", &p(&tiny_vd), "--dac", "--dac-config", &p(&tiny_dac)])
             .output()
             .unwrap()
     };
     let out = main_job();
     assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
     let text = stdout(&out);
-    assert!(text.contains("[3/5]") && text.contains("normalised score"), "{text}");
-    assert!(text.contains("[4/5] BC baseline") && text.contains("[5/5] ValueDICE baseline"), "{text}");
+    assert!(text.contains("[3/6]") && text.contains("normalised score"), "{text}");
+    assert!(text.contains("[4/6] BC baseline") && text.contains("[5/6] ValueDICE baseline"), "{text}");
+    assert!(text.contains("[6/6] DAC baseline (online, 3000 env steps)"), "{text}");
     let report = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
     assert!(report.contains("normalised score") && report.contains("| 2 (chosen) |"), "{report}");
     let svg = std::fs::read_to_string(report_dir.join("return.svg")).unwrap();
-    assert_eq!(svg.matches("<polyline").count(), 5, "SAC, expert, random, BC and ValueDICE");
-    assert!(report.contains("baseline: BC on the same demonstrations"), "{report}");
+    assert_eq!(svg.matches("<polyline").count(), 6, "SAC, expert, random, BC, ValueDICE and DAC");
+    assert!(svg.contains("DAC (online)"), "{svg}");
+    assert!(report.contains("baseline: DAC (online, same env steps)"), "{report}");
+    assert!(report.contains("baseline: BC (offline) on the same demonstrations"), "{report}");
     // The run's numbers, for tables over many runs; an unfinished folder is skipped, said so.
     let out = bicql(&["results", &p(&report_dir), &p(&dir.join("unfinished"))]);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -303,12 +308,14 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     assert_eq!(json["reward_scaling"], "non-negative");
     assert!(json["normalised_score"].is_number() && json["env_steps"] == 3000, "{json}");
     assert!(json["bc_normalised_score"].is_number() && json["valuedice_normalised_score"].is_number(), "{json}");
+    assert!(json["dac_normalised_score"].is_number(), "{json}");
     // The paper-style figure and table over the runs of a folder (the parent is searched one level down).
     let figures = dir.join("figures");
     let out = bicql(&["figures", &p(&dir), "--out", &p(&figures)]);
     assert!(out.status.success(), "{}", stderr(&out));
     let svg = std::fs::read_to_string(figures.join("figure-default-2traj.svg")).unwrap();
     assert!(svg.contains("Hopper-v4 (1 seed)") && svg.contains(">BC</text>") && svg.contains(">ValueDICE</text>"));
+    assert!(svg.contains(">DAC (online)</text>"), "{svg}");
     let table = std::fs::read_to_string(figures.join("figures.md")).unwrap();
     assert!(table.contains("| default | 2 | hopper | 1 |"), "{table}");
     let out = bicql(&["figures", &p(&dir.join("assets")), "--out", &p(&figures)]);
@@ -357,6 +364,29 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     ]);
     assert_eq!(out.status.code(), Some(1));
     assert!(stderr(&out).contains("policy_learning_rate") && stderr(&out).contains("bad-vd.json"), "{}", stderr(&out));
+    // DAC from the command line: stopped, refused without --resume, resumed from its own dac.json.
+    let dac_dir = dir.join("dac");
+    let dac = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_bicql"))
+            .env("BICQL_ASSETS", &assets)
+            .args(["dac", "--quiet", "--data", &p(&demos), "--out", &p(&dac_dir)])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = dac(&["--config", &p(&tiny_dac), "--sac-config", &p(&tiny_sac), "--stop-at", "1500"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("stopped DAC") && stdout(&out).contains("at step 1000"), "{}", stdout(&out));
+    let out = dac(&["--config", &p(&tiny_dac), "--sac-config", &p(&tiny_sac)]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("--resume"), "{}", stderr(&out));
+    let out = dac(&["--resume", "--config", &p(&tiny_dac)]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("only --steps may change"), "{}", stderr(&out));
+    let out = dac(&["--resume"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("finished DAC") && stdout(&out).contains("at step 3000"), "{}", stdout(&out));
+    assert!(stdout(&out).contains("normalised score"), "{}", stdout(&out));
     // What the learned reward thinks of a policy, beside the true return.
     let reward = report_dir.join("irl/reward");
     let out =

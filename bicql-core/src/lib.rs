@@ -5,6 +5,7 @@
 //!   the tanh-squashed Gaussian policy head, named parameters.
 //! * [`bicql`]: BiCQL-ML, the bi-level reward learner, and the saved [`bicql::RewardModel`].
 //! * [`bc`]: behavioural cloning, the baseline that regresses the expert's actions.
+//! * [`dac`]: DAC, the online adversarial baseline: SAC on a discriminator's logit.
 //! * [`valuedice`]: offline ValueDICE, the baseline that matches the expert's state-action distribution.
 //! * [`soft_value`]: the importance-sampled soft value over the action box.
 //! * [`sac`]: Soft Actor-Critic, one file top to bottom, with exact checkpoints.
@@ -17,6 +18,7 @@
 pub mod bc;
 pub mod bench;
 pub mod bicql;
+pub mod dac;
 pub mod dataset;
 pub mod eval;
 pub mod experts;

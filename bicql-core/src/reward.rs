@@ -3,6 +3,15 @@
 //! SAC asks a [`RewardSource`] for the reward of every transition it collects and stores that
 //! reward in its replay buffer; the task's true reward is always logged beside it, so an agent
 //! trained on a learned reward is still measured by the true return.
+//!
+//! A reward may also learn while the agent trains (DAC's discriminator, [`crate::dac`]): it then
+//! overrides [`RewardSource::learn`] (one step before every agent update, from the agent's
+//! replay buffer), [`RewardSource::relabel`] (the rewards of a sampled batch, recomputed with
+//! the current model, so stale rewards stored at collection are never trained on) and the
+//! checkpoint pair, so a killed run resumes exactly. A fixed reward keeps the defaults.
+
+use crate::nn::{NamedTensor, NnError};
+use crate::replay_buffer::{Batch, ReplayBuffer};
 
 /// A reward for transitions `(s, a, s')`.
 pub trait RewardSource: Send {
@@ -11,6 +20,28 @@ pub trait RewardSource: Send {
     /// The reward of one transition; `env_reward` is what the task paid, which a learned reward
     /// must ignore.
     fn reward(&mut self, obs: &[f64], action: &[f64], next_obs: &[f64], env_reward: f64) -> f64;
+
+    /// One learning step of an online reward, taken before each agent update, with the agent's
+    /// replay buffer as its "policy" data; returns what to log (a JSON object). A fixed reward
+    /// learns nothing.
+    fn learn(&mut self, _replay: &ReplayBuffer) -> Result<Option<serde_json::Value>, NnError> {
+        Ok(None)
+    }
+
+    /// Rewrites `batch.rewards` with the current reward of each transition. A fixed reward keeps
+    /// the rewards stored at collection, which are already its own.
+    fn relabel(&mut self, _batch: &mut Batch) {}
+
+    /// The learning state of an online reward for the agent's checkpoint: its tensors and the
+    /// rest as JSON (optimiser, random stream). `None` for a fixed reward.
+    fn checkpoint(&self) -> Option<(Vec<NamedTensor>, serde_json::Value)> {
+        None
+    }
+
+    /// Restores what [`RewardSource::checkpoint`] returned; the error says what does not fit.
+    fn restore(&mut self, _tensors: &[NamedTensor], _state: &serde_json::Value) -> Result<(), String> {
+        Ok(())
+    }
 }
 
 /// The task's own reward.

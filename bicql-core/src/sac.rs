@@ -523,6 +523,10 @@ struct LoopState {
     last_eval: Option<(u64, f64, f64)>,
     best_eval: Option<(u64, f64, f64)>,
     wall_s: f64,
+    /// An online reward's learning state ([`RewardSource::checkpoint`]); absent for a fixed reward
+    /// (and in checkpoints written before online rewards existed, which stay readable).
+    #[serde(default)]
+    reward_state: Option<serde_json::Value>,
 }
 
 /// The run's output folder.
@@ -612,7 +616,7 @@ pub fn train(
 
     let mut state = match (options.resume, files.latest_checkpoint()?) {
         (true, Some(checkpoint)) => {
-            let state = load_checkpoint(&checkpoint, task, config, &mut learner, &mut buffer, &mut env)?;
+            let state = load_checkpoint(&checkpoint, task, config, &mut learner, &mut buffer, &mut env, reward)?;
             if state.reward != reward.describe() {
                 return Err(SacError::Resume {
                     dir: out.into(),
@@ -666,6 +670,7 @@ pub fn train(
                 last_eval: None,
                 best_eval: None,
                 wall_s: 0.0,
+                reward_state: None,
             }
         }
     };
@@ -674,6 +679,7 @@ pub fn train(
     let mut explore_tape = MlpTape::default();
     let mut explore_sample = PolicySample::default();
     let mut stats = UpdateStats::default();
+    let mut reward_stats: Option<serde_json::Value> = None;
     let started = Instant::now();
     let wall_before = state.wall_s;
     let (mut window_start, mut window_updates, mut window_steps) = (Instant::now(), 0u64, 0u64);
@@ -726,7 +732,15 @@ pub fn train(
 
         // Learn: one update per env step once past learning_starts (SB3's `>`).
         if state.step > config.learning_starts {
+            // An online reward (DAC's discriminator) steps first, then pays the batch anew.
+            if let Some(learned) = reward.learn(&buffer)? {
+                if let Some(bad) = non_finite_field(&learned) {
+                    return Err(diverged(&files, state.step, format!("the online reward's {bad}"))?);
+                }
+                reward_stats = Some(learned);
+            }
             buffer.sample_into(&mut state.replay_rng, &mut batch);
+            reward.relabel(&mut batch);
             stats = learner.update(&batch, &mut state.update_rng)?;
             window_updates += 1;
             let values = [stats.critic_loss, stats.actor_loss, stats.alpha, stats.q_mean];
@@ -768,7 +782,8 @@ pub fn train(
                 "log.jsonl",
                 "",
                 &serde_json::json!({"kind": "train", "step": state.step, "episodes": state.episodes, "recent_return": recent,
-                    "stats": stats, "updates_per_s": updates_per_s, "env_steps_per_s": env_steps_per_s, "wall_s": now_wall})
+                    "stats": stats, "reward_stats": reward_stats, "updates_per_s": updates_per_s,
+                    "env_steps_per_s": env_steps_per_s, "wall_s": now_wall})
                 .to_string(),
             )?;
         }
@@ -816,7 +831,7 @@ pub fn train(
         let checkpoint_due = config.checkpoint_every > 0 && state.step % config.checkpoint_every == 0;
         if checkpoint_due || state.step == config.total_steps {
             state.wall_s = now_wall;
-            save_checkpoint(&files, &mut state, &learner, &buffer, &env)?;
+            save_checkpoint(&files, &mut state, &learner, &buffer, &env, reward)?;
         }
     }
 
@@ -842,6 +857,12 @@ pub fn train(
         store::write_json(&out.join("summary.json"), &summary)?;
     }
     Ok(summary)
+}
+
+/// The first number in a JSON object of statistics that is not finite (`null` counts: JSON has
+/// no NaN, and serde_json writes one as `null`).
+fn non_finite_field(stats: &serde_json::Value) -> Option<String> {
+    stats.as_object()?.iter().find(|(_, v)| v.as_f64().is_none_or(|x| !x.is_finite())).map(|(k, _)| k.clone())
 }
 
 fn mean(values: &[f64]) -> Option<f64> {
@@ -882,6 +903,7 @@ fn save_checkpoint(
     learner: &SacLearner,
     buffer: &ReplayBuffer,
     env: &LocomotionEnv,
+    reward: &dyn RewardSource,
 ) -> Result<(), SacError> {
     state.env = env.snapshot();
     let (buffer_tensors, cursor) = buffer.to_tensors();
@@ -892,6 +914,10 @@ fn save_checkpoint(
     state.log_alpha = learner.log_alpha;
     let mut tensors = learner.named_tensors();
     tensors.extend(buffer_tensors);
+    state.reward_state = reward.checkpoint().map(|(reward_tensors, reward_state)| {
+        tensors.extend(with_prefix("reward", reward_tensors));
+        reward_state
+    });
     let metadata = BTreeMap::from([("format".to_string(), format!("bicql SAC checkpoint v{CHECKPOINT_FORMAT}"))]);
     files.checkpoints().save(state.step, &tensors, &metadata, state)?;
     Ok(())
@@ -904,6 +930,7 @@ fn load_checkpoint(
     learner: &mut SacLearner,
     buffer: &mut ReplayBuffer,
     env: &mut LocomotionEnv,
+    reward: &mut dyn RewardSource,
 ) -> Result<LoopState, SacError> {
     let refuse = |why: String| SacError::Resume { dir: dir.into(), why };
     let (tensors, state): (_, LoopState) = store::Checkpoints::load(dir)?;
@@ -928,5 +955,11 @@ fn load_checkpoint(
     *buffer =
         ReplayBuffer::from_tensors(obs_dim, act_dim, &tensors, state.buffer).map_err(|e| refuse(e.to_string()))?;
     env.restore(&state.env)?;
+    match (&state.reward_state, reward.checkpoint().is_some()) {
+        (Some(saved), true) => reward.restore(&strip_prefix("reward", &tensors), saved).map_err(&refuse)?,
+        (None, false) => {}
+        (Some(_), false) => return Err(refuse("it was trained on an online reward; pass the same one".into())),
+        (None, true) => return Err(refuse("it holds no online reward state; it was trained on a fixed reward".into())),
+    }
     Ok(state)
 }

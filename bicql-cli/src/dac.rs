@@ -1,0 +1,105 @@
+//! `bicql dac`: the online DAC baseline (SAC on a discriminator learnt against the dataset's
+//! expert transitions), measured by the true return like every SAC run.
+
+use crate::irl::Budget;
+use crate::sac::show_progress;
+use bicql_core::dac::{train, DacConfig};
+use bicql_core::sac::{SacConfig, TrainOptions};
+use bicql_core::store;
+use bicql_envs::Task;
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct DacArgs {
+    /// The dataset (HDF5, D4RL's layout); the discriminator learns from its expert transitions
+    /// (all of them when none are marked).
+    #[arg(long)]
+    data: PathBuf,
+    /// The task (default: the dataset's own, from its metadata).
+    #[arg(long)]
+    task: Option<Task>,
+    /// Output folder: a SAC run (evals.csv, train.csv, log.jsonl with the discriminator's
+    /// statistics, policies/, checkpoints/) plus dac.json.
+    #[arg(long)]
+    out: PathBuf,
+    /// The agent's env steps, as for SAC on a learned reward in `bicql run`: quick 30k,
+    /// default 300k, full 1M.
+    #[arg(long, value_enum, default_value = "default")]
+    budget: Budget,
+    /// Env steps (overrides the budget's).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Seed of the agent and of the discriminator.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// A JSON file of DacConfig fields (the discriminator; the rest keep their defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// A JSON file of SacConfig fields replacing the budget's SAC settings.
+    #[arg(long)]
+    sac_config: Option<PathBuf>,
+    /// Continue the run in --out from its latest checkpoint (its configuration is reused;
+    /// --steps may extend it).
+    #[arg(long)]
+    resume: bool,
+    /// Stop after this env step as if interrupted (resume later with --resume).
+    #[arg(long)]
+    stop_at: Option<u64>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn run(args: DacArgs) -> anyhow::Result<ExitCode> {
+    let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
+    let (mut sac_config, config): (SacConfig, DacConfig) = if args.resume {
+        anyhow::ensure!(
+            args.config.is_none() && args.sac_config.is_none() && args.seed.is_none(),
+            "--resume continues the run's own configuration ({} and {}); only --steps may change it",
+            args.out.join("config.json").display(),
+            args.out.join("dac.json").display()
+        );
+        let path = args.out.join("config.json");
+        let saved: serde_json::Value = store::read_json(&path)?;
+        let sac = serde_json::from_value(saved["config"].clone())
+            .map_err(|e| anyhow::anyhow!("{}: field `config`: {e}", path.display()))?;
+        (sac, store::read_json(&args.out.join("dac.json"))?)
+    } else {
+        let seed = args.seed.unwrap_or(0);
+        let sac = match &args.sac_config {
+            Some(path) => store::read_json(path)?,
+            None => crate::run::sac_config(args.budget, task, seed),
+        };
+        let dac = match &args.config {
+            Some(path) => store::read_json::<DacConfig>(path)?,
+            None => DacConfig::default(),
+        };
+        (sac, DacConfig { seed: args.seed.unwrap_or(dac.seed), ..dac })
+    };
+    if let Some(steps) = args.steps {
+        sac_config.total_steps = steps;
+    }
+    let bar = crate::progress::bar(sac_config.total_steps, "DAC env steps", args.quiet);
+    let options = TrainOptions { resume: args.resume, stop_at: args.stop_at };
+    let summary = train(&data, task, &sac_config, &config, &args.out, &options, &mut |p| show_progress(&bar, p))?;
+    bar.finish_and_clear();
+    println!(
+        "{} DAC on {} expert transitions of {}: {} env steps, {:.0} s",
+        if summary.finished { "finished" } else { "stopped" },
+        data.expert_indices().len(),
+        summary.task,
+        summary.env_steps,
+        summary.wall_s
+    );
+    match summary.last_eval {
+        Some((step, mean, std)) => {
+            println!("last evaluation: true return {mean:.1} ± {std:.1} at step {step}");
+            crate::offline::print_normalised_score(task, mean);
+        }
+        None => println!("stopped before the first evaluation; resume with --resume"),
+    }
+    println!("outputs in {}", args.out.display());
+    Ok(ExitCode::SUCCESS)
+}

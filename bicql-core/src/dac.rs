@@ -1,0 +1,291 @@
+//! DAC, Discriminator-Actor-Critic (Kostrikov et al. 2019): the paper's online adversarial
+//! baseline. A discriminator D(s, a) learns to tell the demonstrations from the agent's replay
+//! buffer; the agent (SAC here, TD3 in the original) is trained on its logit as the reward, which
+//! is recomputed for every sampled batch, so the agent always chases the current discriminator:
+//! ```text
+//! L(D) = mean_{D_E} softplus(−D(s, a)) + mean_{replay} softplus(D(s, a))          (cross-entropy)
+//!      + λ · mean_{x̂} (‖∇ₓ D(x̂)‖ − 1)²,   x̂ = ε x_replay + (1 − ε) x_E,  ε ~ U(0, 1)   (gradient penalty)
+//! r(s, a) = log σ(D) − log(1 − σ(D)) = D(s, a)                                  (the AIRL form)
+//! ```
+//! One discriminator step before each SAC update, on a batch from each side, with the defaults of
+//! the authors' code: Adam at 1e-3, λ = 10, 256×256 hidden units. Departures, on purpose:
+//! * ReLU hidden layers (the original uses tanh): the gradient penalty's own gradient is then
+//!   exact with [`Mlp::input_gradient_penalty`] (piecewise-linear net), gradient-checked there.
+//! * No learned absorbing state: a terminal transition ends the bootstrap (SAC's `(1 − d)`), as
+//!   for every other learner in bicql; the logit reward has either sign, so early termination is
+//!   neither a bonus nor a penalty by construction.
+//! * Uniformly initialised layers (PyTorch's default) rather than orthogonal ones.
+//!
+//! The discriminator's weights, Adam state and random stream live in SAC's checkpoints
+//! ([`crate::reward::RewardSource::checkpoint`]), so a killed run resumes to the same bits.
+//!
+//! ```no_run
+//! use bicql_core::{dac, dataset::Dataset, sac::SacConfig};
+//! use bicql_envs::Task;
+//! let data = Dataset::read_hdf5(std::path::Path::new("demos.hdf5"))?;
+//! let sac = SacConfig { total_steps: 300_000, ..SacConfig::preset(Task::Hopper) };
+//! let summary = dac::train(&data, Task::Hopper, &sac, &dac::DacConfig::default(),
+//!                          std::path::Path::new("out/dac"), &Default::default(), &mut |_| {})?;
+//! println!("last true return {:?}", summary.last_eval);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use crate::dataset::Dataset;
+use crate::nn::{Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp, MlpGrads, MlpTape, NamedTensor, NnError};
+use crate::replay_buffer::{Batch, ReplayBuffer};
+use crate::reward::RewardSource;
+use crate::store;
+use crate::sac::{self, Progress, SacConfig, SacError, SacSummary, TrainOptions};
+use bicql_envs::Task;
+use nalgebra::DMatrix;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The discriminator's hyperparameters (the agent's are a [`SacConfig`]). In JSON any field may
+/// be left out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DacConfig {
+    /// Adam learning rate of the discriminator.
+    pub lr: f64,
+    /// Weight λ of the gradient penalty.
+    pub gradient_penalty: f64,
+    /// Transitions from each side (demonstrations, replay) per discriminator step.
+    pub batch_size: usize,
+    /// Hidden widths of the discriminator.
+    pub hidden: Vec<usize>,
+    /// Seed of the discriminator's initial weights and of its sampling.
+    pub seed: u64,
+}
+
+impl Default for DacConfig {
+    fn default() -> Self {
+        DacConfig { lr: 1e-3, gradient_penalty: 10.0, batch_size: 256, hidden: vec![256, 256], seed: 0 }
+    }
+}
+
+impl DacConfig {
+    fn validate(&self) -> Result<(), String> {
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(format!("lr is {}; it must be a positive number", self.lr));
+        }
+        if !(self.gradient_penalty.is_finite() && self.gradient_penalty >= 0.0) {
+            return Err(format!("gradient_penalty is {}; it must be a non-negative number", self.gradient_penalty));
+        }
+        if self.batch_size == 0 {
+            return Err("batch_size must be at least 1".into());
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return Err("hidden must list at least one positive width".into());
+        }
+        Ok(())
+    }
+}
+
+/// What the discriminator's learning state holds besides its weights.
+#[derive(Serialize, Deserialize)]
+struct DiscriminatorState {
+    adam: Adam,
+    rng: ChaCha8Rng,
+    steps: u64,
+}
+
+/// The discriminator D(s, a) as a [`RewardSource`] that learns online: reward = its logit.
+pub struct Discriminator {
+    net: Mlp,
+    adam: Adam,
+    grads: MlpGrads,
+    tape: MlpTape,
+    penalty_tape: MlpTape,
+    /// The demonstrations' (s, a), one per column.
+    expert: DMatrix<f32>,
+    replay_batch: Batch,
+    rng: ChaCha8Rng,
+    steps: u64,
+    config: DacConfig,
+    description: String,
+    obs_dim: usize,
+}
+
+impl Discriminator {
+    /// A fresh discriminator for `task` on the demonstrations of `data` (all of it when no
+    /// expert subset is marked).
+    pub fn new(data: &Dataset, task: Task, config: &DacConfig) -> Result<Discriminator, String> {
+        config.validate().map_err(|e| format!("invalid DAC configuration: {e}"))?;
+        let rows = data.demonstrations_for(task)?;
+        let (o, d) = (task.observation_dim(), task.action_dim());
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let sizes: Vec<usize> = std::iter::once(o + d).chain(config.hidden.iter().copied()).chain([1]).collect();
+        let net = Mlp::new(&sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng)
+            .map_err(|e| e.to_string())?;
+        let widths: Vec<String> = config.hidden.iter().map(|h| h.to_string()).collect();
+        let description = format!(
+            "the logit of a DAC discriminator ({} ReLU, lr {}, gradient penalty {}, batch {}, seed {}) \
+             trained online against {} demonstrations of {}",
+            widths.join("×"),
+            config.lr,
+            config.gradient_penalty,
+            config.batch_size,
+            config.seed,
+            rows.len(),
+            task.gym_id()
+        );
+        Ok(Discriminator {
+            grads: net.zero_grads(),
+            net,
+            adam: Adam::new(AdamConfig { lr: config.lr, ..AdamConfig::default() }),
+            tape: MlpTape::default(),
+            penalty_tape: MlpTape::default(),
+            expert: data.state_actions(&rows),
+            replay_batch: Batch::zeros(o, d, config.batch_size),
+            rng,
+            steps: 0,
+            config: config.clone(),
+            description,
+            obs_dim: o,
+        })
+    }
+
+    /// D(s, a) of the columns of `x` (`(obs + act) × n`).
+    pub fn logits(&mut self, x: &DMatrix<f32>) -> DMatrix<f32> {
+        self.net.forward(x, &mut self.tape).clone()
+    }
+
+    /// One step on a batch of demonstrations and one of replay transitions; returns
+    /// (cross-entropy, gradient penalty, mean ‖∇D‖, mean D on D_E, mean D on replay, accuracy).
+    fn step(&mut self, replay: &ReplayBuffer) -> Result<[f64; 6], NnError> {
+        let n = self.config.batch_size;
+        let (o, width) = (self.obs_dim, self.expert.nrows());
+        replay.sample_into(&mut self.rng, &mut self.replay_batch);
+        let expert_cols: Vec<usize> = (0..n).map(|_| self.rng.gen_range(0..self.expert.ncols())).collect();
+        // [replay | expert] in one pass.
+        let x = self.net.input_mut(&mut self.tape, 2 * n);
+        for j in 0..n {
+            let mut col = x.column_mut(j);
+            col.rows_mut(0, o).copy_from(&self.replay_batch.obs.column(j));
+            col.rows_mut(o, width - o).copy_from(&self.replay_batch.actions.column(j));
+            x.column_mut(n + j).copy_from(&self.expert.column(expert_cols[j]));
+        }
+        let z = self.net.forward_tape(&mut self.tape).clone();
+        // softplus(z) = −log(1 − σ(z)) for replay (label 0), softplus(−z) = −log σ(z) for D_E.
+        let softplus = |v: f64| v.max(0.0) + (-v.abs()).exp().ln_1p();
+        let sigmoid = |v: f64| 1.0 / (1.0 + (-v).exp());
+        let (mut loss, mut correct) = (0.0f64, 0usize);
+        let d_z = self.net.output_grad_mut(&mut self.tape);
+        for j in 0..n {
+            let (zr, ze) = (z[j] as f64, z[n + j] as f64);
+            loss += (softplus(zr) + softplus(-ze)) / n as f64;
+            correct += usize::from(zr < 0.0) + usize::from(ze > 0.0);
+            d_z[j] = (sigmoid(zr) / n as f64) as f32;
+            d_z[n + j] = (-sigmoid(-ze) / n as f64) as f32;
+        }
+        self.net.backward_tape(&mut self.tape, &mut self.grads, GradMode::Overwrite, InputGrad::Skip);
+
+        // The penalty on points between the two sides, ε per pair.
+        let inputs = self.tape.input().clone();
+        let x_hat = self.net.input_mut(&mut self.penalty_tape, n);
+        for j in 0..n {
+            let eps: f32 = self.rng.gen();
+            for r in 0..width {
+                x_hat[(r, j)] = eps * inputs[(r, j)] + (1.0 - eps) * inputs[(r, n + j)];
+            }
+        }
+        self.net.forward_tape(&mut self.penalty_tape);
+        let (penalty, grad_norm) = self.net.input_gradient_penalty(
+            &mut self.penalty_tape,
+            &mut self.grads,
+            self.config.gradient_penalty as f32,
+        )?;
+        self.adam.step_mlp(&mut self.net, &self.grads)?;
+        self.steps += 1;
+        let mean = |r: std::ops::Range<usize>| r.clone().map(|j| z[j] as f64).sum::<f64>() / r.len() as f64;
+        Ok([loss, penalty, grad_norm, mean(n..2 * n), mean(0..n), correct as f64 / (2 * n) as f64])
+    }
+}
+
+impl RewardSource for Discriminator {
+    fn describe(&self) -> String {
+        self.description.clone()
+    }
+
+    fn reward(&mut self, obs: &[f64], action: &[f64], _next_obs: &[f64], _env_reward: f64) -> f64 {
+        let x = DMatrix::from_iterator(obs.len() + action.len(), 1, obs.iter().chain(action).map(|&v| v as f32));
+        self.net.forward(&x, &mut self.tape)[0] as f64
+    }
+
+    fn learn(&mut self, replay: &ReplayBuffer) -> Result<Option<serde_json::Value>, NnError> {
+        let [cross_entropy, penalty, grad_norm, expert_logit, replay_logit, accuracy] = self.step(replay)?;
+        Ok(Some(serde_json::json!({
+            "cross_entropy": cross_entropy, "gradient_penalty": penalty, "grad_norm": grad_norm,
+            "expert_logit": expert_logit, "replay_logit": replay_logit, "accuracy": accuracy,
+        })))
+    }
+
+    fn relabel(&mut self, batch: &mut Batch) {
+        let n = batch.len();
+        let o = self.obs_dim;
+        let x = self.net.input_mut(&mut self.tape, n);
+        for j in 0..n {
+            let mut col = x.column_mut(j);
+            col.rows_mut(0, o).copy_from(&batch.obs.column(j));
+            col.rows_mut(o, batch.actions.nrows()).copy_from(&batch.actions.column(j));
+        }
+        batch.rewards.copy_from(self.net.forward_tape(&mut self.tape));
+    }
+
+    fn checkpoint(&self) -> Option<(Vec<NamedTensor>, serde_json::Value)> {
+        let state = DiscriminatorState { adam: self.adam.clone(), rng: self.rng.clone(), steps: self.steps };
+        Some((self.net.named_tensors(), serde_json::to_value(state).expect("the state serialises")))
+    }
+
+    fn restore(&mut self, tensors: &[NamedTensor], state: &serde_json::Value) -> Result<(), String> {
+        let state: DiscriminatorState =
+            serde_json::from_value(state.clone()).map_err(|e| format!("the discriminator's state: {e}"))?;
+        self.net.load_named_tensors(tensors).map_err(|e| format!("the discriminator's weights: {e}"))?;
+        (self.adam, self.rng, self.steps) = (state.adam, state.rng, state.steps);
+        Ok(())
+    }
+}
+
+/// Trains SAC on `task` with a DAC discriminator learnt online against the demonstrations of
+/// `data` as its reward; `out` is a SAC run folder ([`sac::train`]: logs, evaluations of the true
+/// return, policies, checkpoints) with the discriminator's statistics in `log.jsonl`
+/// (`reward_stats`) and its configuration in `dac.json` (also part of the reward's description
+/// in `config.json`, so a resume with another discriminator is refused).
+pub fn train(
+    data: &Dataset,
+    task: Task,
+    sac_config: &SacConfig,
+    config: &DacConfig,
+    out: &Path,
+    options: &TrainOptions,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<SacSummary, SacError> {
+    let mut discriminator = Discriminator::new(data, task, config).map_err(SacError::Config)?;
+    if !options.resume {
+        // dac.json lets a resume find the configuration; written under the folder's lock, and
+        // never over a run that exists (sac::train refuses that start just below).
+        let _lock = store::OutputLock::acquire(out)?;
+        if store::Checkpoints::new(out.join("checkpoints")).latest()?.is_none() {
+            store::write_json(&out.join("dac.json"), config)?;
+        }
+    }
+    sac::train(task, sac_config, &mut discriminator, out, options, progress)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_configurations_name_the_field() {
+        let err = DacConfig { lr: 0.0, ..Default::default() }.validate().unwrap_err();
+        assert!(err.contains("lr"), "{err}");
+        let err = DacConfig { hidden: vec![], ..Default::default() }.validate().unwrap_err();
+        assert!(err.contains("hidden"), "{err}");
+        let err = DacConfig { gradient_penalty: f64::NAN, ..Default::default() }.validate().unwrap_err();
+        assert!(err.contains("gradient_penalty"), "{err}");
+    }
+}

@@ -1,0 +1,187 @@
+//! DAC: the discriminator must learn to tell the demonstrations from the agent's data, its logit
+//! must pull the agent toward the demonstrator, and a run stopped anywhere resumes exactly (the
+//! discriminator's state is in SAC's checkpoints).
+
+use bicql_core::dac::{train, DacConfig, Discriminator};
+use bicql_core::dataset::{generate, Behaviour, Dataset};
+use bicql_core::policy::Policy;
+use bicql_core::reward::RewardSource;
+use bicql_core::sac::{SacConfig, TrainOptions};
+use bicql_envs::Task;
+use nalgebra::DMatrix;
+use rand::{Rng, SeedableRng};
+use std::path::{Path, PathBuf};
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("bicql-dac-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A demonstrator with a distinctive, nearly constant action (a fresh SAC actor acts near 0).
+const TARGET: [f32; 3] = [0.7, -0.6, 0.5];
+
+fn demonstrations() -> Dataset {
+    let task = Task::Hopper;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let mut demonstrator =
+        Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[32], &mut rng).unwrap();
+    let last = demonstrator.net.layers.last_mut().unwrap();
+    last.weight *= 0.05;
+    for k in 0..3 {
+        last.bias[k] = TARGET[k].atanh();
+        last.bias[3 + k] = -4.0;
+    }
+    generate(task, &[(Behaviour::Policy { name: "expert", policy: &demonstrator }, true)], 8, 2, "expert").unwrap()
+}
+
+fn sac_config(total_steps: u64) -> SacConfig {
+    SacConfig {
+        total_steps,
+        learning_starts: 200,
+        buffer_size: 5_000,
+        batch_size: 64,
+        hidden: vec![64, 64],
+        eval_every: 500,
+        eval_episodes: 2,
+        checkpoint_every: 400,
+        log_every: 100,
+        seed: 7,
+        ..SacConfig::default()
+    }
+}
+
+fn dac_config() -> DacConfig {
+    DacConfig { batch_size: 64, hidden: vec![64, 64], seed: 5, ..DacConfig::default() }
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Mean squared distance of the policy's deterministic action from `TARGET` on D_E's states.
+fn distance_to_demonstrator(policy: &Policy, data: &Dataset) -> f32 {
+    let rows = data.expert_indices();
+    let obs = DMatrix::from_fn(data.obs_dim, rows.len(), |r, c| data.obs(rows[c])[r]);
+    let (mut tape, mut actions) = (Default::default(), DMatrix::zeros(0, 0));
+    policy.act_deterministic_batch(&obs, &mut tape, &mut actions);
+    (0..rows.len()).map(|c| (0..3).map(|k| (actions[(k, c)] - TARGET[k]).powi(2)).sum::<f32>()).sum::<f32>()
+        / rows.len() as f32
+}
+
+#[test]
+fn the_discriminator_separates_the_data_and_its_reward_pulls_sac_to_the_demonstrator() {
+    let (task, data) = (Task::Hopper, demonstrations());
+    let out = scratch("learns");
+    let config = sac_config(2_500);
+    let initial = {
+        // SAC's actor is the first network its seed draws.
+        let learner = bicql_core::sac::SacLearner::new(task.name(), 11, 3, &config, config.seed).unwrap();
+        learner.actor.clone()
+    };
+    let summary = train(&data, task, &config, &dac_config(), &out, &TrainOptions::default(), &mut |_| {}).unwrap();
+    assert!(summary.finished && summary.reward.contains("DAC discriminator"), "{}", summary.reward);
+
+    // The discriminator's statistics are logged; by the end it tells the two sides apart.
+    let last: serde_json::Value = read(&out.join("log.jsonl"))
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["kind"] == "train")
+        .last()
+        .unwrap();
+    let stats = &last["reward_stats"];
+    assert!(stats["accuracy"].as_f64().unwrap() > 0.8, "{stats}");
+    assert!(stats["expert_logit"].as_f64().unwrap() > stats["replay_logit"].as_f64().unwrap(), "{stats}");
+
+    // Its logit drove SAC's actor toward the demonstrated action.
+    let learned = Policy::load(&out.join("policy")).unwrap();
+    let (before, after) = (distance_to_demonstrator(&initial, &data), distance_to_demonstrator(&learned, &data));
+    assert!(after < 0.5 * before, "distance to the demonstrated action: {before} at the start, {after} after DAC");
+
+    // A dataset of another task is refused, naming the dims.
+    let err = train(&data, Task::Ant, &config, &dac_config(), &scratch("other"), &Default::default(), &mut |_| {})
+        .unwrap_err();
+    assert!(err.to_string().contains("dims"), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_fresh_discriminator_learns_online_and_relabels_batches_with_its_logit() {
+    let (task, data) = (Task::Hopper, demonstrations());
+    let mut d = Discriminator::new(&data, task, &dac_config()).unwrap();
+    // A replay buffer of uniform random actions: easy to tell from the demonstrator's.
+    let mut replay = bicql_core::replay_buffer::ReplayBuffer::new(11, 3, 1_000);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    for i in 0..500 {
+        let s = data.obs(i % data.len()).iter().map(|&v| v as f64).collect::<Vec<_>>();
+        let a: Vec<f64> = (0..3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        replay.push(&s, &a, 0.0, &s, false);
+    }
+    let first = d.learn(&replay).unwrap().unwrap();
+    let mut last = first.clone();
+    for _ in 0..300 {
+        last = d.learn(&replay).unwrap().unwrap();
+    }
+    let ce = |v: &serde_json::Value| v["cross_entropy"].as_f64().unwrap();
+    // The gradient penalty keeps D about 1-Lipschitz, so the cross-entropy cannot reach 0 on sides
+    // a unit apart; it must fall all the same, and the sides be told apart.
+    assert!(ce(&last) < 0.75 * ce(&first), "cross-entropy {} → {}", ce(&first), ce(&last));
+    assert!(last["accuracy"].as_f64().unwrap() > 0.8, "{last}");
+    assert!(last["grad_norm"].as_f64().unwrap().is_finite());
+    // relabel writes the logit of each (s, a), the same number `reward` gives one transition.
+    let mut batch = bicql_core::replay_buffer::Batch::zeros(11, 3, 8);
+    replay.sample_into(&mut rng, &mut batch);
+    batch.rewards.fill(f32::NAN);
+    d.relabel(&mut batch);
+    for j in 0..8 {
+        let s: Vec<f64> = batch.obs.column(j).iter().map(|&v| v as f64).collect();
+        let a: Vec<f64> = batch.actions.column(j).iter().map(|&v| v as f64).collect();
+        let one = d.reward(&s, &a, &s, 123.0);
+        assert!((one - batch.rewards[j] as f64).abs() < 1e-4, "{one} vs {}", batch.rewards[j]);
+    }
+    // The demonstrator's own transitions are paid more than the random ones.
+    let expert_reward = d.reward(
+        &data.obs(0).iter().map(|&v| v as f64).collect::<Vec<_>>(),
+        &data.action(0).iter().map(|&v| v as f64).collect::<Vec<_>>(),
+        &[0.0; 11],
+        0.0,
+    );
+    let random_mean = batch.rewards.mean() as f64;
+    assert!(expert_reward > random_mean + 0.5, "expert {expert_reward} vs random {random_mean}");
+}
+
+#[test]
+fn a_dac_run_stopped_anywhere_resumes_exactly() {
+    let (task, data, config) = (Task::Hopper, demonstrations(), sac_config(1_200));
+    let (whole, parted) = (scratch("whole"), scratch("parted"));
+    train(&data, task, &config, &dac_config(), &whole, &TrainOptions::default(), &mut |_| {}).unwrap();
+    // Killed at 1000 (last checkpoint at 800): the discriminator's steps 801..1000 are redone.
+    let stopped = TrainOptions { resume: false, stop_at: Some(1_000) };
+    train(&data, task, &config, &dac_config(), &parted, &stopped, &mut |_| {}).unwrap();
+    let resumed = TrainOptions { resume: true, stop_at: None };
+    // Another discriminator is refused on resume: its description differs.
+    let other = DacConfig { lr: 3e-4, ..dac_config() };
+    let err = train(&data, task, &config, &other, &parted, &resumed, &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("pass the same reward"), "{err}");
+    train(&data, task, &config, &dac_config(), &parted, &resumed, &mut |_| {}).unwrap();
+    assert_eq!(
+        std::fs::read(whole.join("policy/policy.safetensors")).unwrap(),
+        std::fs::read(parted.join("policy/policy.safetensors")).unwrap()
+    );
+    assert_eq!(read(&whole.join("episodes.csv")), read(&parted.join("episodes.csv")));
+    let stats = |d: &Path| -> Vec<String> {
+        read(&d.join("log.jsonl"))
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter(|v| v["kind"] == "train")
+            .map(|v| v["reward_stats"].to_string())
+            .collect()
+    };
+    assert_eq!(stats(&whole), stats(&parted), "the discriminator's statistics differ after the resume");
+    // A plain SAC resume of a DAC folder is refused too.
+    let err = bicql_core::sac::train(task, &config, &mut bicql_core::reward::EnvReward, &parted, &resumed, &mut |_| {})
+        .unwrap_err();
+    assert!(err.to_string().contains("online reward") || err.to_string().contains("pass the same reward"), "{err}");
+    let _ = std::fs::remove_dir_all(&whole);
+    let _ = std::fs::remove_dir_all(&parted);
+}
