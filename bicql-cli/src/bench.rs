@@ -1,6 +1,6 @@
 //! `bicql bench ...`: speed measurements, each printed as a table or one JSON object.
 
-use bicql_core::bench::{bench_irl, bench_sac};
+use bicql_core::bench::{bench_dac, bench_irl, bench_sac, SacBench, SacBenchReport};
 use bicql_core::nn::bench::{run as bench_nn, NnBenchConfig};
 use bicql_envs::bench::{bench_envs, EnvBenchConfig, TaskBench};
 use bicql_envs::Task;
@@ -42,6 +42,23 @@ enum BenchWhat {
         #[arg(long = "task")]
         tasks: Vec<Task>,
         /// Updates per timed window.
+        #[arg(long, default_value_t = 200)]
+        updates: usize,
+        /// Timed windows; the best is kept.
+        #[arg(long, default_value_t = 3)]
+        windows: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// DAC's training step (a discriminator step on 256 demonstrations and 256 replay
+    /// transitions with its gradient penalty, the SAC batch relabelled, the SAC update) per
+    /// second, in the settings of `bench sac`.
+    Dac {
+        /// Tasks to measure (default: all four).
+        #[arg(long = "task")]
+        tasks: Vec<Task>,
+        /// Training steps per timed window.
         #[arg(long, default_value_t = 200)]
         updates: usize,
         /// Timed windows; the best is kept.
@@ -114,35 +131,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        BenchWhat::Sac { tasks, updates, windows, json } => {
-            anyhow::ensure!(updates > 0 && windows > 0, "--updates and --windows must be at least 1");
-            let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
-            if !json {
-                println!(
-                    "{:<15} {:<28} {:>10} {:>9} {:>9} {:>8}",
-                    "task", "setting", "updates/s", "GFLOP/s", "peak", "of peak"
-                );
-            }
-            let report = bench_sac(&tasks, updates, windows, |r| {
-                if json {
-                    eprintln!("measured {} ({})", r.task, r.setting);
-                } else {
-                    println!(
-                        "{:<15} {:<28} {:>10.1} {:>9.1} {:>9.1} {:>7.0}%",
-                        r.task,
-                        r.setting,
-                        r.updates_per_s,
-                        r.gflops,
-                        r.peak_gflops,
-                        100.0 * r.fraction_of_peak
-                    );
-                }
-            });
-            if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            }
-            Ok(ExitCode::SUCCESS)
-        }
+        BenchWhat::Sac { tasks, updates, windows, json } => update_bench(tasks, updates, windows, json, false),
+        BenchWhat::Dac { tasks, updates, windows, json } => update_bench(tasks, updates, windows, json, true),
         BenchWhat::Irl { tasks, steps, windows, json } => {
             anyhow::ensure!(steps > 0 && windows > 0, "--steps and --windows must be at least 1");
             let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
@@ -189,6 +179,39 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `bench sac` and `bench dac`: one table (or JSON object) of training steps per second.
+fn update_bench(tasks: Vec<Task>, updates: usize, windows: usize, json: bool, dac: bool) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(updates > 0 && windows > 0, "--updates and --windows must be at least 1");
+    let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
+    if !json {
+        println!(
+            "{:<15} {:<28} {:>10} {:>9} {:>9} {:>8}",
+            "task", "setting", "updates/s", "GFLOP/s", "peak", "of peak"
+        );
+    }
+    let show = |r: &SacBench| {
+        if json {
+            eprintln!("measured {} ({})", r.task, r.setting);
+        } else {
+            println!(
+                "{:<15} {:<28} {:>10.1} {:>9.1} {:>9.1} {:>7.0}%",
+                r.task,
+                r.setting,
+                r.updates_per_s,
+                r.gflops,
+                r.peak_gflops,
+                100.0 * r.fraction_of_peak
+            );
+        }
+    };
+    let report: SacBenchReport =
+        if dac { bench_dac(&tasks, updates, windows, show) } else { bench_sac(&tasks, updates, windows, show) };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn print_row(t: &TaskBench) {

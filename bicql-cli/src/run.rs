@@ -7,8 +7,8 @@ use crate::paths::policies_dir;
 use crate::report::{svg_plot, Series};
 use crate::sac::{eval_curve, show_progress};
 use bicql_core::bc::{self, BcConfig, BcSummary};
-use bicql_core::dac::DacConfig;
 use bicql_core::bicql::{learn, LearnOptions, LearnSummary, RewardModel, RewardScaling};
+use bicql_core::dac::DacConfig;
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::eval::{normalized_score, steps_to_reach};
 use bicql_core::experts::load_returns;
@@ -327,21 +327,22 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let dac_final = dac.as_ref().and_then(|s| s.last_eval).map(|e| (e.1, e.2));
 
     // The report.
-    let svg = svg_plot(
-        &format!("{}: SAC on the BiCQL-ML reward ({})", task.gym_id(), trajectories(args.trajectories)),
-        &[
-            Series::curve("SAC on learned r", "#1f77b4", curve.iter().map(|&(s, r)| (s as f64, r)).collect()),
-            Series::level("expert", "#2ca02c", expert),
-            Series::level("random", "#d62728", random),
-        ]
-        .into_iter()
-        .chain(bc_final.map(|(r, _)| Series::level("BC (offline)", "#ff7f0e", r)))
-        .chain(vd_final.map(|(r, _)| Series::level("ValueDICE (offline)", "#9467bd", r)))
-        .chain((!dac_curve.is_empty()).then(|| {
-            Series::curve("DAC (online)", "#8c564b", dac_curve.iter().map(|&(s, r)| (s as f64, r)).collect())
-        }))
-        .collect::<Vec<_>>(),
-    );
+    let svg =
+        svg_plot(
+            &format!("{}: SAC on the BiCQL-ML reward ({})", task.gym_id(), trajectories(args.trajectories)),
+            &[
+                Series::curve("SAC on learned r", "#1f77b4", curve.iter().map(|&(s, r)| (s as f64, r)).collect()),
+                Series::level("expert", "#2ca02c", expert),
+                Series::level("random", "#d62728", random),
+            ]
+            .into_iter()
+            .chain(bc_final.map(|(r, _)| Series::level("BC (offline)", "#ff7f0e", r)))
+            .chain(vd_final.map(|(r, _)| Series::level("ValueDICE (offline)", "#9467bd", r)))
+            .chain((!dac_curve.is_empty()).then(|| {
+                Series::curve("DAC (online)", "#8c564b", dac_curve.iter().map(|&(s, r)| (s as f64, r)).collect())
+            }))
+            .collect::<Vec<_>>(),
+        );
     store::write_atomic(&out.join("return.svg"), svg.as_bytes())?;
     let markdown = report_markdown(
         &args,
@@ -473,7 +474,8 @@ fn report_markdown(
     let _ = writeln!(m, "| learned reward as SAC sees it | {} |", args.reward_scaling);
     let _ = writeln!(m, "| demonstrations | {} transitions, mean true return {demo_return:.1} |", data.len());
     let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
-    for (name, result) in ["BC (offline)", "ValueDICE (offline)", "DAC (online, same env steps)"].iter().zip(baselines) {
+    for (name, result) in ["BC (offline)", "ValueDICE (offline)", "DAC (online, same env steps)"].iter().zip(baselines)
+    {
         if let Some((r, sd)) = result {
             let _ = writeln!(
                 m,

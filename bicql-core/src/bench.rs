@@ -4,11 +4,16 @@
 //! windows) on 1 thread and on all threads, and two independent 1-thread learners are run side
 //! by side (the case of a sweep: two runs on two cores). GFLOP/s counts the update's GEMM
 //! flops ([`SacLearner::update_flops`]); the peak is [`measure_gemm_peak`] on the same pool.
+//! DAC's training step (a discriminator step, the batch relabelled, the SAC update) is measured
+//! the same way ([`bench_dac`]).
 
+use crate::dac::{DacConfig, Discriminator};
 use crate::nn::bench::{measure_gemm_peak, simd_level};
 use crate::replay_buffer::{Batch, ReplayBuffer};
+use crate::reward::RewardSource;
 use crate::sac::{SacConfig, SacLearner};
 use bicql_envs::Task;
+use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -41,32 +46,60 @@ pub struct SacBenchReport {
     pub results: Vec<SacBench>,
 }
 
-fn learner_and_batch(task: Task, config: &SacConfig, seed: u64) -> (SacLearner, Batch) {
-    let (o, a) = (task.observation_dim(), task.action_dim());
-    let learner = SacLearner::new(task.name(), o, a, config, seed).expect("benchmark sizes are valid");
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut buffer = ReplayBuffer::new(o, a, 4096);
-    for _ in 0..4096 {
-        let obs: Vec<f64> = (0..o).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        let action: Vec<f64> = (0..a).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        buffer.push(&obs, &action, rng.gen_range(-1.0..1.0), &obs, rng.gen_bool(0.01));
-    }
-    let mut batch = Batch::zeros(o, a, config.batch_size);
-    buffer.sample_into(&mut rng, &mut batch);
-    (learner, batch)
+/// What one benchmarked training step updates: SAC alone, or SAC with DAC's discriminator.
+#[derive(Clone)]
+struct Subject {
+    learner: SacLearner,
+    discriminator: Option<Discriminator>,
+    buffer: ReplayBuffer,
+    batch: Batch,
 }
 
-/// Updates per second of one learner: the best of `windows` windows of `updates` updates.
-fn updates_per_s(learner: &mut SacLearner, batch: &Batch, updates: usize, windows: usize) -> f64 {
+impl Subject {
+    fn new(task: Task, config: &SacConfig, seed: u64, dac: bool) -> Subject {
+        let (o, a) = (task.observation_dim(), task.action_dim());
+        let learner = SacLearner::new(task.name(), o, a, config, seed).expect("benchmark sizes are valid");
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut buffer = ReplayBuffer::new(o, a, 4096);
+        for _ in 0..4096 {
+            let obs: Vec<f64> = (0..o).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let action: Vec<f64> = (0..a).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            buffer.push(&obs, &action, rng.gen_range(-1.0..1.0), &obs, rng.gen_bool(0.01));
+        }
+        let mut batch = Batch::zeros(o, a, config.batch_size);
+        buffer.sample_into(&mut rng, &mut batch);
+        let discriminator = dac.then(|| {
+            let expert = DMatrix::from_fn(o + a, 4096, |_, _| rng.gen_range(-1.0f32..1.0));
+            Discriminator::from_state_actions(expert, task, &DacConfig::default()).expect("benchmark sizes are valid")
+        });
+        Subject { learner, discriminator, buffer, batch }
+    }
+
+    fn flops(&self) -> f64 {
+        let batch = self.batch.len();
+        self.learner.update_flops(batch) + self.discriminator.as_ref().map_or(0.0, |d| d.step_flops(batch))
+    }
+
+    fn step(&mut self, rng: &mut ChaCha8Rng) {
+        if let Some(d) = self.discriminator.as_mut() {
+            d.learn(&self.buffer).expect("benchmark discriminator step");
+            d.relabel(&mut self.batch);
+        }
+        self.learner.update(&self.batch, rng).expect("benchmark update");
+    }
+}
+
+/// Training steps per second of one subject: the best of `windows` windows of `updates` steps.
+fn updates_per_s(subject: &mut Subject, updates: usize, windows: usize) -> f64 {
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     for _ in 0..updates.min(20) {
-        learner.update(batch, &mut rng).expect("benchmark update");
+        subject.step(&mut rng);
     }
     (0..windows)
         .map(|_| {
             let t = Instant::now();
             for _ in 0..updates {
-                learner.update(batch, &mut rng).expect("benchmark update");
+                subject.step(&mut rng);
             }
             updates as f64 / t.elapsed().as_secs_f64()
         })
@@ -78,10 +111,21 @@ fn pool(threads: usize) -> rayon::ThreadPool {
 }
 
 /// Measures SAC updates for `tasks`, calling `progress` after each result.
-pub fn bench_sac(
+pub fn bench_sac(tasks: &[Task], updates: usize, windows: usize, progress: impl FnMut(&SacBench)) -> SacBenchReport {
+    bench_updates(tasks, updates, windows, false, progress)
+}
+
+/// Measures DAC's training step (discriminator step on 256 + 256 transitions with its gradient
+/// penalty, the SAC batch relabelled, the SAC update) for `tasks`, as [`bench_sac`] does.
+pub fn bench_dac(tasks: &[Task], updates: usize, windows: usize, progress: impl FnMut(&SacBench)) -> SacBenchReport {
+    bench_updates(tasks, updates, windows, true, progress)
+}
+
+fn bench_updates(
     tasks: &[Task],
     updates: usize,
     windows: usize,
+    dac: bool,
     mut progress: impl FnMut(&SacBench),
 ) -> SacBenchReport {
     let config = SacConfig::default();
@@ -91,8 +135,8 @@ pub fn bench_sac(
     let peak_all = if all > 1 { pool(all).install(|| measure_gemm_peak(2048)) } else { peak_1 };
     let mut results = Vec::new();
     for &task in tasks {
-        let (learner, batch) = learner_and_batch(task, &config, 0);
-        let gflop = learner.update_flops(config.batch_size) / 1e9;
+        let subject = Subject::new(task, &config, 0, dac);
+        let gflop = subject.flops() / 1e9;
         let row = |setting: String, threads: usize, ups: f64, peak: f64| SacBench {
             task: task.gym_id().into(),
             obs_dim: task.observation_dim(),
@@ -105,21 +149,21 @@ pub fn bench_sac(
             peak_gflops: peak,
             fraction_of_peak: ups * gflop / peak,
         };
-        let mut l = learner.clone();
-        let single = one.install(|| updates_per_s(&mut l, &batch, updates, windows));
+        let mut l = subject.clone();
+        let single = one.install(|| updates_per_s(&mut l, updates, windows));
         results.push(row("1 thread".into(), 1, single, peak_1));
         progress(results.last().unwrap());
         if all > 1 {
-            let mut l = learner.clone();
-            let shared = pool(all).install(|| updates_per_s(&mut l, &batch, updates, windows));
+            let mut l = subject.clone();
+            let shared = pool(all).install(|| updates_per_s(&mut l, updates, windows));
             results.push(row(format!("{all} threads"), all, shared, peak_all));
             progress(results.last().unwrap());
             // Independent runs, one per core, each on its own 1-thread pool.
             let side_by_side: f64 = std::thread::scope(|s| {
                 let handles: Vec<_> = (0..all)
                     .map(|i| {
-                        let (mut l, b) = learner_and_batch(task, &config, i as u64);
-                        s.spawn(move || pool(1).install(|| updates_per_s(&mut l, &b, updates, windows)))
+                        let mut l = Subject::new(task, &config, i as u64, dac);
+                        s.spawn(move || pool(1).install(|| updates_per_s(&mut l, updates, windows)))
                     })
                     .collect();
                 handles.into_iter().map(|h| h.join().expect("benchmark thread")).sum()

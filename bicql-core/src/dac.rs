@@ -31,11 +31,13 @@
 //! ```
 
 use crate::dataset::Dataset;
-use crate::nn::{Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp, MlpGrads, MlpTape, NamedTensor, NnError};
+use crate::nn::{
+    Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp, MlpGrads, MlpTape, NamedTensor, NnError,
+};
 use crate::replay_buffer::{Batch, ReplayBuffer};
 use crate::reward::RewardSource;
-use crate::store;
 use crate::sac::{self, Progress, SacConfig, SacError, SacSummary, TrainOptions};
+use crate::store;
 use bicql_envs::Task;
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
@@ -93,6 +95,7 @@ struct DiscriminatorState {
 }
 
 /// The discriminator D(s, a) as a [`RewardSource`] that learns online: reward = its logit.
+#[derive(Clone)]
 pub struct Discriminator {
     net: Mlp,
     adam: Adam,
@@ -113,9 +116,24 @@ impl Discriminator {
     /// A fresh discriminator for `task` on the demonstrations of `data` (all of it when no
     /// expert subset is marked).
     pub fn new(data: &Dataset, task: Task, config: &DacConfig) -> Result<Discriminator, String> {
-        config.validate().map_err(|e| format!("invalid DAC configuration: {e}"))?;
         let rows = data.demonstrations_for(task)?;
+        Self::from_state_actions(data.state_actions(&rows), task, config)
+    }
+
+    /// A fresh discriminator for `task` against the demonstrations' `(s, a)`, one per column
+    /// (`(obs + act) × n`).
+    pub fn from_state_actions(expert: DMatrix<f32>, task: Task, config: &DacConfig) -> Result<Discriminator, String> {
+        config.validate().map_err(|e| format!("invalid DAC configuration: {e}"))?;
         let (o, d) = (task.observation_dim(), task.action_dim());
+        if expert.nrows() != o + d || expert.ncols() == 0 {
+            return Err(format!(
+                "the demonstrations are {} × {}, {} needs {} rows (obs + action) and at least one column",
+                expert.nrows(),
+                expert.ncols(),
+                task.gym_id(),
+                o + d
+            ));
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         let sizes: Vec<usize> = std::iter::once(o + d).chain(config.hidden.iter().copied()).chain([1]).collect();
         let net = Mlp::new(&sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng)
@@ -129,7 +147,7 @@ impl Discriminator {
             config.gradient_penalty,
             config.batch_size,
             config.seed,
-            rows.len(),
+            expert.ncols(),
             task.gym_id()
         );
         Ok(Discriminator {
@@ -138,7 +156,7 @@ impl Discriminator {
             adam: Adam::new(AdamConfig { lr: config.lr, ..AdamConfig::default() }),
             tape: MlpTape::default(),
             penalty_tape: MlpTape::default(),
-            expert: data.state_actions(&rows),
+            expert,
             replay_batch: Batch::zeros(o, d, config.batch_size),
             rng,
             steps: 0,
@@ -146,6 +164,19 @@ impl Discriminator {
             description,
             obs_dim: o,
         })
+    }
+
+    /// GEMM flops of one [`RewardSource::learn`] step and one [`RewardSource::relabel`] of
+    /// `relabel_batch` transitions: the cross-entropy pass on 2n columns (forward, weight and
+    /// input gradients), the penalty's pass on n (forward, input gradient, its tangent and weight
+    /// gradient), the relabelling forward.
+    pub fn step_flops(&self, relabel_batch: usize) -> f64 {
+        let layers: Vec<f64> = self.net.layers.iter().map(|l| (l.fan_in() * l.fan_out()) as f64).collect();
+        let (all, first, last) = (layers.iter().sum::<f64>(), layers[0], layers[layers.len() - 1]);
+        let n = self.config.batch_size as f64;
+        let cross_entropy = 2.0 * (2.0 * n) * (3.0 * all - first);
+        let penalty = 2.0 * n * (4.0 * all - last);
+        cross_entropy + penalty + 2.0 * relabel_batch as f64 * all
     }
 
     /// D(s, a) of the columns of `x` (`(obs + act) × n`).
@@ -162,11 +193,11 @@ impl Discriminator {
         let expert_cols: Vec<usize> = (0..n).map(|_| self.rng.gen_range(0..self.expert.ncols())).collect();
         // [replay | expert] in one pass.
         let x = self.net.input_mut(&mut self.tape, 2 * n);
-        for j in 0..n {
+        for (j, &e) in expert_cols.iter().enumerate() {
             let mut col = x.column_mut(j);
             col.rows_mut(0, o).copy_from(&self.replay_batch.obs.column(j));
             col.rows_mut(o, width - o).copy_from(&self.replay_batch.actions.column(j));
-            x.column_mut(n + j).copy_from(&self.expert.column(expert_cols[j]));
+            x.column_mut(n + j).copy_from(&self.expert.column(e));
         }
         let z = self.net.forward_tape(&mut self.tape).clone();
         // softplus(z) = −log(1 − σ(z)) for replay (label 0), softplus(−z) = −log σ(z) for D_E.
