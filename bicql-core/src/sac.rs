@@ -4,7 +4,9 @@
 //! networks, a tanh-squashed Gaussian actor, automatic entropy tuning toward −|A|), one gradient
 //! update, and the training loop with evaluation, logs and exact checkpoints.
 //!
-//! The update, for a batch (s, a, r, s', d) with r from the [`RewardSource`]:
+//! The update, for a batch (s, a, r, s', d) with r from the [`RewardSource`] (stored at
+//! collection; an online reward such as DAC's discriminator first takes its own step and then
+//! pays the sampled batch anew, see [`RewardSource::learn`] and [`RewardSource::relabel`]):
 //! ```text
 //! ã ~ π(·|s), α = exp(log α)                           (one actor pass, used twice below)
 //! L(log α) = −log α · mean(log π(ã|s) + H_target)       (H_target = −|A|)
