@@ -19,7 +19,7 @@ use bicql_core::valuedice::{self, ValueDiceConfig, ValueDiceOptions, ValueDiceSu
 use bicql_envs::Task;
 use clap::Args;
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Args)]
@@ -175,7 +175,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let reward_dir = irl_dir.join("reward");
     // A finished reward learner resumes to its end at once (the loop has nothing left to do).
     let history: LearnSummary = {
-        let resume = store::Checkpoints::new(irl_dir.join("checkpoints")).latest()?.is_some();
+        let resume = has_checkpoint(&irl_dir)?;
         let bar = crate::progress::bar(irl_cfg.outer_iterations as u64, "BiCQL-ML outer iterations", args.quiet);
         let s = learn(
             &data,
@@ -203,19 +203,16 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         Some(path) => store::read_json(path)?,
         None => sac_config(args.budget, task, args.seed),
     };
-    let summary: SacSummary = match store::read_json(&sac_dir.join("summary.json")) {
-        Ok(s) => s,
-        Err(_) => {
-            let resume = store::Checkpoints::new(sac_dir.join("checkpoints")).latest()?.is_some();
-            let mut reward = RewardModel::load(&reward_dir)?.scaled(args.reward_scaling);
-            let bar = crate::progress::bar(sac_cfg.total_steps, "SAC env steps", args.quiet);
-            let s = train(task, &sac_cfg, &mut reward, &sac_dir, &TrainOptions { resume, stop_at: None }, &mut |p| {
-                show_progress(&bar, p)
-            })?;
-            bar.finish_and_clear();
-            s
-        }
-    };
+    let summary: SacSummary = finished_or(&sac_dir, || {
+        let resume = has_checkpoint(&sac_dir)?;
+        let mut reward = RewardModel::load(&reward_dir)?.scaled(args.reward_scaling);
+        let bar = crate::progress::bar(sac_cfg.total_steps, "SAC env steps", args.quiet);
+        let s = train(task, &sac_cfg, &mut reward, &sac_dir, &TrainOptions { resume, stop_at: None }, &mut |p| {
+            show_progress(&bar, p)
+        })?;
+        bar.finish_and_clear();
+        Ok(s)
+    })?;
     let curve = eval_curve(&sac_dir);
     let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
     let final_return = summary.last_eval.map_or(f64::NAN, |e| e.1);
@@ -230,16 +227,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let bc: Option<BcSummary> = if args.no_bc {
         None
     } else {
-        let summary = match store::read_json::<BcSummary>(&bc_dir.join("summary.json")) {
-            Ok(s) => s,
-            Err(_) => {
-                let bc_cfg = match &args.bc_config {
-                    Some(path) => store::read_json(path)?,
-                    None => bc_config(args.budget, args.seed),
-                };
-                bc::train(&data, task, &bc_cfg, &bc_dir, &mut |_| {})?
-            }
-        };
+        let summary: BcSummary = finished_or(&bc_dir, || {
+            let bc_cfg = match &args.bc_config {
+                Some(path) => store::read_json(path)?,
+                None => bc_config(args.budget, args.seed),
+            };
+            Ok(bc::train(&data, task, &bc_cfg, &bc_dir, &mut |_| {})?)
+        })?;
         let last = summary.evals.last().map_or(f64::NAN, |e| e.mean_return);
         println!(
             "[4/{stages}] BC baseline on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
@@ -254,30 +248,27 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let vd: Option<ValueDiceSummary> = if !args.valuedice {
         None
     } else {
-        let summary = match store::read_json::<ValueDiceSummary>(&vd_dir.join("summary.json")) {
-            Ok(s) => s,
-            Err(_) => {
-                let vd_cfg = match &args.valuedice_config {
-                    Some(path) => store::read_json(path)?,
-                    None => valuedice_config(args.budget, args.seed),
-                };
-                let resume = store::Checkpoints::new(vd_dir.join("checkpoints")).latest()?.is_some();
-                let bar = crate::progress::bar(vd_cfg.steps as u64, "ValueDICE steps", args.quiet);
-                let s = valuedice::train(
-                    &data,
-                    task,
-                    &vd_cfg,
-                    &vd_dir,
-                    &ValueDiceOptions { resume, stop_at: None },
-                    &mut |e| {
-                        bar.set_position(e.step as u64);
-                        bar.set_message(format!("true return {:.1}", e.mean_return));
-                    },
-                )?;
-                bar.finish_and_clear();
-                s
-            }
-        };
+        let summary: ValueDiceSummary = finished_or(&vd_dir, || {
+            let vd_cfg = match &args.valuedice_config {
+                Some(path) => store::read_json(path)?,
+                None => valuedice_config(args.budget, args.seed),
+            };
+            let resume = has_checkpoint(&vd_dir)?;
+            let bar = crate::progress::bar(vd_cfg.steps as u64, "ValueDICE steps", args.quiet);
+            let s = valuedice::train(
+                &data,
+                task,
+                &vd_cfg,
+                &vd_dir,
+                &ValueDiceOptions { resume, stop_at: None },
+                &mut |e| {
+                    bar.set_position(e.step as u64);
+                    bar.set_message(format!("true return {:.1}", e.mean_return));
+                },
+            )?;
+            bar.finish_and_clear();
+            Ok(s)
+        })?;
         let last = summary.evals.last().map_or(f64::NAN, |e| e.mean_return);
         println!(
             "[{}/{stages}] ValueDICE baseline on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
@@ -293,28 +284,25 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let dac: Option<SacSummary> = if !args.dac {
         None
     } else {
-        let summary = match store::read_json::<SacSummary>(&dac_dir.join("summary.json")) {
-            Ok(s) => s,
-            Err(_) => {
-                let dac_cfg = match &args.dac_config {
-                    Some(path) => store::read_json(path)?,
-                    None => DacConfig { seed: args.seed, ..DacConfig::default() },
-                };
-                let resume = store::Checkpoints::new(dac_dir.join("checkpoints")).latest()?.is_some();
-                let bar = crate::progress::bar(sac_cfg.total_steps, "DAC env steps", args.quiet);
-                let s = bicql_core::dac::train(
-                    &data,
-                    task,
-                    &sac_cfg,
-                    &dac_cfg,
-                    &dac_dir,
-                    &TrainOptions { resume, stop_at: None },
-                    &mut |p| show_progress(&bar, p),
-                )?;
-                bar.finish_and_clear();
-                s
-            }
-        };
+        let summary: SacSummary = finished_or(&dac_dir, || {
+            let dac_cfg = match &args.dac_config {
+                Some(path) => store::read_json(path)?,
+                None => DacConfig { seed: args.seed, ..DacConfig::default() },
+            };
+            let resume = has_checkpoint(&dac_dir)?;
+            let bar = crate::progress::bar(sac_cfg.total_steps, "DAC env steps", args.quiet);
+            let s = bicql_core::dac::train(
+                &data,
+                task,
+                &sac_cfg,
+                &dac_cfg,
+                &dac_dir,
+                &TrainOptions { resume, stop_at: None },
+                &mut |p| show_progress(&bar, p),
+            )?;
+            bar.finish_and_clear();
+            Ok(s)
+        })?;
         let last = summary.last_eval.map_or(f64::NAN, |e| e.1);
         println!(
             "[{stages}/{stages}] DAC baseline (online, {} env steps) on the same demonstrations: final true return {last:.1}, normalised score {:.1}",
@@ -392,6 +380,23 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     store::write_json(&out.join("result.json"), &result)?;
     println!("report: {} (plot: {})", out.join("report.md").display(), out.join("return.svg").display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// A stage's summary: its `summary.json` once it has finished (a run started again skips it),
+/// else what `compute` returns (training it, or resuming it from its checkpoint).
+fn finished_or<S: serde::de::DeserializeOwned>(
+    dir: &Path,
+    compute: impl FnOnce() -> anyhow::Result<S>,
+) -> anyhow::Result<S> {
+    match store::read_json::<S>(&dir.join("summary.json")) {
+        Ok(s) => Ok(s),
+        Err(_) => compute(),
+    }
+}
+
+/// Whether a stage's folder holds a checkpoint to resume from.
+fn has_checkpoint(dir: &Path) -> anyhow::Result<bool> {
+    Ok(store::Checkpoints::new(dir.join("checkpoints")).latest()?.is_some())
 }
 
 /// `result.json` of a run: the numbers of its report, for tables over many runs (`bicql results`).
