@@ -189,6 +189,10 @@ struct Learner {
     sample: PolicySample,
     gamma: f32,
     orthogonal_reg: f32,
+    // Scratch of the policy's backward pass, reused every step.
+    d_action: DMatrix<f32>,
+    d_log_prob: DMatrix<f32>,
+    d_head: DMatrix<f32>,
 }
 
 impl Learner {
@@ -254,19 +258,26 @@ impl Learner {
         // ν descends J; the same pass gives dJ/da for the policy (which ascends J, so it descends −J).
         self.nu.backward_tape(&mut self.nu_tape, &mut self.nu_grads, GradMode::Overwrite, InputGrad::Compute);
         let dx = self.nu_tape.input_grad().expect("input gradient was requested");
-        let mut d_action = DMatrix::<f32>::zeros(d, 2 * n);
+        // Exactly the shapes (and zeros) a fresh allocation would give, without one per step.
+        let zeroed = |m: &mut DMatrix<f32>, rows: usize, cols: usize| {
+            if m.shape() != (rows, cols) {
+                *m = DMatrix::zeros(rows, cols);
+            }
+            m.fill(0.0);
+        };
+        zeroed(&mut self.d_action, d, 2 * n);
+        zeroed(&mut self.d_log_prob, 1, 2 * n);
+        zeroed(&mut self.d_head, self.policy.head.head_dim(), 2 * n);
         for j in 0..n {
             for k in 0..d {
-                d_action[(k, j)] = -dx[(o + k, 2 * n + j)];
-                d_action[(k, n + j)] = -dx[(o + k, n + j)];
+                self.d_action[(k, j)] = -dx[(o + k, 2 * n + j)];
+                self.d_action[(k, n + j)] = -dx[(o + k, n + j)];
             }
         }
-        let d_log_prob = DMatrix::<f32>::zeros(1, 2 * n);
-        let mut d_head = DMatrix::<f32>::zeros(self.policy.head.head_dim(), 2 * n);
-        self.policy.head.backward(&self.sample, &d_action, &d_log_prob, &mut d_head);
+        self.policy.head.backward(&self.sample, &self.d_action, &self.d_log_prob, &mut self.d_head);
         self.policy.net.backward(
             &mut self.policy_tape,
-            &d_head,
+            &self.d_head,
             &mut self.policy_grads,
             GradMode::Overwrite,
             InputGrad::Skip,
@@ -360,6 +371,9 @@ pub fn train(
         sample: PolicySample::default(),
         gamma: config.gamma as f32,
         orthogonal_reg: config.orthogonal_reg as f32,
+        d_action: DMatrix::zeros(0, 0),
+        d_log_prob: DMatrix::zeros(0, 0),
+        d_head: DMatrix::zeros(0, 0),
     };
     let mut start = 0;
     let mut evals = Vec::new();
