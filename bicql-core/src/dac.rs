@@ -32,7 +32,7 @@
 
 use crate::dataset::Dataset;
 use crate::nn::{
-    Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp, MlpGrads, MlpTape, NamedTensor, NnError,
+    serial, Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp, MlpGrads, MlpTape, NamedTensor, NnError,
 };
 use crate::replay_buffer::{Batch, ReplayBuffer};
 use crate::reward::RewardSource;
@@ -100,6 +100,7 @@ pub struct Discriminator {
     net: Mlp,
     adam: Adam,
     grads: MlpGrads,
+    penalty_grads: MlpGrads,
     tape: MlpTape,
     penalty_tape: MlpTape,
     /// The demonstrations' (s, a), one per column.
@@ -152,6 +153,7 @@ impl Discriminator {
         );
         Ok(Discriminator {
             grads: net.zero_grads(),
+            penalty_grads: net.zero_grads(),
             net,
             adam: Adam::new(AdamConfig { lr: config.lr, ..AdamConfig::default() }),
             tape: MlpTape::default(),
@@ -186,12 +188,17 @@ impl Discriminator {
 
     /// One step on a batch of demonstrations and one of replay transitions; returns
     /// (cross-entropy, gradient penalty, mean ‖∇D‖, mean D on D_E, mean D on replay, accuracy).
+    ///
+    /// The cross-entropy pass (on 2n columns) and the penalty's pass (on n interpolates) are
+    /// independent until their gradients are summed, so they run one per core, each serially:
+    /// the result does not depend on the thread count.
     fn step(&mut self, replay: &ReplayBuffer) -> Result<[f64; 6], NnError> {
         let n = self.config.batch_size;
         let (o, width) = (self.obs_dim, self.expert.nrows());
         replay.sample_into(&mut self.rng, &mut self.replay_batch);
         let expert_cols: Vec<usize> = (0..n).map(|_| self.rng.gen_range(0..self.expert.ncols())).collect();
-        // [replay | expert] in one pass.
+        let eps: Vec<f32> = (0..n).map(|_| self.rng.gen()).collect();
+        // [replay | expert] for the cross-entropy; ε x_replay + (1 − ε) x_E for the penalty.
         let x = self.net.input_mut(&mut self.tape, 2 * n);
         for (j, &e) in expert_cols.iter().enumerate() {
             let mut col = x.column_mut(j);
@@ -199,36 +206,48 @@ impl Discriminator {
             col.rows_mut(o, width - o).copy_from(&self.replay_batch.actions.column(j));
             x.column_mut(n + j).copy_from(&self.expert.column(e));
         }
-        let z = self.net.forward_tape(&mut self.tape).clone();
-        // softplus(z) = −log(1 − σ(z)) for replay (label 0), softplus(−z) = −log σ(z) for D_E.
-        let softplus = |v: f64| v.max(0.0) + (-v.abs()).exp().ln_1p();
-        let sigmoid = |v: f64| 1.0 / (1.0 + (-v).exp());
-        let (mut loss, mut correct) = (0.0f64, 0usize);
-        let d_z = self.net.output_grad_mut(&mut self.tape);
-        for j in 0..n {
-            let (zr, ze) = (z[j] as f64, z[n + j] as f64);
-            loss += (softplus(zr) + softplus(-ze)) / n as f64;
-            correct += usize::from(zr < 0.0) + usize::from(ze > 0.0);
-            d_z[j] = (sigmoid(zr) / n as f64) as f32;
-            d_z[n + j] = (-sigmoid(-ze) / n as f64) as f32;
-        }
-        self.net.backward_tape(&mut self.tape, &mut self.grads, GradMode::Overwrite, InputGrad::Skip);
-
-        // The penalty on points between the two sides, ε per pair.
-        let inputs = self.tape.input().clone();
         let x_hat = self.net.input_mut(&mut self.penalty_tape, n);
-        for j in 0..n {
-            let eps: f32 = self.rng.gen();
+        let x = self.tape.input();
+        for (j, &e) in eps.iter().enumerate() {
             for r in 0..width {
-                x_hat[(r, j)] = eps * inputs[(r, j)] + (1.0 - eps) * inputs[(r, n + j)];
+                x_hat[(r, j)] = e * x[(r, j)] + (1.0 - e) * x[(r, n + j)];
             }
         }
-        self.net.forward_tape(&mut self.penalty_tape);
-        let (penalty, grad_norm) = self.net.input_gradient_penalty(
-            &mut self.penalty_tape,
-            &mut self.grads,
-            self.config.gradient_penalty as f32,
-        )?;
+
+        let (net, weight) = (&self.net, self.config.gradient_penalty as f32);
+        let (tape, grads) = (&mut self.tape, &mut self.grads);
+        let (penalty_tape, penalty_grads) = (&mut self.penalty_tape, &mut self.penalty_grads);
+        let cross_entropy_pass = || {
+            serial(|| {
+                let z = net.forward_tape(tape).clone();
+                // softplus(z) = −log(1 − σ(z)) for replay (label 0), softplus(−z) = −log σ(z) for D_E.
+                let softplus = |v: f64| v.max(0.0) + (-v.abs()).exp().ln_1p();
+                let sigmoid = |v: f64| 1.0 / (1.0 + (-v).exp());
+                let (mut loss, mut correct) = (0.0f64, 0usize);
+                let d_z = net.output_grad_mut(tape);
+                for j in 0..n {
+                    let (zr, ze) = (z[j] as f64, z[n + j] as f64);
+                    loss += (softplus(zr) + softplus(-ze)) / n as f64;
+                    correct += usize::from(zr < 0.0) + usize::from(ze > 0.0);
+                    d_z[j] = (sigmoid(zr) / n as f64) as f32;
+                    d_z[n + j] = (-sigmoid(-ze) / n as f64) as f32;
+                }
+                net.backward_tape(tape, grads, GradMode::Overwrite, InputGrad::Skip);
+                (z, loss, correct)
+            })
+        };
+        let penalty_pass = || {
+            serial(|| {
+                net.forward_tape(penalty_tape);
+                penalty_grads.fill_zero();
+                net.input_gradient_penalty(penalty_tape, penalty_grads, weight)
+            })
+        };
+        let ((z, loss, correct), penalty) = rayon::join(cross_entropy_pass, penalty_pass);
+        let (penalty, grad_norm) = penalty?;
+        for (g, p) in self.grads.tensors_mut().zip(self.penalty_grads.tensors()) {
+            g.iter_mut().zip(p).for_each(|(g, p)| *g += p);
+        }
         self.adam.step_mlp(&mut self.net, &self.grads)?;
         self.steps += 1;
         let mean = |r: std::ops::Range<usize>| r.clone().map(|j| z[j] as f64).sum::<f64>() / r.len() as f64;

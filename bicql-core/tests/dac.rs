@@ -185,3 +185,26 @@ fn a_dac_run_stopped_anywhere_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&whole);
     let _ = std::fs::remove_dir_all(&parted);
 }
+
+#[test]
+fn the_discriminator_step_does_not_depend_on_the_thread_count() {
+    let (task, data) = (Task::Hopper, demonstrations());
+    let mut replay = bicql_core::replay_buffer::ReplayBuffer::new(11, 3, 1_000);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    for i in 0..500 {
+        let s = data.obs(i % data.len()).iter().map(|&v| v as f64).collect::<Vec<_>>();
+        let a: Vec<f64> = (0..3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        replay.push(&s, &a, 0.0, &s, false);
+    }
+    let weights_after = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut d = Discriminator::new(&data, task, &DacConfig::default()).unwrap();
+            for _ in 0..20 {
+                d.learn(&replay).unwrap();
+            }
+            d.checkpoint().unwrap().0
+        })
+    };
+    assert_eq!(weights_after(1), weights_after(2));
+}
