@@ -5,14 +5,15 @@
 # with one thread each (two 1-thread runs side by side use the two cores better than one 2-thread run;
 # docs/benchmarks.md).
 #
-# Each run also trains the offline baselines on its demonstrations: BC, and ValueDICE unless --no-valuedice.
+# Each run also trains the baselines on its demonstrations: BC, ValueDICE unless --no-valuedice, and DAC (online,
+# the same env steps as SAC on the learned reward) unless --no-dac.
 #
 #   scripts/grid.sh [--budget default] [--seeds "0 1 2"] [--tasks "hopper walker2d halfcheetah ant"] [--out runs/grid]
-#                   [--no-valuedice]
+#                   [--no-valuedice] [--no-dac]
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 budget=default seeds="0" tasks="hopper walker2d halfcheetah ant" out=runs/grid trajectories="1 10" parallel=2
-valuedice=--valuedice
+valuedice=--valuedice dac=--dac
 while [ $# -gt 0 ]; do
   case "$1" in
     --budget) budget="$2"; shift 2 ;;
@@ -22,6 +23,7 @@ while [ $# -gt 0 ]; do
     --out) out="$2"; shift 2 ;;
     --parallel) parallel="$2"; shift 2 ;;
     --no-valuedice) valuedice=""; shift ;;
+    --no-dac) dac=""; shift ;;
     *) echo "grid.sh: unknown argument $1 (see the header of $0)" >&2; exit 2 ;;
   esac
 done
@@ -49,7 +51,7 @@ run_one() {
   local task=$1 n=$2 seed=$3
   local dir="$out/$task-${n}traj-$budget-seed$seed"
   "$bicql" --threads 1 run --quiet --task "$task" --trajectories "$n" --budget "$budget" --seed "$seed" \
-    $valuedice --out "$dir" > "$dir.log" 2>&1 && echo "done: $dir" || echo "FAILED: $dir (see $dir.log)" >&2
+    $valuedice $dac --out "$dir" > "$dir.log" 2>&1 && echo "done: $dir" || echo "FAILED: $dir (see $dir.log)" >&2
 }
 running=0
 for job in "${jobs[@]}"; do
