@@ -1,19 +1,26 @@
 //! DAC, Discriminator-Actor-Critic (Kostrikov et al. 2019): the paper's online adversarial
 //! baseline. A discriminator D(s, a) learns to tell the demonstrations from the agent's replay
-//! buffer; the agent (SAC here, TD3 in the original) is trained on its logit as the reward, which
+//! buffer; the agent (SAC here, TD3 in the original) is trained on a reward of its logit, which
 //! is recomputed for every sampled batch, so the agent always chases the current discriminator:
 //! ```text
 //! L(D) = mean_{D_E} softplus(−D(s, a)) + mean_{replay} softplus(D(s, a))          (cross-entropy)
 //!      + λ · mean_{x̂} (‖∇ₓ D(x̂)‖ − 1)²,   x̂ = ε x_replay + (1 − ε) x_E,  ε ~ U(0, 1)   (gradient penalty)
-//! r(s, a) = log σ(D) − log(1 − σ(D)) = D(s, a)                                  (the AIRL form)
+//! r(s, a) = −log(1 − σ(D)) = softplus(D(s, a)) ≥ 0                       (default, GAIL's form)
+//!      or   log σ(D) − log(1 − σ(D)) = D(s, a)                             (the AIRL form, either sign)
 //! ```
 //! One discriminator step before each SAC update, on a batch from each side, with the defaults of
 //! the authors' code: Adam at 1e-3, λ = 10, 256×256 hidden units. Departures, on purpose:
 //! * ReLU hidden layers (the original uses tanh): the gradient penalty's own gradient is then
 //!   exact with [`Mlp::input_gradient_penalty`] (piecewise-linear net), gradient-checked there.
 //! * No learned absorbing state: a terminal transition ends the bootstrap (SAC's `(1 − d)`), as
-//!   for every other learner in bicql; the logit reward has either sign, so early termination is
-//!   neither a bonus nor a penalty by construction.
+//!   for every other learner in bicql, so the end of an episode is worth 0. With the AIRL form
+//!   (the original's default, where the absorbing state's reward is *learned*) the agent's own
+//!   steps are paid less than 0 as soon as the discriminator tells them apart, and falling over
+//!   becomes the way to stop paying: measured on Hopper with 10 trajectories, the return reached
+//!   3053 at 70k env steps and the agent fell at once from 80k on. Hence the default
+//!   `−log(1 − D) ≥ 0`: every step is worth at least ending the episode — the convention of
+//!   BiCQL-ML's non-negative reward scaling. On HalfCheetah, which never terminates, both forms
+//!   rank behaviours alike.
 //! * Uniformly initialised layers (PyTorch's default) rather than orthogonal ones.
 //!
 //! The discriminator's weights, Adam state and random stream live in SAC's checkpoints
@@ -60,11 +67,50 @@ pub struct DacConfig {
     pub hidden: Vec<usize>,
     /// Seed of the discriminator's initial weights and of its sampling.
     pub seed: u64,
+    /// The agent's reward as a function of the logit.
+    pub reward: DacReward,
+}
+
+/// The agent's reward as a function of the discriminator's logit D(s, a).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DacReward {
+    /// `−log(1 − σ(D)) = softplus(D)`: never negative, so no step is worth less than ending the
+    /// episode (GAIL's form; the authors' `gail` option).
+    #[default]
+    NonNegative,
+    /// `log σ(D) − log(1 − σ(D)) = D`: the AIRL form, of either sign (the authors' default,
+    /// which needs their learned absorbing state on tasks that terminate).
+    Logit,
+}
+
+impl DacReward {
+    /// The reward of a logit.
+    pub fn of(self, logit: f32) -> f32 {
+        match self {
+            DacReward::NonNegative => logit.max(0.0) + (-logit.abs()).exp().ln_1p(),
+            DacReward::Logit => logit,
+        }
+    }
+
+    fn describe(self) -> &'static str {
+        match self {
+            DacReward::NonNegative => "−log(1 − D)",
+            DacReward::Logit => "the logit",
+        }
+    }
 }
 
 impl Default for DacConfig {
     fn default() -> Self {
-        DacConfig { lr: 1e-3, gradient_penalty: 10.0, batch_size: 256, hidden: vec![256, 256], seed: 0 }
+        DacConfig {
+            lr: 1e-3,
+            gradient_penalty: 10.0,
+            batch_size: 256,
+            hidden: vec![256, 256],
+            seed: 0,
+            reward: DacReward::NonNegative,
+        }
     }
 }
 
@@ -94,7 +140,8 @@ struct DiscriminatorState {
     steps: u64,
 }
 
-/// The discriminator D(s, a) as a [`RewardSource`] that learns online: reward = its logit.
+/// The discriminator D(s, a) as a [`RewardSource`] that learns online: the reward is
+/// [`DacConfig::reward`] of its logit.
 #[derive(Clone)]
 pub struct Discriminator {
     net: Mlp,
@@ -141,8 +188,9 @@ impl Discriminator {
             .map_err(|e| e.to_string())?;
         let widths: Vec<String> = config.hidden.iter().map(|h| h.to_string()).collect();
         let description = format!(
-            "the logit of a DAC discriminator ({} ReLU, lr {}, gradient penalty {}, batch {}, seed {}) \
+            "{} of a DAC discriminator ({} ReLU, lr {}, gradient penalty {}, batch {}, seed {}) \
              trained online against {} demonstrations of {}",
+            config.reward.describe(),
             widths.join("×"),
             config.lr,
             config.gradient_penalty,
@@ -262,7 +310,7 @@ impl RewardSource for Discriminator {
 
     fn reward(&mut self, obs: &[f64], action: &[f64], _next_obs: &[f64], _env_reward: f64) -> f64 {
         let x = DMatrix::from_iterator(obs.len() + action.len(), 1, obs.iter().chain(action).map(|&v| v as f32));
-        self.net.forward(&x, &mut self.tape)[0] as f64
+        self.config.reward.of(self.net.forward(&x, &mut self.tape)[0]) as f64
     }
 
     fn learn(&mut self, replay: &ReplayBuffer) -> Result<Option<serde_json::Value>, NnError> {
@@ -282,7 +330,9 @@ impl RewardSource for Discriminator {
             col.rows_mut(0, o).copy_from(&batch.obs.column(j));
             col.rows_mut(o, batch.actions.nrows()).copy_from(&batch.actions.column(j));
         }
-        batch.rewards.copy_from(self.net.forward_tape(&mut self.tape));
+        let logits = self.net.forward_tape(&mut self.tape);
+        let form = self.config.reward;
+        batch.rewards.iter_mut().zip(logits.iter()).for_each(|(r, &z)| *r = form.of(z));
     }
 
     fn checkpoint(&self) -> Option<(Vec<NamedTensor>, serde_json::Value)> {

@@ -2,7 +2,7 @@
 //! must pull the agent toward the demonstrator, and a run stopped anywhere resumes exactly (the
 //! discriminator's state is in SAC's checkpoints).
 
-use bicql_core::dac::{train, DacConfig, Discriminator};
+use bicql_core::dac::{train, DacConfig, DacReward, Discriminator};
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::policy::Policy;
 use bicql_core::reward::RewardSource;
@@ -79,8 +79,12 @@ fn the_discriminator_separates_the_data_and_its_reward_pulls_sac_to_the_demonstr
         let learner = bicql_core::sac::SacLearner::new(task.name(), 11, 3, &config, config.seed).unwrap();
         learner.actor.clone()
     };
-    let summary = train(&data, task, &config, &dac_config(), &out, &TrainOptions::default(), &mut |_| {}).unwrap();
-    assert!(summary.finished && summary.reward.contains("DAC discriminator"), "{}", summary.reward);
+    // The toy demonstrator falls within a few dozen steps, so the logit form, which does not pay
+    // for surviving, is the one whose optimum is to act like it (−log(1 − D) ≥ 0 pays every step).
+    let logit = DacConfig { reward: DacReward::Logit, ..dac_config() };
+    let summary = train(&data, task, &config, &logit, &out, &TrainOptions::default(), &mut |_| {}).unwrap();
+    assert!(summary.reward.starts_with("the logit of a DAC discriminator"), "{}", summary.reward);
+    assert!(summary.finished, "{summary:?}");
 
     // The discriminator's statistics are logged; by the end it tells the two sides apart.
     let last: serde_json::Value = read(&out.join("log.jsonl"))
@@ -207,4 +211,16 @@ fn the_discriminator_step_does_not_depend_on_the_thread_count() {
         })
     };
     assert_eq!(weights_after(1), weights_after(2));
+}
+
+#[test]
+fn the_reward_forms_of_a_logit() {
+    // −log(1 − σ(z)) = softplus(z): positive, increasing, log 2 at 0, ≈ z for large z.
+    let f = |z| DacReward::NonNegative.of(z);
+    assert!((f(0.0) - 2f32.ln()).abs() < 1e-6);
+    assert!(f(-30.0) > 0.0 && f(-30.0) < 1e-12 && (f(30.0) - 30.0).abs() < 1e-6);
+    assert!((f(1.5) - (1.0 + 1.5f32.exp()).ln()).abs() < 1e-6);
+    assert!([-3.0, -1.0, 0.0, 1.0, 3.0].windows(2).all(|w| f(w[0]) < f(w[1])));
+    assert_eq!(DacReward::Logit.of(-1.25), -1.25);
+    assert_eq!(DacReward::default(), DacReward::NonNegative);
 }
