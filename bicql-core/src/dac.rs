@@ -16,8 +16,10 @@
 //!   for every other learner in bicql, so the end of an episode is worth 0. With the AIRL form
 //!   (the original's default, where the absorbing state's reward is *learned*) the agent's own
 //!   steps are paid less than 0 as soon as the discriminator tells them apart, and falling over
-//!   becomes the way to stop paying: measured on Hopper with 10 trajectories, the return reached
-//!   3053 at 70k env steps and the agent fell at once from 80k on. Hence the default
+//!   becomes the way to stop paying: measured on Hopper with 10 trajectories, the agent learned
+//!   twice within 100k env steps to fall at once (evaluation episodes of 8–12 steps at 30–40k and
+//!   at 80–90k, between returns of 3053 and 2771); with `−log(1 − D)` no evaluation episode was
+//!   shorter than 112 steps and the run ended at the expert's return. Hence the default
 //!   `−log(1 − D) ≥ 0`: every step is worth at least ending the episode — the convention of
 //!   BiCQL-ML's non-negative reward scaling. On HalfCheetah, which never terminates, both forms
 //!   rank behaviours alike.
