@@ -2,12 +2,15 @@
 //! must pull the agent toward the demonstrator, and a run stopped anywhere resumes exactly (the
 //! discriminator's state is in SAC's checkpoints).
 
+mod common;
 use bicql_core::dac::{train, DacConfig, DacReward, Discriminator};
-use bicql_core::dataset::{generate, Behaviour, Dataset};
+use bicql_core::dataset::Dataset;
 use bicql_core::policy::Policy;
+use bicql_core::replay_buffer::ReplayBuffer;
 use bicql_core::reward::RewardSource;
 use bicql_core::sac::{SacConfig, TrainOptions};
 use bicql_envs::Task;
+use common::{demonstrations, TARGET};
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
@@ -16,23 +19,6 @@ fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("bicql-dac-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d
-}
-
-/// A demonstrator with a distinctive, nearly constant action (a fresh SAC actor acts near 0).
-const TARGET: [f32; 3] = [0.7, -0.6, 0.5];
-
-fn demonstrations() -> Dataset {
-    let task = Task::Hopper;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let mut demonstrator =
-        Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[32], &mut rng).unwrap();
-    let last = demonstrator.net.layers.last_mut().unwrap();
-    last.weight *= 0.05;
-    for k in 0..3 {
-        last.bias[k] = TARGET[k].atanh();
-        last.bias[3 + k] = -4.0;
-    }
-    generate(task, &[(Behaviour::Policy { name: "expert", policy: &demonstrator }, true)], 8, 2, "expert").unwrap()
 }
 
 fn sac_config(total_steps: u64) -> SacConfig {
@@ -53,6 +39,17 @@ fn sac_config(total_steps: u64) -> SacConfig {
 
 fn dac_config() -> DacConfig {
     DacConfig { batch_size: 64, hidden: vec![64, 64], seed: 5, ..DacConfig::default() }
+}
+
+/// A replay buffer of the demonstrations' states with uniform random actions: easy to tell apart.
+fn random_replay(data: &Dataset, rng: &mut impl Rng) -> ReplayBuffer {
+    let mut replay = ReplayBuffer::new(11, 3, 1_000);
+    for i in 0..500 {
+        let s = data.obs(i % data.len()).iter().map(|&v| v as f64).collect::<Vec<_>>();
+        let a: Vec<f64> = (0..3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        replay.push(&s, &a, 0.0, &s, false);
+    }
+    replay
 }
 
 fn read(path: &Path) -> String {
@@ -113,14 +110,8 @@ fn the_discriminator_separates_the_data_and_its_reward_pulls_sac_to_the_demonstr
 fn a_fresh_discriminator_learns_online_and_relabels_batches_with_its_logit() {
     let (task, data) = (Task::Hopper, demonstrations());
     let mut d = Discriminator::new(&data, task, &dac_config()).unwrap();
-    // A replay buffer of uniform random actions: easy to tell from the demonstrator's.
-    let mut replay = bicql_core::replay_buffer::ReplayBuffer::new(11, 3, 1_000);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-    for i in 0..500 {
-        let s = data.obs(i % data.len()).iter().map(|&v| v as f64).collect::<Vec<_>>();
-        let a: Vec<f64> = (0..3).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        replay.push(&s, &a, 0.0, &s, false);
-    }
+    let replay = random_replay(&data, &mut rng);
     let first = d.learn(&replay).unwrap().unwrap();
     let mut last = first.clone();
     for _ in 0..300 {
@@ -193,13 +184,7 @@ fn a_dac_run_stopped_anywhere_resumes_exactly() {
 #[test]
 fn the_discriminator_step_does_not_depend_on_the_thread_count() {
     let (task, data) = (Task::Hopper, demonstrations());
-    let mut replay = bicql_core::replay_buffer::ReplayBuffer::new(11, 3, 1_000);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-    for i in 0..500 {
-        let s = data.obs(i % data.len()).iter().map(|&v| v as f64).collect::<Vec<_>>();
-        let a: Vec<f64> = (0..3).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        replay.push(&s, &a, 0.0, &s, false);
-    }
+    let replay = random_replay(&data, &mut rand_chacha::ChaCha8Rng::seed_from_u64(9));
     let weights_after = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {

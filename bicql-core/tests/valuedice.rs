@@ -1,10 +1,12 @@
 //! Offline ValueDICE: it must move the policy toward the demonstrator, and a run stopped at any
 //! step resumes to the same files.
 
-use bicql_core::dataset::{generate, Behaviour, Dataset};
+mod common;
+use bicql_core::dataset::Dataset;
 use bicql_core::policy::Policy;
 use bicql_core::valuedice::{train, ValueDiceConfig, ValueDiceOptions};
 use bicql_envs::Task;
+use common::demonstrations;
 use nalgebra::DMatrix;
 use rand::SeedableRng;
 
@@ -24,24 +26,6 @@ fn action_error(policy: &Policy, data: &Dataset) -> f32 {
         .map(|c| (0..data.act_dim).map(|k| (actions[(k, c)] - data.action(rows[c])[k]).powi(2)).sum::<f32>())
         .sum::<f32>()
         / rows.len() as f32
-}
-
-/// A demonstrator with a distinctive, nearly constant action (a fresh policy acts near 0): a small
-/// last layer whose bias puts the mean at `TARGET` and the log-std at −4.
-const TARGET: [f32; 3] = [0.7, -0.6, 0.5];
-
-fn demonstrations() -> Dataset {
-    let task = Task::Hopper;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let mut demonstrator =
-        Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[32], &mut rng).unwrap();
-    let last = demonstrator.net.layers.last_mut().unwrap();
-    last.weight *= 0.05;
-    for k in 0..3 {
-        last.bias[k] = TARGET[k].atanh();
-        last.bias[3 + k] = -4.0;
-    }
-    generate(task, &[(Behaviour::Policy { name: "expert", policy: &demonstrator }, true)], 8, 2, "expert").unwrap()
 }
 
 fn config() -> ValueDiceConfig {

@@ -1,0 +1,25 @@
+//! What the baselines' tests share: a demonstrator with a distinctive, nearly constant action.
+
+use bicql_core::dataset::{generate, Behaviour, Dataset};
+use bicql_core::policy::Policy;
+use bicql_envs::Task;
+use rand::SeedableRng;
+
+/// The demonstrator's action (a fresh policy acts near 0).
+pub const TARGET: [f32; 3] = [0.7, -0.6, 0.5];
+
+/// 8 Hopper episodes of a demonstrator whose small last layer puts its mean at `TARGET` and its
+/// log-std at −4, all marked expert.
+pub fn demonstrations() -> Dataset {
+    let task = Task::Hopper;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let mut demonstrator =
+        Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[32], &mut rng).unwrap();
+    let last = demonstrator.net.layers.last_mut().unwrap();
+    last.weight *= 0.05;
+    for k in 0..3 {
+        last.bias[k] = TARGET[k].atanh();
+        last.bias[3 + k] = -4.0;
+    }
+    generate(task, &[(Behaviour::Policy { name: "expert", policy: &demonstrator }, true)], 8, 2, "expert").unwrap()
+}
