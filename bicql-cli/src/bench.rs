@@ -37,37 +37,11 @@ enum BenchWhat {
     /// SAC updates/s for each task's dimensions (batch 256, 256×256 nets) on 1 thread, on all
     /// threads, and as independent 1-thread runs side by side; GFLOP/s and the fraction of the
     /// GEMM peak measured in the same run.
-    Sac {
-        /// Tasks to measure (default: all four).
-        #[arg(long = "task")]
-        tasks: Vec<Task>,
-        /// Updates per timed window.
-        #[arg(long, default_value_t = 200)]
-        updates: usize,
-        /// Timed windows; the best is kept.
-        #[arg(long, default_value_t = 3)]
-        windows: usize,
-        /// Print one JSON object.
-        #[arg(long)]
-        json: bool,
-    },
+    Sac(UpdateBenchArgs),
     /// DAC's training step (a discriminator step on 256 demonstrations and 256 replay
     /// transitions with its gradient penalty, the SAC batch relabelled, the SAC update) per
     /// second, in the settings of `bench sac`.
-    Dac {
-        /// Tasks to measure (default: all four).
-        #[arg(long = "task")]
-        tasks: Vec<Task>,
-        /// Training steps per timed window.
-        #[arg(long, default_value_t = 200)]
-        updates: usize,
-        /// Timed windows; the best is kept.
-        #[arg(long, default_value_t = 3)]
-        windows: usize,
-        /// Print one JSON object.
-        #[arg(long)]
-        json: bool,
-    },
+    Dac(UpdateBenchArgs),
     /// BiCQL-ML's critic step (Q on the batch and on M = 10 uniform actions per state, target
     /// on s') and reward step, per second, GFLOP/s and fraction of the GEMM peak measured in
     /// the same run, on 1 thread and on all threads.
@@ -101,6 +75,23 @@ enum BenchWhat {
     },
 }
 
+/// The options of `bench sac` and `bench dac`.
+#[derive(Args)]
+struct UpdateBenchArgs {
+    /// Tasks to measure (default: all four).
+    #[arg(long = "task")]
+    tasks: Vec<Task>,
+    /// Training steps (updates) per timed window.
+    #[arg(long, default_value_t = 200)]
+    updates: usize,
+    /// Timed windows; the best is kept.
+    #[arg(long, default_value_t = 3)]
+    windows: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
 pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
     match args.what {
         BenchWhat::Env { tasks, steps, repeats, parallel_envs, json } => {
@@ -131,8 +122,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        BenchWhat::Sac { tasks, updates, windows, json } => update_bench(tasks, updates, windows, json, false),
-        BenchWhat::Dac { tasks, updates, windows, json } => update_bench(tasks, updates, windows, json, true),
+        BenchWhat::Sac(args) => update_bench(args, false),
+        BenchWhat::Dac(args) => update_bench(args, true),
         BenchWhat::Irl { tasks, steps, windows, json } => {
             anyhow::ensure!(steps > 0 && windows > 0, "--steps and --windows must be at least 1");
             let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
@@ -182,7 +173,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// `bench sac` and `bench dac`: one table (or JSON object) of training steps per second.
-fn update_bench(tasks: Vec<Task>, updates: usize, windows: usize, json: bool, dac: bool) -> anyhow::Result<ExitCode> {
+fn update_bench(args: UpdateBenchArgs, dac: bool) -> anyhow::Result<ExitCode> {
+    let UpdateBenchArgs { tasks, updates, windows, json } = args;
     anyhow::ensure!(updates > 0 && windows > 0, "--updates and --windows must be at least 1");
     let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
     if !json {
