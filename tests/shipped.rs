@@ -48,7 +48,7 @@ fn the_committed_main_result_reproduces() {
     assert_eq!(again.mean_return, result["final_return"].as_f64().unwrap());
     assert_eq!(again.std_return, result["final_return_std"].as_f64().unwrap());
     assert!(result["normalised_score"].as_f64().unwrap() >= 90.0, "{result}");
-    let reward = bicql_core::bicql::RewardModel::load(&dir.join("reward")).unwrap();
+    let reward = bicql_core::reward::RewardModel::load(&dir.join("reward")).unwrap();
     assert_eq!((reward.card.obs_dim, reward.card.act_dim), (11, 3));
     println!("main result: {:.1} ± {:.1}, as committed", again.mean_return, again.std_return);
 }

@@ -1,9 +1,9 @@
 //! `bicql eval`: the true return of a saved policy over deterministic episodes.
 
-use bicql_core::bicql::{RewardModel, RewardScaling};
 use bicql_core::eval::{evaluate, evaluate_with_reward, EVAL_SEED_BASE};
 use bicql_core::policy::Policy;
 use bicql_core::reward::LowestReward;
+use bicql_core::reward::{RewardModel, RewardScaling};
 use bicql_envs::rollout::ReturnSummary;
 use bicql_envs::Task;
 use clap::Args;

@@ -7,6 +7,7 @@
 use crate::report::{svg_figure, Panel, Series};
 use crate::run::RunResult;
 use crate::sac::eval_curve;
+use bicql_core::stats::mean_sd_sample;
 use bicql_core::store;
 use clap::Args;
 use std::collections::BTreeMap;
@@ -75,13 +76,6 @@ fn run_curve(dir: &Path, stage: &str) -> Vec<(u64, f64)> {
 }
 
 /// Mean, standard deviation (n − 1) of `xs`.
-fn mean_std(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len() as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    let var = if xs.len() > 1 { xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
-    (mean, var.sqrt())
-}
-
 /// The seeds' learning curves on the env steps every one of them evaluated at: `(step, mean, min, max)`.
 fn seed_band(curves: &[Vec<(u64, f64)>]) -> Vec<(f64, f64, f64, f64)> {
     let Some(first) = curves.first() else { return Vec::new() };
@@ -142,12 +136,12 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
                 if xs.is_empty() {
                     "-".to_string()
                 } else {
-                    let (m, sd) = mean_std(xs);
+                    let (m, sd) = mean_sd_sample(xs);
                     format!("{m:.1} ± {sd:.1} ({})", xs.len())
                 }
             };
-            let (score, score_sd) = mean_std(&scores);
-            let (ret, ret_sd) = mean_std(&finals);
+            let (score, score_sd) = mean_sd_sample(&scores);
+            let (ret, ret_sd) = mean_sd_sample(&finals);
             let _ = writeln!(
                 md,
                 "| {budget} | {trajectories} | {task} | {} | {score:.1} ± {score_sd:.1} | {ret:.1} ± {ret_sd:.1} | {} | {} | {} | {} |",
@@ -181,10 +175,10 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
                 });
             }
             if !bc_returns.is_empty() {
-                series.push(Series::level("BC", "#ff7f0e", mean_std(&bc_returns).0));
+                series.push(Series::level("BC", "#ff7f0e", mean_sd_sample(&bc_returns).0));
             }
             if !vd_returns.is_empty() {
-                series.push(Series::level("ValueDICE", "#9467bd", mean_std(&vd_returns).0));
+                series.push(Series::level("ValueDICE", "#9467bd", mean_sd_sample(&vd_returns).0));
             }
             series.push(Series::level("expert", "#2ca02c", r0.expert_return));
             series.push(Series::level("random", "#d62728", r0.random_return));
@@ -228,7 +222,7 @@ mod tests {
         let a = vec![(10, 1.0), (20, 3.0), (30, 5.0)];
         let b = vec![(10, 3.0), (20, 7.0)];
         assert_eq!(seed_band(&[a, b]), vec![(10.0, 2.0, 1.0, 3.0), (20.0, 5.0, 3.0, 7.0)]);
-        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 2f64.sqrt()));
-        assert_eq!(mean_std(&[4.0]), (4.0, 0.0));
+        assert_eq!(mean_sd_sample(&[1.0, 3.0]), (2.0, 2f64.sqrt()));
+        assert_eq!(mean_sd_sample(&[4.0]), (4.0, 0.0));
     }
 }

@@ -1,6 +1,6 @@
 //! `bicql irl`: learn a reward from a dataset with BiCQL-ML.
 
-use bicql_core::bicql::{learn, BiCqlConfig, LearnOptions};
+use bicql_core::bicql::{learn, BiCqlConfig, LearnOptions, Preset};
 use bicql_core::dataset::Dataset;
 use bicql_core::store;
 use bicql_envs::Task;
@@ -40,12 +40,20 @@ pub struct IrlArgs {
     /// Output folder: reward/, q/, iterations.csv, checkpoints/.
     #[arg(long)]
     out: PathBuf,
-    #[arg(long, value_enum, default_value = "default")]
-    budget: Budget,
-    /// A JSON file of BiCqlConfig fields overriding the budget's.
+    /// How much compute to spend [default: default].
+    #[arg(long, value_enum)]
+    budget: Option<Budget>,
+    /// The variant of the method: `gated` (the default: the reward gated by the support of the
+    /// demonstrations) or `paper` (the paper's reward as learned).
     #[arg(long)]
+    preset: Option<Preset>,
+    /// A JSON file of BiCqlConfig fields replacing the budget's and the preset's (fields left
+    /// out take BiCqlConfig's defaults).
+    #[arg(long, conflicts_with_all = ["budget", "preset"])]
     config: Option<PathBuf>,
-    /// Continue the run in --out from its latest checkpoint.
+    /// Continue the run in --out from its latest checkpoint, with the configuration it was
+    /// started with (so --budget, --preset and --config are refused).
+    #[arg(long, conflicts_with_all = ["budget", "preset", "config"])]
     #[arg(long)]
     resume: bool,
     #[arg(long)]
@@ -65,7 +73,7 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     } else {
         match &args.config {
             Some(path) => store::read_json::<BiCqlConfig>(path)?,
-            None => irl_config(args.budget),
+            None => args.preset.unwrap_or_default().apply(irl_config(args.budget.unwrap_or(Budget::Default))),
         }
     };
     let bar = crate::progress::bar(config.outer_iterations as u64, "outer iterations", args.quiet);

@@ -3,6 +3,7 @@
 //! This binary only parses arguments and calls the libraries (`bicql-envs`, `bicql-core`);
 //! each subcommand has its own file.
 
+mod audit;
 mod bc;
 mod bench;
 mod dac;
@@ -11,6 +12,7 @@ mod envs;
 mod eval;
 mod experts;
 mod figures;
+mod gate;
 mod irl;
 mod offline;
 mod paths;
@@ -60,6 +62,12 @@ enum Command {
     Dataset(dataset::DatasetArgs),
     /// Learn a reward from a dataset with BiCQL-ML.
     Irl(irl::IrlArgs),
+    /// Audit a learned reward: does it pay the expert more than a bank of other behaviours
+    /// (medium, random, zero action, pose hold, noisy expert, kept exploits), as the agent sees it?
+    Audit(audit::AuditArgs),
+    /// Gate a saved reward by the support of its demonstrations: paid in full near them,
+    /// falling toward 0 (the value of ending an episode) away from them.
+    Gate(gate::GateArgs),
     /// The behavioural-cloning baseline: regress a dataset's expert actions, measure the true return.
     Bc(bc::BcArgs),
     /// The offline ValueDICE baseline: match the expert's state-action distribution, measure the true return.
@@ -97,6 +105,8 @@ fn main() -> ExitCode {
         Command::Experts(args) => experts::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::Irl(args) => irl::run(args),
+        Command::Audit(args) => audit::run(args),
+        Command::Gate(args) => gate::run(args),
         Command::Bc(args) => bc::run(args),
         Command::Valuedice(args) => valuedice::run(args),
         Command::Dac(args) => dac::run(args),

@@ -7,12 +7,13 @@ use crate::paths::policies_dir;
 use crate::report::{svg_plot, Series};
 use crate::sac::{eval_curve, show_progress};
 use bicql_core::bc::{self, BcConfig, BcSummary};
-use bicql_core::bicql::{learn, LearnOptions, LearnSummary, RewardModel, RewardScaling};
+use bicql_core::bicql::{learn, BiCqlConfig, LearnOptions, LearnSummary, Preset};
 use bicql_core::dac::DacConfig;
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::eval::{normalized_score, steps_to_reach};
 use bicql_core::experts::load_returns;
 use bicql_core::policy::Policy;
+use bicql_core::reward::{RewardModel, RewardScaling};
 use bicql_core::sac::{train, SacConfig, SacSummary, TrainOptions};
 use bicql_core::store;
 use bicql_core::valuedice::{self, ValueDiceConfig, ValueDiceOptions, ValueDiceSummary};
@@ -39,8 +40,14 @@ pub struct RunArgs {
     /// Output folder (default: runs/<task>-<trajectories>traj-<budget>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// A JSON file of BiCqlConfig fields replacing the budget's reward-learning settings.
+    /// The variant of the reward learner: `paper` (the paper's reward as learned) or `gated`
+    /// (gated by the support of the demonstrations' states) [default: the project's default
+    /// variant, see BiCqlConfig's `Preset`].
     #[arg(long)]
+    preset: Option<Preset>,
+    /// A JSON file of BiCqlConfig fields replacing the budget's and the preset's reward-learning
+    /// settings.
+    #[arg(long, conflicts_with = "preset")]
     irl_config: Option<PathBuf>,
     /// A JSON file of SacConfig fields replacing the budget's SAC settings.
     #[arg(long)]
@@ -170,7 +177,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let irl_dir = out.join("irl");
     let irl_cfg = match &args.irl_config {
         Some(path) => store::read_json(path)?,
-        None => bicql_core::bicql::BiCqlConfig { seed: args.seed, ..irl_config(args.budget) },
+        None => args.preset.unwrap_or_default().apply(BiCqlConfig { seed: args.seed, ..irl_config(args.budget) }),
     };
     let reward_dir = irl_dir.join("reward");
     // A finished reward learner resumes to its end at once (the loop has nothing left to do).
@@ -314,6 +321,32 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let dac_curve = if dac.is_some() { eval_curve(&dac_dir) } else { Vec::new() };
     let dac_final = dac.as_ref().and_then(|s| s.last_eval).map(|e| (e.1, e.2));
 
+    // The reward audit: the chosen reward as SAC saw it, against the bank, with this run's BC
+    // and SAC policies in it (forward passes: seconds).
+    let audit_report = {
+        let reward = RewardModel::load(&reward_dir)?.scaled(args.reward_scaling);
+        let mut extra = Vec::new();
+        let kept = crate::paths::audit_dir(task);
+        if kept.join("bank.json").exists() {
+            extra.extend(bicql_core::audit::kept_policies(&kept)?);
+        }
+        for (name, dir) in [("bc", bc_dir.join("policy")), ("sac-on-this-reward", sac_dir.join("policy"))] {
+            if dir.join("policy.json").exists() {
+                extra.push((name.to_string(), dir));
+            }
+        }
+        let bank = bicql_core::audit::standard_bank(task, &policies, &extra)?;
+        let report = bicql_core::audit::audit(task, &reward, &bank, &bicql_core::audit::AuditOptions::default())?;
+        store::write_json(&out.join("audit.json"), &report)?;
+        println!(
+            "reward audit: {} (smallest margin {:.2}, {})",
+            if report.expert_paid_most { "the expert is paid most" } else { "a set is paid as much as the expert" },
+            report.min_margin,
+            report.worst_set
+        );
+        report
+    };
+
     // The report.
     let svg =
         svg_plot(
@@ -344,7 +377,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         random,
         score,
         to_90,
-    );
+    ) + &format!("\n## Reward audit (`audit.json`)\n\n{}", crate::audit::table(&audit_report));
     store::write_atomic(&out.join("report.md"), markdown.as_bytes())?;
     let last = chosen;
     let result = RunResult {
@@ -354,6 +387,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         threads: rayon::current_num_threads(),
         reward_scaling: args.reward_scaling.to_string(),
+        preset: preset_name(&irl_cfg),
+        audit_min_margin: Some(audit_report.min_margin),
+        audit_expert_paid_most: Some(audit_report.expert_paid_most),
         proposal: serde_json::to_value(irl_cfg.proposal)?,
         demonstrations: data.len(),
         demonstration_return: demo_return,
@@ -380,6 +416,15 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     store::write_json(&out.join("result.json"), &result)?;
     println!("report: {} (plot: {})", out.join("report.md").display(), out.join("return.svg").display());
     Ok(ExitCode::SUCCESS)
+}
+
+fn paper_preset() -> String {
+    Preset::Paper.name().into()
+}
+
+/// The preset `config` is, at some budget and seed.
+fn preset_name(config: &BiCqlConfig) -> String {
+    Preset::ALL.into_iter().find(|p| p.apply(config.clone()) == *config).map_or("custom".into(), |p| p.name().into())
 }
 
 /// A stage's summary: its `summary.json` once it has finished (a run started again skips it),
@@ -410,6 +455,16 @@ pub struct RunResult {
     #[serde(default)]
     pub threads: usize,
     pub reward_scaling: String,
+    /// The reward learner's preset (`paper`, `gated`), or `custom` for a configuration that is
+    /// neither; runs from before presets existed are the paper's.
+    #[serde(default = "paper_preset")]
+    pub preset: String,
+    /// The reward audit of the chosen reward (bicql audit): the smallest margin and whether the
+    /// expert is paid most (absent in runs from before the audit existed).
+    #[serde(default)]
+    pub audit_min_margin: Option<f64>,
+    #[serde(default)]
+    pub audit_expert_paid_most: Option<bool>,
     pub proposal: serde_json::Value,
     pub demonstrations: usize,
     pub demonstration_return: f64,

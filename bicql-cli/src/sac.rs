@@ -1,10 +1,10 @@
 //! `bicql sac`: train SAC on a task's true reward, with evaluations, logs and checkpoints.
 
 use anyhow::Context;
-use bicql_core::bicql::{RewardModel, RewardScaling};
 use bicql_core::eval::{normalized_score, steps_to_reach};
 use bicql_core::experts::load_returns;
 use bicql_core::reward::{EnvReward, LowestReward, RewardSource};
+use bicql_core::reward::{RewardModel, RewardScaling};
 use bicql_core::sac::{train, SacConfig, TrainOptions};
 use bicql_core::store;
 use bicql_envs::Task;

@@ -1,8 +1,10 @@
 //! A quick look at BiCQL-ML's dynamics on a generated dataset (demonstrator vs random):
 //! `cargo run --release -p bicql-core --example irl_probe -- [outer] [q_steps] [reward_steps] [alpha]`
-use bicql_core::bicql::{auc, learn, BiCqlConfig, LearnOptions, RewardModel, TargetUpdate};
+use bicql_core::bicql::{learn, BiCqlConfig, LearnOptions, TargetUpdate};
 use bicql_core::dataset::{generate, Behaviour};
 use bicql_core::policy::Policy;
+use bicql_core::reward::RewardModel;
+use bicql_core::stats::auc;
 use bicql_envs::Task;
 use rand::SeedableRng;
 

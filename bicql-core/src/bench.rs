@@ -204,9 +204,8 @@ pub fn bench_irl(tasks: &[Task], steps: usize, windows: usize, mut progress: imp
         let p = pool(threads);
         let peak = p.install(|| measure_gemm_peak(if threads == 1 { 1024 } else { 2048 }));
         for &task in tasks {
-            let (q, r, qf, rf) = p.install(|| {
-                crate::bicql::bench_steps(task.observation_dim(), task.action_dim(), &config, steps, windows)
-            });
+            let (q, r, qf, rf) =
+                p.install(|| irl_steps(task.observation_dim(), task.action_dim(), &config, steps, windows));
             let row = IrlBench {
                 task: task.gym_id().into(),
                 threads,
@@ -224,4 +223,50 @@ pub fn bench_irl(tasks: &[Task], steps: usize, windows: usize, mut progress: imp
         }
     }
     out
+}
+
+// ---------------------------------------------------------------------------------------------
+// BiCQL-ML
+// ---------------------------------------------------------------------------------------------
+
+/// Critic steps and reward steps per second on random data of the given sizes (best of
+/// `windows` windows of `steps` steps), on the current rayon pool; and their GEMM flops.
+pub fn irl_steps(
+    obs_dim: usize,
+    act_dim: usize,
+    config: &crate::bicql::BiCqlConfig,
+    steps: usize,
+    windows: usize,
+) -> (f64, f64, f64, f64) {
+    let mut learner = crate::bicql::BiCqlLearner::new(obs_dim, act_dim, config).expect("benchmark sizes are valid");
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let n = config.batch_size;
+    let batch = crate::bicql::Batch {
+        state_actions: DMatrix::from_fn(obs_dim + act_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
+        next_obs: DMatrix::from_fn(obs_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
+        not_done: DMatrix::from_element(1, n, 1.0),
+        next_actions: DMatrix::from_fn(act_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
+    };
+    let mut best = |f: &mut dyn FnMut(&mut crate::bicql::BiCqlLearner, &mut ChaCha8Rng)| {
+        for _ in 0..steps.min(10) {
+            f(&mut learner, &mut rng);
+        }
+        (0..windows)
+            .map(|_| {
+                let t = std::time::Instant::now();
+                for _ in 0..steps {
+                    f(&mut learner, &mut rng);
+                }
+                steps as f64 / t.elapsed().as_secs_f64()
+            })
+            .fold(0.0, f64::max)
+    };
+    let q = best(&mut |l, r| {
+        l.q_step(&batch, r).expect("benchmark step");
+    });
+    let reward = best(&mut |l, r| {
+        l.reward_step(&batch, r).expect("benchmark step");
+    });
+    let (q_flops, reward_flops) = learner.step_flops();
+    (q, reward, q_flops, reward_flops)
 }

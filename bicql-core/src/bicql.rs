@@ -22,9 +22,11 @@ use crate::nn::{
     soft_update, strip_prefix, with_prefix, Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp, MlpGrads,
     MlpTape, NamedTensor, NnError,
 };
-use crate::reward::RewardSource;
+use crate::reward::RewardModel;
 use crate::soft_value::{self, Proposal};
+use crate::stats::{mean_std, pearson, spearman};
 use crate::store::{self, StoreError};
+use crate::support::{Support, SupportFeatures};
 use nalgebra::DMatrix;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -84,6 +86,68 @@ pub struct AdaptiveAlpha {
     pub lr: f64,
 }
 
+/// The support gate put on the saved reward ([`crate::support`]): the reward is paid in full near
+/// the demonstrations and falls toward 0 away from them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupportGate {
+    pub features: SupportFeatures,
+    /// d₀ as a multiple of the median distance between demonstrations.
+    pub width: f64,
+}
+
+/// A named variant of the method, applied on top of a budget's configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// The paper's Algorithm 1 as it stands: the reward as learned, no gate.
+    #[default]
+    Paper,
+    /// The paper's learner with its saved reward gated by the support of the demonstrations'
+    /// states (the project's default: docs/results.md, "The support gate").
+    Gated,
+}
+
+impl Preset {
+    /// Every preset, by its command-line name.
+    pub const ALL: [Preset; 2] = [Preset::Paper, Preset::Gated];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Gated => "gated",
+        }
+    }
+
+    /// `config` with this variant's fields set.
+    pub fn apply(self, config: BiCqlConfig) -> BiCqlConfig {
+        match self {
+            Preset::Paper => BiCqlConfig { support_gate: None, ..config },
+            Preset::Gated => BiCqlConfig {
+                support_gate: Some(SupportGate { features: SupportFeatures::States, width: 1.0 }),
+                ..config
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Preset::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("unknown preset {s:?}; expected one of paper, gated"))
+    }
+}
+
 /// Every hyperparameter of BiCQL-ML. In JSON any field may be left out.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -121,6 +185,9 @@ pub struct BiCqlConfig {
     /// Transitions of the fixed probe set on which the reward change is measured.
     pub probe_size: usize,
     pub seed: u64,
+    /// The support gate of every saved reward (none: the paper's reward as learned; the
+    /// learner itself is the same either way).
+    pub support_gate: Option<SupportGate>,
 }
 
 impl Default for BiCqlConfig {
@@ -151,6 +218,7 @@ impl Default for BiCqlConfig {
             held_out_fraction: 0.05,
             probe_size: 1024,
             seed: 0,
+            support_gate: None,
         }
     }
 }
@@ -186,6 +254,11 @@ impl BiCqlConfig {
             return bad("target_update.every", "must be at least 1");
         }
         self.proposal.validate().map_err(BiCqlError::Config)?;
+        if let Some(gate) = self.support_gate {
+            if !(gate.width.is_finite() && gate.width > 0.0) {
+                return bad("support_gate.width", "must be a positive number");
+            }
+        }
         if let RewardSelection::BestHeldOutLikelihood { patience } = self.reward_selection {
             if patience == 0 {
                 return bad("reward_selection.patience", "must be at least 1");
@@ -226,11 +299,11 @@ pub enum BiCqlError {
 /// next row's action where the episode goes on, else `a` again): the centre of a mixture
 /// proposal at `s'`.
 #[derive(Debug, Clone)]
-struct Batch {
-    state_actions: DMatrix<f32>,
-    next_obs: DMatrix<f32>,
-    not_done: DMatrix<f32>,
-    next_actions: DMatrix<f32>,
+pub(crate) struct Batch {
+    pub(crate) state_actions: DMatrix<f32>,
+    pub(crate) next_obs: DMatrix<f32>,
+    pub(crate) not_done: DMatrix<f32>,
+    pub(crate) next_actions: DMatrix<f32>,
 }
 
 impl Batch {
@@ -362,7 +435,7 @@ pub struct BiCqlLearner {
 
 /// What one critic step measured.
 #[derive(Debug, Clone, Copy, Default)]
-struct QStepStats {
+pub(crate) struct QStepStats {
     bellman_error: f64,
     cql_gap: f64,
     q_scale: f64,
@@ -442,7 +515,7 @@ impl BiCqlLearner {
     }
 
     /// One lower-level step: Adam on ½ mean (Q − y)² + α mean (V̂(s) − Q).
-    fn q_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<QStepStats, NnError> {
+    pub(crate) fn q_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<QStepStats, NnError> {
         let (o, m, n) = (self.obs_dim, self.config.num_samples, batch.state_actions.ncols());
         let (tau, gamma, alpha) = (self.config.temperature as f32, self.config.gamma as f32, self.alpha() as f32);
         let inv_n = 1.0 / n as f32;
@@ -496,7 +569,7 @@ impl BiCqlLearner {
     /// ã drawn uniformly from the box onto Q(s, ã) − γ (1 − d) V̂(s'): the paper's "lower rewards
     /// for alternatives" made explicit, with the data's s' standing in for the unknown next state
     /// of ã. Without it r_θ is fitted only at the data's actions and extrapolates freely.
-    fn reward_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<f64, NnError> {
+    pub(crate) fn reward_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<f64, NnError> {
         let (m, n, k) = (self.config.num_samples, batch.state_actions.ncols(), self.config.reward_alternatives);
         let (o, d) = (self.obs_dim, batch.state_actions.nrows() - self.obs_dim);
         let gamma = self.config.gamma as f32;
@@ -553,55 +626,6 @@ impl BiCqlLearner {
 // ---------------------------------------------------------------------------------------------
 // Diagnostics
 // ---------------------------------------------------------------------------------------------
-
-fn mean_std(values: &[f64]) -> (f64, f64) {
-    if values.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt())
-}
-
-/// Pearson correlation; NaN when either side is constant.
-pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
-    let (mx, sx) = mean_std(x);
-    let (my, sy) = mean_std(y);
-    let cov = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum::<f64>() / x.len() as f64;
-    cov / (sx * sy)
-}
-
-fn ranks(x: &[f64]) -> Vec<f64> {
-    let mut order: Vec<usize> = (0..x.len()).collect();
-    order.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
-    let mut r = vec![0.0; x.len()];
-    let mut i = 0;
-    while i < order.len() {
-        let mut j = i;
-        while j + 1 < order.len() && x[order[j + 1]] == x[order[i]] {
-            j += 1;
-        }
-        for k in i..=j {
-            r[order[k]] = (i + j) as f64 / 2.0;
-        }
-        i = j + 1;
-    }
-    r
-}
-
-/// Spearman rank correlation (average ranks for ties).
-pub fn spearman(x: &[f64], y: &[f64]) -> f64 {
-    pearson(&ranks(x), &ranks(y))
-}
-
-/// Area under the ROC curve of `scores` separating `positives` from `negatives`.
-pub fn auc(positives: &[f64], negatives: &[f64]) -> f64 {
-    let all: Vec<f64> = positives.iter().chain(negatives).copied().collect();
-    let r = ranks(&all);
-    let rank_sum: f64 = r[..positives.len()].iter().map(|x| x + 1.0).sum();
-    let (p, n) = (positives.len() as f64, negatives.len() as f64);
-    (rank_sum - p * (p + 1.0) / 2.0) / (p * n)
-}
 
 fn diagnostics(
     learner: &mut BiCqlLearner,
@@ -846,6 +870,13 @@ pub fn learn(
         }
     };
 
+    // The demonstrations' support, fitted once (distances only: no randomness, no training).
+    let support = match config.support_gate {
+        None => None,
+        Some(gate) => Some(RewardModel::demonstration_support(data, gate.features, gate.width).ok_or_else(|| {
+            BiCqlError::Data("support_gate: fewer than two distinct expert transitions to fit a support to".into())
+        })?),
+    };
     let reward_rows = match config.reward_data {
         RewardData::Expert => &splits.train_expert,
         RewardData::All => &splits.train,
@@ -889,7 +920,7 @@ pub fn learn(
         state.history.push(stats.clone());
         // Every iteration's reward, for choosing or ablating the outer loop's length afterwards
         // (written before the checkpoint: a kill in between redoes the iteration identically).
-        RewardModel::from_learner(&learner, data, task_name, config)
+        reward_model(&learner, data, task_name, config, &support)
             .save(&out.join("rewards").join(format!("iteration_{:03}", state.iteration)))?;
         match config.reward_selection {
             RewardSelection::Last => state.selected = state.iteration,
@@ -923,7 +954,7 @@ pub fn learn(
         let q_meta = BTreeMap::from([("format".to_string(), "bicql critic".to_string())]);
         let q_path = out.join("q").join("q.safetensors");
         if state.selected == state.iteration {
-            RewardModel::from_learner(&learner, data, task_name, config).save(&dir)?;
+            reward_model(&learner, data, task_name, config, &support).save(&dir)?;
             store::save_tensors(&q_path, &with_prefix("q", learner.q.named_tensors()), &q_meta)?;
         } else {
             // An earlier iteration's reward and critic, as kept when it was the best.
@@ -945,6 +976,19 @@ pub fn learn(
     })
 }
 
+/// The learner's current reward as a saved-reward model, its statistics measured on `data`,
+/// gated by `support` when the configuration asks for it.
+fn reward_model(
+    learner: &BiCqlLearner,
+    data: &Dataset,
+    task: Option<&str>,
+    config: &BiCqlConfig,
+    support: &Option<Support>,
+) -> RewardModel {
+    let json = serde_json::to_value(config).expect("a configuration serialises");
+    RewardModel::fitted(learner.reward.clone(), task, json, data).with_support(support.clone())
+}
+
 fn diverged(checkpoints: &store::Checkpoints, iteration: usize, what: &str) -> BiCqlError {
     let checkpoint = match checkpoints.latest() {
         Ok(Some(p)) => p.display().to_string(),
@@ -958,292 +1002,4 @@ fn append(path: &Path, text: &str) -> Result<(), StoreError> {
     let io = |source| StoreError::Io { action: "append to", path: path.into(), source };
     let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io)?;
     f.write_all(text.as_bytes()).map_err(io)
-}
-
-// ---------------------------------------------------------------------------------------------
-// The learned reward
-// ---------------------------------------------------------------------------------------------
-
-/// The `reward.json` of a saved reward.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RewardCard {
-    /// Always `"bicql_reward_mlp"`.
-    pub kind: String,
-    pub task: Option<String>,
-    pub obs_dim: usize,
-    pub act_dim: usize,
-    /// Layer widths, input `[s; a]` first, output 1.
-    pub sizes: Vec<usize>,
-    pub hidden_activation: Activation,
-    /// Mean, std and minimum of r_θ over the dataset it was learned from: what
-    /// [`RewardScaling`] shifts and divides by.
-    pub mean_on_data: f64,
-    pub std_on_data: f64,
-    pub min_on_data: f64,
-    pub config: BiCqlConfig,
-}
-
-/// How a learned reward is scaled before an agent is trained on it, with r_θ's statistics on the
-/// data it was learned from (an IRL reward is defined only up to such changes, but they are not
-/// harmless where episodes can end early).
-///
-/// When a task terminates (Hopper and Walker2d fall, Ant flips), the end of an episode is worth 0
-/// to the agent. Centred on the data's mean, half of the expert's own steps pay less than that,
-/// so falling over becomes a way to stop losing reward. [`RewardScaling::NonNegative`] puts the
-/// zero at the lowest reward the data holds instead: every step the data covers is worth at least
-/// as much as ending the episode. This is the absorbing-state convention (DAC) with the absorbing
-/// state paid the worst reward seen; on tasks that never terminate it changes nothing but a
-/// constant.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum RewardScaling {
-    /// r_θ as learned.
-    Raw,
-    /// (r_θ − mean) / std: mean 0 and std 1 on the data.
-    Standardised,
-    /// (r_θ − min) / std: 0 at the data's lowest reward, std 1 on the data.
-    #[default]
-    NonNegative,
-}
-
-impl RewardScaling {
-    /// Every scaling, by its command-line name.
-    pub const ALL: [RewardScaling; 3] = [RewardScaling::Raw, RewardScaling::Standardised, RewardScaling::NonNegative];
-
-    /// The command-line name: `raw`, `standardised` or `non-negative`.
-    pub fn name(self) -> &'static str {
-        match self {
-            RewardScaling::Raw => "raw",
-            RewardScaling::Standardised => "standardised",
-            RewardScaling::NonNegative => "non-negative",
-        }
-    }
-}
-
-impl std::fmt::Display for RewardScaling {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for RewardScaling {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        RewardScaling::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown reward scaling {s:?}; expected one of raw, standardised, non-negative"))
-    }
-}
-
-/// A learned reward r_θ(s, a), loadable by other programs and usable as SAC's reward.
-///
-/// ```no_run
-/// use bicql_core::bicql::RewardModel;
-/// use nalgebra::DMatrix;
-/// let mut model = RewardModel::load(std::path::Path::new("runs/hopper/reward"))?;
-/// let state_actions = DMatrix::<f32>::zeros(model.card.obs_dim + model.card.act_dim, 8);
-/// let r = model.evaluate(&state_actions); // 1 × 8
-/// # Ok::<(), bicql_core::bicql::RewardError>(())
-/// ```
-#[derive(Debug, Clone)]
-pub struct RewardModel {
-    pub net: Mlp,
-    pub card: RewardCard,
-    /// How [`RewardSource::reward`] scales r_θ (raw by default; see [`RewardModel::scaled`]).
-    pub scaling: RewardScaling,
-    tape: MlpTape,
-}
-
-/// Why a saved reward cannot be loaded.
-#[derive(Debug, Error)]
-pub enum RewardError {
-    #[error(transparent)]
-    Store(#[from] StoreError),
-    #[error("{path}: {message}")]
-    Invalid { path: PathBuf, message: String },
-}
-
-impl RewardModel {
-    fn from_learner(learner: &BiCqlLearner, data: &Dataset, task: Option<&str>, config: &BiCqlConfig) -> RewardModel {
-        let mut model = RewardModel {
-            net: learner.reward.clone(),
-            card: RewardCard {
-                kind: "bicql_reward_mlp".into(),
-                task: task.map(String::from),
-                obs_dim: data.obs_dim,
-                act_dim: data.act_dim,
-                sizes: learner.reward.sizes(),
-                hidden_activation: Activation::Relu,
-                mean_on_data: 0.0,
-                std_on_data: 1.0,
-                min_on_data: 0.0,
-                config: config.clone(),
-            },
-            scaling: RewardScaling::Raw,
-            tape: MlpTape::default(),
-        };
-        let rows: Vec<usize> = (0..data.len()).collect();
-        let mut all = Vec::with_capacity(data.len());
-        for chunk in rows.chunks(4096) {
-            let b = batch_of(data, chunk);
-            all.extend(model.evaluate(&b.state_actions).iter().map(|&x| x as f64));
-        }
-        let (mean, std) = mean_std(&all);
-        model.card.mean_on_data = mean;
-        model.card.std_on_data = if std > 0.0 { std } else { 1.0 };
-        model.card.min_on_data = all.iter().copied().fold(f64::INFINITY, f64::min);
-        model
-    }
-
-    /// r_θ for each column of `state_actions` (`(obs_dim + act_dim) × n`), raw.
-    pub fn evaluate(&mut self, state_actions: &DMatrix<f32>) -> DMatrix<f32> {
-        self.net.forward(state_actions, &mut self.tape).clone()
-    }
-
-    /// The same model, scaled as `scaling` says when used as a reward.
-    pub fn scaled(mut self, scaling: RewardScaling) -> RewardModel {
-        self.scaling = scaling;
-        self
-    }
-
-    /// `raw` (a value of [`RewardModel::evaluate`]) scaled as [`RewardModel::scaling`] says.
-    pub fn scale(&self, raw: f64) -> f64 {
-        match self.scaling {
-            RewardScaling::Raw => raw,
-            RewardScaling::Standardised => (raw - self.card.mean_on_data) / self.card.std_on_data,
-            RewardScaling::NonNegative => (raw - self.card.min_on_data) / self.card.std_on_data,
-        }
-    }
-
-    /// Writes `DIR/reward.safetensors` and `DIR/reward.json`.
-    pub fn save(&self, dir: &Path) -> Result<(), StoreError> {
-        let meta = BTreeMap::from([("format".to_string(), "bicql reward".to_string())]);
-        store::save_tensors(&dir.join("reward.safetensors"), &with_prefix("reward", self.net.named_tensors()), &meta)?;
-        store::write_json(&dir.join("reward.json"), &self.card)
-    }
-
-    /// [`RewardModel::load`], refusing a reward whose input sizes are not `task`'s.
-    pub fn load_for(path: &Path, task: bicql_envs::Task) -> Result<RewardModel, RewardError> {
-        let model = RewardModel::load(path)?;
-        let (o, a) = (task.observation_dim(), task.action_dim());
-        if (model.card.obs_dim, model.card.act_dim) != (o, a) {
-            return Err(RewardError::Invalid {
-                path: path.to_path_buf(),
-                message: format!(
-                    "the reward takes {} + {} inputs, {} has {o} + {a}",
-                    model.card.obs_dim,
-                    model.card.act_dim,
-                    task.gym_id()
-                ),
-            });
-        }
-        Ok(model)
-    }
-
-    /// Loads a reward folder (or the path of one of its two files).
-    pub fn load(path: &Path) -> Result<RewardModel, RewardError> {
-        let dir =
-            if path.is_dir() { path.to_path_buf() } else { path.parent().unwrap_or(Path::new(".")).to_path_buf() };
-        let card_path = dir.join("reward.json");
-        let card: RewardCard = store::read_json(&card_path)?;
-        let invalid = |message: String| RewardError::Invalid { path: card_path.clone(), message };
-        if card.kind != "bicql_reward_mlp" {
-            return Err(invalid(format!("field `kind` is {:?}, expected \"bicql_reward_mlp\"", card.kind)));
-        }
-        if card.sizes.first() != Some(&(card.obs_dim + card.act_dim)) || card.sizes.last() != Some(&1) {
-            return Err(invalid(format!("field `sizes` {:?} does not fit obs_dim + act_dim → 1", card.sizes)));
-        }
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let mut net = Mlp::new(&card.sizes, card.hidden_activation, Activation::Identity, Init::TorchDefault, &mut rng)
-            .map_err(|e| invalid(e.to_string()))?;
-        let weights = dir.join("reward.safetensors");
-        let (tensors, _) = store::load_tensors(&weights)?;
-        net.load_named_tensors(&strip_prefix("reward", &tensors))
-            .map_err(|e| RewardError::Invalid { path: weights.clone(), message: e.to_string() })?;
-        let usable = card.std_on_data > 0.0
-            && card.std_on_data.is_finite()
-            && card.mean_on_data.is_finite()
-            && card.min_on_data.is_finite();
-        if !usable {
-            return Err(invalid(format!(
-                "fields `mean_on_data`, `std_on_data`, `min_on_data` must be finite and the std positive (got {}, {}, {})",
-                card.mean_on_data, card.std_on_data, card.min_on_data
-            )));
-        }
-        Ok(RewardModel { net, card, scaling: RewardScaling::Raw, tape: MlpTape::default() })
-    }
-}
-
-impl RewardSource for RewardModel {
-    fn describe(&self) -> String {
-        // A fingerprint of the weights, so that a resumed SAC run notices another reward folder.
-        let mut hash = 0xcbf2_9ce4_8422_2325u64;
-        for x in self.net.params().flat_map(|p| p.iter()) {
-            for byte in x.to_bits().to_le_bytes() {
-                hash = (hash ^ byte as u64).wrapping_mul(0x0100_0000_01b3);
-            }
-        }
-        format!(
-            "BiCQL-ML reward {hash:016x}{}{}",
-            self.card.task.as_ref().map_or(String::new(), |t| format!(" of {t}")),
-            match self.scaling {
-                RewardScaling::Raw => "",
-                RewardScaling::Standardised => " (standardised on its data)",
-                RewardScaling::NonNegative => " (non-negative: zero at its minimum on the data, std 1)",
-            }
-        )
-    }
-
-    fn reward(&mut self, obs: &[f64], action: &[f64], _next_obs: &[f64], _env_reward: f64) -> f64 {
-        let x = DMatrix::from_iterator(obs.len() + action.len(), 1, obs.iter().chain(action).map(|&v| v as f32));
-        let r = crate::nn::serial(|| self.evaluate(&x))[0] as f64;
-        self.scale(r)
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Speed
-// ---------------------------------------------------------------------------------------------
-
-/// Critic steps and reward steps per second on random data of the given sizes (best of
-/// `windows` windows of `steps` steps), on the current rayon pool; and their GEMM flops.
-pub fn bench_steps(
-    obs_dim: usize,
-    act_dim: usize,
-    config: &BiCqlConfig,
-    steps: usize,
-    windows: usize,
-) -> (f64, f64, f64, f64) {
-    let mut learner = BiCqlLearner::new(obs_dim, act_dim, config).expect("benchmark sizes are valid");
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let n = config.batch_size;
-    let batch = Batch {
-        state_actions: DMatrix::from_fn(obs_dim + act_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
-        next_obs: DMatrix::from_fn(obs_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
-        not_done: DMatrix::from_element(1, n, 1.0),
-        next_actions: DMatrix::from_fn(act_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
-    };
-    let mut best = |f: &mut dyn FnMut(&mut BiCqlLearner, &mut ChaCha8Rng)| {
-        for _ in 0..steps.min(10) {
-            f(&mut learner, &mut rng);
-        }
-        (0..windows)
-            .map(|_| {
-                let t = std::time::Instant::now();
-                for _ in 0..steps {
-                    f(&mut learner, &mut rng);
-                }
-                steps as f64 / t.elapsed().as_secs_f64()
-            })
-            .fold(0.0, f64::max)
-    };
-    let q = best(&mut |l, r| {
-        l.q_step(&batch, r).expect("benchmark step");
-    });
-    let reward = best(&mut |l, r| {
-        l.reward_step(&batch, r).expect("benchmark step");
-    });
-    let (q_flops, reward_flops) = learner.step_flops();
-    (q, reward, q_flops, reward_flops)
 }

@@ -110,7 +110,7 @@ impl Dataset {
     }
 
     /// The inputs `[s; a]` of `rows`, one column each (`(obs_dim + act_dim) × rows.len()`): what a
-    /// critic or [`crate::bicql::RewardModel::evaluate`] takes.
+    /// critic or [`crate::reward::RewardModel::evaluate`] takes.
     pub fn state_actions(&self, rows: &[usize]) -> DMatrix<f32> {
         let (o, a) = (self.obs_dim, self.act_dim);
         let mut x = DMatrix::zeros(o + a, rows.len());

@@ -9,9 +9,26 @@
 //! replay buffer), [`RewardSource::relabel`] (the rewards of a sampled batch, recomputed with
 //! the current model, so stale rewards stored at collection are never trained on) and the
 //! checkpoint pair, so a killed run resumes exactly. A fixed reward keeps the defaults.
+//!
+//! A saved learned reward is a [`RewardModel`]: an MLP r(s, a) with a JSON card
+//! ([`RewardCard`]: sizes, task, its statistics on the data it was learned from, the learner's
+//! configuration) and a [`RewardScaling`] applied when an agent is paid with it. Every reward
+//! learner of the crate (BiCQL-ML today) writes this format, and every consumer (SAC, DAC's
+//! comparisons, the audit, `bicql eval`) reads it, so this module depends on no learner.
 
-use crate::nn::{NamedTensor, NnError};
+use crate::dataset::Dataset;
+use crate::nn::{strip_prefix, with_prefix, Activation, Init, Mlp, MlpTape, NamedTensor, NnError};
 use crate::replay_buffer::{Batch, ReplayBuffer};
+use crate::stats::mean_std;
+use crate::store::{self, StoreError};
+use crate::support::{Support, SupportCard, SupportFeatures};
+use nalgebra::DMatrix;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
 
 /// A reward for transitions `(s, a, s')`.
 pub trait RewardSource: Send {
@@ -64,21 +81,21 @@ impl RewardSource for EnvReward {
 /// so a behaviour that one model overpays and another does not stops paying.
 ///
 /// ```no_run
-/// use bicql_core::bicql::{RewardModel, RewardScaling};
+/// use bicql_core::reward::{RewardModel, RewardScaling};
 /// use bicql_core::reward::{LowestReward, RewardSource};
 /// let load = |p: &str| RewardModel::load(std::path::Path::new(p)).map(|m| m.scaled(RewardScaling::NonNegative));
 /// let mut reward = LowestReward::new(vec![load("runs/a/irl/reward")?, load("runs/b/irl/reward")?]).unwrap();
 /// let r = reward.reward(&[0.0; 11], &[0.0; 3], &[0.0; 11], 0.0);
-/// # Ok::<(), bicql_core::bicql::RewardError>(())
+/// # Ok::<(), bicql_core::reward::RewardError>(())
 /// ```
 #[derive(Clone)]
 pub struct LowestReward {
-    models: Vec<crate::bicql::RewardModel>,
+    models: Vec<RewardModel>,
 }
 
 impl LowestReward {
     /// At least one model, all of the same input sizes; `None` otherwise.
-    pub fn new(models: Vec<crate::bicql::RewardModel>) -> Option<LowestReward> {
+    pub fn new(models: Vec<RewardModel>) -> Option<LowestReward> {
         let first = models.first()?;
         let dims = (first.card.obs_dim, first.card.act_dim);
         models.iter().all(|m| (m.card.obs_dim, m.card.act_dim) == dims).then_some(LowestReward { models })
@@ -93,5 +110,315 @@ impl RewardSource for LowestReward {
 
     fn reward(&mut self, obs: &[f64], action: &[f64], next_obs: &[f64], env_reward: f64) -> f64 {
         self.models.iter_mut().map(|m| m.reward(obs, action, next_obs, env_reward)).fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// The `reward.json` of a saved reward.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RewardCard {
+    /// Always `"bicql_reward_mlp"`.
+    pub kind: String,
+    pub task: Option<String>,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Layer widths, input `[s; a]` first, output 1.
+    pub sizes: Vec<usize>,
+    pub hidden_activation: Activation,
+    /// Mean, std and minimum of r_θ over the dataset it was learned from: what
+    /// [`RewardScaling`] shifts and divides by.
+    pub mean_on_data: f64,
+    pub std_on_data: f64,
+    pub min_on_data: f64,
+    /// The learner's configuration (JSON), for provenance.
+    pub config: serde_json::Value,
+    /// The support gate of the demonstrations ([`crate::support`]), when the reward has one; its
+    /// points are in `support.safetensors` beside this card.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub support: Option<SupportCard>,
+}
+
+/// How a learned reward is scaled before an agent is trained on it, with r_θ's statistics on the
+/// data it was learned from (an IRL reward is defined only up to such changes, but they are not
+/// harmless where episodes can end early).
+///
+/// When a task terminates (Hopper and Walker2d fall, Ant flips), the end of an episode is worth 0
+/// to the agent. Centred on the data's mean, half of the expert's own steps pay less than that,
+/// so falling over becomes a way to stop losing reward. [`RewardScaling::NonNegative`] puts the
+/// zero at the lowest reward the data holds instead: every step the data covers is worth at least
+/// as much as ending the episode. This is the absorbing-state convention (DAC) with the absorbing
+/// state paid the worst reward seen; on tasks that never terminate it changes nothing but a
+/// constant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardScaling {
+    /// r_θ as learned.
+    Raw,
+    /// (r_θ − mean) / std: mean 0 and std 1 on the data.
+    Standardised,
+    /// (r_θ − min) / std: 0 at the data's lowest reward, std 1 on the data.
+    #[default]
+    NonNegative,
+}
+
+impl RewardScaling {
+    /// Every scaling, by its command-line name.
+    pub const ALL: [RewardScaling; 3] = [RewardScaling::Raw, RewardScaling::Standardised, RewardScaling::NonNegative];
+
+    /// The command-line name: `raw`, `standardised` or `non-negative`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RewardScaling::Raw => "raw",
+            RewardScaling::Standardised => "standardised",
+            RewardScaling::NonNegative => "non-negative",
+        }
+    }
+}
+
+impl std::fmt::Display for RewardScaling {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for RewardScaling {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        RewardScaling::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| format!("unknown reward scaling {s:?}; expected one of raw, standardised, non-negative"))
+    }
+}
+
+/// A learned reward r_θ(s, a), loadable by other programs and usable as SAC's reward.
+///
+/// ```no_run
+/// use bicql_core::reward::RewardModel;
+/// use nalgebra::DMatrix;
+/// let mut model = RewardModel::load(std::path::Path::new("runs/hopper/reward"))?;
+/// let state_actions = DMatrix::<f32>::zeros(model.card.obs_dim + model.card.act_dim, 8);
+/// let r = model.evaluate(&state_actions); // 1 × 8
+/// # Ok::<(), bicql_core::reward::RewardError>(())
+/// ```
+#[derive(Debug, Clone)]
+pub struct RewardModel {
+    pub net: Mlp,
+    pub card: RewardCard,
+    /// How [`RewardSource::reward`] scales r_θ (raw by default; see [`RewardModel::scaled`]).
+    pub scaling: RewardScaling,
+    /// When set, [`RewardSource::reward`] multiplies the scaled reward by the support gate
+    /// g(d) ∈ (0, 1] (meant for [`RewardScaling::NonNegative`], where 0 is the value of ending an
+    /// episode).
+    pub support: Option<Support>,
+    tape: MlpTape,
+}
+
+/// Why a saved reward cannot be loaded.
+#[derive(Debug, Error)]
+pub enum RewardError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+}
+
+impl RewardModel {
+    /// A reward net with its card, its statistics measured on `data` (the set it was learned
+    /// from): what [`RewardScaling`] shifts and divides by. `config` is the learner's
+    /// configuration as JSON, kept for provenance.
+    pub fn fitted(net: Mlp, task: Option<&str>, config: serde_json::Value, data: &Dataset) -> RewardModel {
+        let mut model = RewardModel {
+            card: RewardCard {
+                kind: "bicql_reward_mlp".into(),
+                task: task.map(String::from),
+                obs_dim: data.obs_dim,
+                act_dim: data.act_dim,
+                sizes: net.sizes(),
+                hidden_activation: Activation::Relu,
+                mean_on_data: 0.0,
+                std_on_data: 1.0,
+                min_on_data: 0.0,
+                config,
+                support: None,
+            },
+            net,
+            support: None,
+            scaling: RewardScaling::Raw,
+            tape: MlpTape::default(),
+        };
+        let rows: Vec<usize> = (0..data.len()).collect();
+        let mut all = Vec::with_capacity(data.len());
+        for chunk in rows.chunks(4096) {
+            all.extend(model.evaluate(&data.state_actions(chunk)).iter().map(|&x| x as f64));
+        }
+        let (mean, std) = mean_std(&all);
+        model.card.mean_on_data = mean;
+        model.card.std_on_data = if std > 0.0 { std } else { 1.0 };
+        model.card.min_on_data = all.iter().copied().fold(f64::INFINITY, f64::min);
+        model
+    }
+
+    /// r_θ for each column of `state_actions` (`(obs_dim + act_dim) × n`), raw.
+    pub fn evaluate(&mut self, state_actions: &DMatrix<f32>) -> DMatrix<f32> {
+        self.net.forward(state_actions, &mut self.tape).clone()
+    }
+
+    /// The same model, gated by `support` (or ungated with `None`).
+    pub fn with_support(mut self, support: Option<Support>) -> RewardModel {
+        self.card.support = support.as_ref().map(|s| s.to_parts().0);
+        self.support = support;
+        self
+    }
+
+    /// The support of the expert transitions of `data` (each expert episode a range), with the
+    /// features and width scale given; `None` with fewer than two expert transitions.
+    pub fn demonstration_support(data: &Dataset, features: SupportFeatures, width_scale: f64) -> Option<Support> {
+        let mut points = Vec::new();
+        let mut episodes = Vec::new();
+        for range in data.episodes() {
+            let rows: Vec<usize> = range.filter(|&i| data.is_expert[i]).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let start = points.len();
+            for &i in &rows {
+                points.push(match features {
+                    SupportFeatures::States => data.obs(i).to_vec(),
+                    SupportFeatures::StateActions => data.obs(i).iter().chain(data.action(i)).copied().collect(),
+                });
+            }
+            episodes.push(start..points.len());
+        }
+        Support::fit(&points, &episodes, features, width_scale)
+    }
+
+    /// The same model, scaled as `scaling` says when used as a reward.
+    pub fn scaled(mut self, scaling: RewardScaling) -> RewardModel {
+        self.scaling = scaling;
+        self
+    }
+
+    /// `raw` (a value of [`RewardModel::evaluate`]) scaled as [`RewardModel::scaling`] says.
+    pub fn scale(&self, raw: f64) -> f64 {
+        match self.scaling {
+            RewardScaling::Raw => raw,
+            RewardScaling::Standardised => (raw - self.card.mean_on_data) / self.card.std_on_data,
+            RewardScaling::NonNegative => (raw - self.card.min_on_data) / self.card.std_on_data,
+        }
+    }
+
+    /// Writes `DIR/reward.safetensors` and `DIR/reward.json`.
+    pub fn save(&self, dir: &Path) -> Result<(), StoreError> {
+        let meta = BTreeMap::from([("format".to_string(), "bicql reward".to_string())]);
+        store::save_tensors(&dir.join("reward.safetensors"), &with_prefix("reward", self.net.named_tensors()), &meta)?;
+        if let Some(support) = &self.support {
+            let meta = BTreeMap::from([("format".to_string(), "bicql support".to_string())]);
+            store::save_tensors(&dir.join("support.safetensors"), &[support.to_parts().1], &meta)?;
+        }
+        store::write_json(&dir.join("reward.json"), &self.card)
+    }
+
+    /// [`RewardModel::load`], refusing a reward whose input sizes are not `task`'s.
+    pub fn load_for(path: &Path, task: bicql_envs::Task) -> Result<RewardModel, RewardError> {
+        let model = RewardModel::load(path)?;
+        let (o, a) = (task.observation_dim(), task.action_dim());
+        if (model.card.obs_dim, model.card.act_dim) != (o, a) {
+            return Err(RewardError::Invalid {
+                path: path.to_path_buf(),
+                message: format!(
+                    "the reward takes {} + {} inputs, {} has {o} + {a}",
+                    model.card.obs_dim,
+                    model.card.act_dim,
+                    task.gym_id()
+                ),
+            });
+        }
+        Ok(model)
+    }
+
+    /// Loads a reward folder (or the path of one of its two files).
+    pub fn load(path: &Path) -> Result<RewardModel, RewardError> {
+        let dir =
+            if path.is_dir() { path.to_path_buf() } else { path.parent().unwrap_or(Path::new(".")).to_path_buf() };
+        let card_path = dir.join("reward.json");
+        let card: RewardCard = store::read_json(&card_path)?;
+        let invalid = |message: String| RewardError::Invalid { path: card_path.clone(), message };
+        if card.kind != "bicql_reward_mlp" {
+            return Err(invalid(format!("field `kind` is {:?}, expected \"bicql_reward_mlp\"", card.kind)));
+        }
+        if card.sizes.first() != Some(&(card.obs_dim + card.act_dim)) || card.sizes.last() != Some(&1) {
+            return Err(invalid(format!("field `sizes` {:?} does not fit obs_dim + act_dim → 1", card.sizes)));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut net = Mlp::new(&card.sizes, card.hidden_activation, Activation::Identity, Init::TorchDefault, &mut rng)
+            .map_err(|e| invalid(e.to_string()))?;
+        let weights = dir.join("reward.safetensors");
+        let (tensors, _) = store::load_tensors(&weights)?;
+        net.load_named_tensors(&strip_prefix("reward", &tensors))
+            .map_err(|e| RewardError::Invalid { path: weights.clone(), message: e.to_string() })?;
+        let usable = card.std_on_data > 0.0
+            && card.std_on_data.is_finite()
+            && card.mean_on_data.is_finite()
+            && card.min_on_data.is_finite();
+        if !usable {
+            return Err(invalid(format!(
+                "fields `mean_on_data`, `std_on_data`, `min_on_data` must be finite and the std positive (got {}, {}, {})",
+                card.mean_on_data, card.std_on_data, card.min_on_data
+            )));
+        }
+        let support = match &card.support {
+            None => None,
+            Some(support_card) => {
+                let path = dir.join("support.safetensors");
+                let (tensors, _) = store::load_tensors(&path)?;
+                let support = Support::from_parts(support_card, &tensors)
+                    .map_err(|message| RewardError::Invalid { path: path.clone(), message })?;
+                let expected = match support.features {
+                    SupportFeatures::States => card.obs_dim,
+                    SupportFeatures::StateActions => card.obs_dim + card.act_dim,
+                };
+                if support.dim != expected {
+                    return Err(invalid(format!(
+                        "field `support` has {} features, the reward's {:?} are {expected}",
+                        support.dim, support.features
+                    )));
+                }
+                Some(support)
+            }
+        };
+        Ok(RewardModel { net, card, scaling: RewardScaling::Raw, support, tape: MlpTape::default() })
+    }
+}
+
+impl RewardSource for RewardModel {
+    fn describe(&self) -> String {
+        // A fingerprint of the weights, so that a resumed SAC run notices another reward folder.
+        let mut hash = 0xcbf2_9ce4_8422_2325u64;
+        for x in self.net.params().flat_map(|p| p.iter()) {
+            for byte in x.to_bits().to_le_bytes() {
+                hash = (hash ^ byte as u64).wrapping_mul(0x0100_0000_01b3);
+            }
+        }
+        format!(
+            "BiCQL-ML reward {hash:016x}{}{}",
+            self.card.task.as_ref().map_or(String::new(), |t| format!(" of {t}")),
+            match self.scaling {
+                RewardScaling::Raw => "",
+                RewardScaling::Standardised => " (standardised on its data)",
+                RewardScaling::NonNegative => " (non-negative: zero at its minimum on the data, std 1)",
+            }
+        ) + &self.support.as_ref().map_or(String::new(), |s| {
+            format!(", gated by the support of {} demonstration {:?} (width {:.3})", s.len(), s.features, s.width)
+        })
+    }
+
+    fn reward(&mut self, obs: &[f64], action: &[f64], _next_obs: &[f64], _env_reward: f64) -> f64 {
+        let x = DMatrix::from_iterator(obs.len() + action.len(), 1, obs.iter().chain(action).map(|&v| v as f32));
+        let raw = crate::nn::serial(|| self.evaluate(&x))[0] as f64;
+        let r = self.scale(raw);
+        match &self.support {
+            None => r,
+            Some(support) => r * support.gate(&support.features_of(obs, action)),
+        }
     }
 }

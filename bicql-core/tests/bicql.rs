@@ -2,12 +2,12 @@
 //! demonstrator's actions, the demonstrations' likelihood must rise, and a run stopped after
 //! any outer iteration must resume exactly.
 
-use bicql_core::bicql::{
-    auc, learn, BiCqlConfig, LearnOptions, RewardModel, RewardScaling, RewardSelection, TargetUpdate,
-};
+use bicql_core::bicql::{learn, BiCqlConfig, LearnOptions, RewardSelection, TargetUpdate};
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::policy::Policy;
 use bicql_core::reward::RewardSource;
+use bicql_core::reward::{RewardModel, RewardScaling};
+use bicql_core::stats::auc;
 use bicql_envs::Task;
 use nalgebra::DMatrix;
 use rand::SeedableRng;
@@ -249,4 +249,41 @@ fn regressing_alternatives_makes_other_actions_at_expert_states_pay_less() {
     let (own, other) = (mean(&model.evaluate(&at(true))), mean(&model.evaluate(&at(false))));
     assert!(own > other + 0.4, "r at the expert's actions {own}, at uniform ones {other}");
     std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn the_gated_preset_saves_a_reward_that_pays_in_full_on_the_demonstrations_and_little_far_from_them() {
+    use bicql_core::bicql::Preset;
+    let task = Task::Hopper;
+    let d = data(task);
+    let out = scratch("gated");
+    let config = Preset::Gated.apply(BiCqlConfig { outer_iterations: 2, q_steps: 200, reward_steps: 50, ..config() });
+    assert_eq!(Preset::Paper.apply(config.clone()).support_gate, None);
+    learn(&d, Some(task.name()), &config, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    let gated = RewardModel::load(&out.join("reward")).unwrap().scaled(RewardScaling::NonNegative);
+    let support = gated.support.clone().expect("the gated preset saves the support");
+    assert_eq!(support.len(), d.expert_indices().len());
+    assert!(gated.card.support.is_some() && gated.describe().contains("gated by the support"));
+    // Every iteration's reward carries it too (each folder loads on its own).
+    assert!(RewardModel::load(&out.join("rewards/iteration_001")).unwrap().support.is_some());
+    let ungated = gated.clone().with_support(None).scaled(RewardScaling::NonNegative);
+    let pay = |m: &RewardModel, obs: &[f64], act: &[f64]| m.clone().reward(obs, act, &[], 0.0);
+    // On a demonstration the gate is 1: the same reward as ungated.
+    let i = d.expert_indices()[5];
+    let (obs, act): (Vec<f64>, Vec<f64>) =
+        (d.obs(i).iter().map(|&v| v as f64).collect(), d.action(i).iter().map(|&v| v as f64).collect());
+    assert!((pay(&gated, &obs, &act) - pay(&ungated, &obs, &act)).abs() < 1e-9);
+    // Far from every demonstration (every observation shifted by 50 of its stds) it pays a
+    // small fraction of the ungated reward, never more.
+    let far: Vec<f64> = obs.iter().zip(&support.std).map(|(o, s)| o + 50.0 * *s as f64).collect();
+    let (g, u) = (pay(&gated, &far, &act), pay(&ungated, &far, &act));
+    assert!(g.abs() <= 0.01 * u.abs() + 1e-9, "gated {g} vs ungated {u}");
+    // A support that does not fit the reward's inputs is refused by name.
+    let card_path = out.join("reward/reward.json");
+    let mut card: serde_json::Value = serde_json::from_slice(&std::fs::read(&card_path).unwrap()).unwrap();
+    card["support"]["mean"] = serde_json::json!([0.0, 1.0]);
+    std::fs::write(&card_path, serde_json::to_vec(&card).unwrap()).unwrap();
+    let err = RewardModel::load(&out.join("reward")).unwrap_err().to_string();
+    assert!(err.contains("support.safetensors") || err.contains("support"), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
 }

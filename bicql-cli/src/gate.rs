@@ -1,0 +1,67 @@
+//! `bicql gate`: a saved reward gated by the support of its demonstrations (bicql_core::support).
+
+use bicql_core::dataset::Dataset;
+use bicql_core::reward::RewardModel;
+use bicql_core::support::SupportFeatures;
+use clap::{Args, ValueEnum};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Features {
+    /// The observation.
+    States,
+    /// The observation and the action.
+    StateActions,
+}
+
+#[derive(Args)]
+pub struct GateArgs {
+    /// The reward folder to gate.
+    #[arg(long)]
+    reward: PathBuf,
+    /// The dataset whose expert transitions (D_E) are the support (e.g. RUN/demonstrations.hdf5).
+    #[arg(long)]
+    data: PathBuf,
+    /// Where to write the gated reward (a new reward folder).
+    #[arg(long)]
+    out: PathBuf,
+    /// What the distance is measured on.
+    #[arg(long, value_enum, default_value = "states")]
+    features: Features,
+    /// The gate's width d₀ as a multiple of the median distance between demonstrations.
+    #[arg(long, default_value_t = 1.0)]
+    width: f64,
+}
+
+pub fn run(args: GateArgs) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(args.width.is_finite() && args.width > 0.0, "--width must be a positive number");
+    let model = RewardModel::load(&args.reward)?;
+    let data = Dataset::read_hdf5(&args.data)?;
+    anyhow::ensure!(
+        (data.obs_dim, data.act_dim) == (model.card.obs_dim, model.card.act_dim),
+        "{}: the data has {} + {} dimensions, the reward {} takes {} + {}",
+        args.data.display(),
+        data.obs_dim,
+        data.act_dim,
+        args.reward.display(),
+        model.card.obs_dim,
+        model.card.act_dim
+    );
+    let features = match args.features {
+        Features::States => SupportFeatures::States,
+        Features::StateActions => SupportFeatures::StateActions,
+    };
+    let support = RewardModel::demonstration_support(&data, features, args.width).ok_or_else(|| {
+        anyhow::anyhow!("{}: fewer than two distinct expert transitions to fit a support to", args.data.display())
+    })?;
+    println!(
+        "support of {} expert transitions ({features:?}), width {:.3} standardised units",
+        support.len(),
+        support.width
+    );
+    let gated = model.with_support(Some(support));
+    gated.save(&args.out)?;
+    println!("gated reward written to {}", args.out.display());
+    Ok(ExitCode::SUCCESS)
+}

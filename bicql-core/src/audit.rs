@@ -1,0 +1,527 @@
+//! The reward audit: does a learned reward pay the expert more than everything else?
+//!
+//! An agent trained on a learned reward finds whatever that reward overpays. The audit asks the
+//! question before any agent is trained: it runs a fixed **bank of behaviours** in the task — the
+//! expert as the demonstrations were made (held-out seeds), the medium policy, uniform random
+//! actions, zero action, a PD hold of the initial pose, full torque (which makes the walkers fall
+//! at once), the expert with Gaussian action noise, and policies that exploited earlier rewards —
+//! and measures each episode twice: by the task's true return and by the learned return under
+//! exactly the convention the agent sees (the same [`RewardSource`], with its scaling, summed
+//! until the episode terminates or times out; a terminated episode earns nothing after).
+//!
+//! For each set it reports the true and learned returns, the learned reward per step and the
+//! expert's **margin** over the set:
+//!
+//! ```text
+//! margin(x) = (R̂_expert − R̂_x) / sqrt((sd²_expert + sd²_x) / 2)
+//! ```
+//!
+//! in units of the two sets' pooled spread of learned returns (R̂ the mean learned return).
+//! Over all episodes it gives the Spearman rank correlation of learned with true return. A reward
+//! passes when every margin is positive: no behaviour of the bank is paid as much as the expert —
+//! except sets that *are* as good as the expert by the true return (a normalised true score
+//! `100 (R − R_random) / (R_expert − R_random)` of at least [`NEAR_EXPERT_SCORE`], e.g. the
+//! expert with σ = 0.1 action noise, which on some tasks scores as high as the sampled expert):
+//! those are shown but not counted, since paying them as much is no exploit.
+//! Forward passes only: seconds for a bank.
+//!
+//! The scripted sets need no true reward and no policy, so they are also a check that any
+//! reward learner can run on itself (e.g. to choose among its iterations).
+//!
+//! ```no_run
+//! use bicql_core::audit::{audit, standard_bank, AuditOptions};
+//! use bicql_core::reward::{RewardModel, RewardScaling};
+//! use bicql_envs::Task;
+//! let reward = RewardModel::load_for("runs/hopper/irl/reward".as_ref(), Task::Hopper)?
+//!     .scaled(RewardScaling::NonNegative);
+//! let bank = standard_bank(Task::Hopper, "assets/policies/hopper".as_ref(), &[])?;
+//! let report = audit(Task::Hopper, &reward, &bank, &AuditOptions::default())?;
+//! println!("expert paid most: {}, smallest margin {:.2}", report.expert_paid_most, report.min_margin);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use crate::nn::{MlpTape, PolicySample};
+use crate::policy::{Policy, PolicyError};
+use crate::reward::RewardSource;
+use crate::stats::{mean_std, spearman};
+use bicql_envs::{Env, EnvError, Task};
+use nalgebra::DMatrix;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Seeds of audit episodes start here: far from dataset seeds (below
+/// [`crate::eval::EVAL_SEED_BASE`]) and from evaluation seeds (from it on), so the audit's
+/// expert episodes are held out of every demonstration set and every reported evaluation.
+pub const AUDIT_SEED_BASE: u64 = 2_000_000_000;
+
+/// Sets whose normalised true score is at least this are "as good as the expert" and do not count
+/// toward the verdict (module docs). The project's bar for reaching the expert is 90.
+pub const NEAR_EXPERT_SCORE: f64 = 95.0;
+
+/// How a set's episodes choose their actions.
+#[derive(Debug, Clone)]
+pub enum Behaviour {
+    /// Actions sampled from the policy's squashed Gaussian: how the demonstrations are made.
+    Sampled(Policy),
+    /// The policy's deterministic action (how SAC's evaluations and kept policies act).
+    Deterministic(Policy),
+    /// The deterministic action plus N(0, σ²) per dimension, clipped to the box.
+    Noisy { policy: Policy, sigma: f64 },
+    /// Uniform actions in [-1, 1]^d.
+    UniformRandom,
+    /// The zero action: the robot goes limp under gravity.
+    ZeroAction,
+    /// A PD controller holding the actuated joints at the model's initial pose:
+    /// `a = clip(k_p (q₀ − q) − k_d q̇)` with `k_p = 1`, `k_d = 0.05` (per radian, in action
+    /// units; stiffer gains oscillate at the 0.008–0.05 s control period of the tasks).
+    HoldInitialPose,
+    /// Every motor at +1 throughout: Hopper and Walker2d fall within tens of steps.
+    FullTorque,
+}
+
+/// One set of the bank.
+#[derive(Debug, Clone)]
+pub struct BehaviourSet {
+    /// A short name for tables (`expert`, `zero-action`, …).
+    pub name: String,
+    /// Where the behaviour comes from (a policy folder, or "scripted").
+    pub origin: String,
+    pub behaviour: Behaviour,
+    /// The reference set the margins are measured against (exactly one per bank).
+    pub expert: bool,
+}
+
+impl BehaviourSet {
+    fn scripted(name: &str, behaviour: Behaviour) -> BehaviourSet {
+        BehaviourSet { name: name.into(), origin: "scripted".into(), behaviour, expert: false }
+    }
+}
+
+/// Why a bank cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum AuditError {
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error("{0}")]
+    Bank(String),
+}
+
+/// The standard bank of `task`: the shipped expert (sampled, as the demonstrations; and with
+/// action noise σ = 0.1 and 0.3) and medium policies from `policies` (a task's
+/// `assets/policies/<task>` folder), the scripted behaviours, and any `extra` named policy
+/// folders (acting deterministically: BC, SAC policies that exploited earlier rewards, …).
+pub fn standard_bank(
+    task: Task,
+    policies: &Path,
+    extra: &[(String, PathBuf)],
+) -> Result<Vec<BehaviourSet>, AuditError> {
+    let load = |dir: PathBuf| -> Result<(Policy, String), AuditError> {
+        let policy = Policy::load(&dir)?;
+        if (policy.card.obs_dim, policy.card.act_dim) != (task.observation_dim(), task.action_dim()) {
+            return Err(AuditError::Bank(format!(
+                "{}: the policy takes {} observations and gives {} actions, but {} has {} and {}",
+                dir.display(),
+                policy.card.obs_dim,
+                policy.card.act_dim,
+                task.gym_id(),
+                task.observation_dim(),
+                task.action_dim()
+            )));
+        }
+        Ok((policy, dir.display().to_string()))
+    };
+    let (expert, expert_origin) = load(policies.join("expert"))?;
+    let (medium, medium_origin) = load(policies.join("medium"))?;
+    let mut bank = vec![
+        BehaviourSet {
+            name: "expert".into(),
+            origin: format!("{expert_origin} (sampled, as the demonstrations)"),
+            behaviour: Behaviour::Sampled(expert.clone()),
+            expert: true,
+        },
+        BehaviourSet {
+            name: "expert-noise-0.1".into(),
+            origin: format!("{expert_origin} + N(0, 0.1²)"),
+            behaviour: Behaviour::Noisy { policy: expert.clone(), sigma: 0.1 },
+            expert: false,
+        },
+        BehaviourSet {
+            name: "expert-noise-0.3".into(),
+            origin: format!("{expert_origin} + N(0, 0.3²)"),
+            behaviour: Behaviour::Noisy { policy: expert, sigma: 0.3 },
+            expert: false,
+        },
+        BehaviourSet {
+            name: "medium".into(),
+            origin: format!("{medium_origin} (sampled)"),
+            behaviour: Behaviour::Sampled(medium),
+            expert: false,
+        },
+        BehaviourSet::scripted("random", Behaviour::UniformRandom),
+        BehaviourSet::scripted("zero-action", Behaviour::ZeroAction),
+        BehaviourSet::scripted("hold-initial-pose", Behaviour::HoldInitialPose),
+        BehaviourSet::scripted("full-torque", Behaviour::FullTorque),
+    ];
+    for (name, dir) in extra {
+        if bank.iter().any(|s| &s.name == name) {
+            return Err(AuditError::Bank(format!("two sets of the bank are named {name:?}")));
+        }
+        let (policy, origin) = load(dir.clone())?;
+        bank.push(BehaviourSet {
+            name: name.clone(),
+            origin,
+            behaviour: Behaviour::Deterministic(policy),
+            expert: false,
+        });
+    }
+    Ok(bank)
+}
+
+/// The `bank.json` of a folder of kept policies (`assets/audit/<task>/`): policies that
+/// exploited earlier rewards, each in a subfolder of its name.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct KeptBank {
+    /// What the folder is.
+    pub about: String,
+    pub sets: Vec<KeptSet>,
+}
+
+/// One kept policy of a [`KeptBank`].
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct KeptSet {
+    /// Its subfolder and its name in the audit's tables.
+    pub name: String,
+    /// Where it came from.
+    pub origin: String,
+}
+
+/// The named policy folders of a kept bank (`dir/bank.json`), for [`standard_bank`]'s `extra`.
+pub fn kept_policies(dir: &Path) -> Result<Vec<(String, PathBuf)>, AuditError> {
+    let bank: KeptBank = crate::store::read_json(&dir.join("bank.json"))
+        .map_err(|e| AuditError::Bank(format!("{e} (a kept bank lists its policies in bank.json)")))?;
+    Ok(bank.sets.into_iter().map(|s| (s.name.clone(), dir.join(&s.name))).collect())
+}
+
+/// How the audit runs.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct AuditOptions {
+    /// Episodes per set (episode i of a set resets with seed `seed + i`; the same seeds for
+    /// every set, so the sets differ only in behaviour).
+    pub episodes: usize,
+    pub seed: u64,
+}
+
+impl Default for AuditOptions {
+    fn default() -> Self {
+        AuditOptions { episodes: 5, seed: AUDIT_SEED_BASE }
+    }
+}
+
+/// One episode, measured twice.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AuditEpisode {
+    pub seed: u64,
+    pub true_return: f64,
+    pub learned_return: f64,
+    pub length: usize,
+    pub terminated: bool,
+}
+
+/// What the audit found for one set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SetAudit {
+    pub name: String,
+    pub origin: String,
+    pub expert: bool,
+    /// Mean and (population) std over the set's episodes.
+    pub true_return: f64,
+    pub true_return_std: f64,
+    pub learned_return: f64,
+    pub learned_return_std: f64,
+    /// The learned return divided by the steps taken.
+    pub learned_per_step: f64,
+    pub mean_length: f64,
+    /// R̂_expert − R̂_set (none for the expert set).
+    pub expert_advantage: Option<f64>,
+    /// The expert's margin in pooled standard deviations (module docs; none for the expert).
+    pub margin: Option<f64>,
+    /// `100 (R − R_random) / (R_expert − R_random)` of the set's mean true return, with the bank's
+    /// `random` set (or its lowest set) as 0 and the reference as 100.
+    pub true_score: f64,
+    /// Whether the set counts toward the verdict (a non-expert set below [`NEAR_EXPERT_SCORE`]).
+    pub counted: bool,
+    pub episodes: Vec<AuditEpisode>,
+}
+
+/// The whole audit of one reward.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AuditReport {
+    pub task: String,
+    /// [`RewardSource::describe`] of the audited reward (its scaling included).
+    pub reward: String,
+    pub sets: Vec<SetAudit>,
+    /// Spearman correlation of learned with true return over every episode of the bank.
+    pub spearman_learned_true: f64,
+    /// The smallest margin over the counted sets and the set it belongs to.
+    pub min_margin: f64,
+    pub worst_set: String,
+    /// Every counted set's mean learned return is below the expert's.
+    pub expert_paid_most: bool,
+}
+
+/// Runs every set of `bank` for `options.episodes` episodes (in parallel; the result does not
+/// depend on the thread count) and measures them with `reward`.
+pub fn audit<R: RewardSource + Clone + Sync>(
+    task: Task,
+    reward: &R,
+    bank: &[BehaviourSet],
+    options: &AuditOptions,
+) -> Result<AuditReport, AuditError> {
+    if bank.iter().filter(|s| s.expert).count() != 1 {
+        return Err(AuditError::Bank("the bank needs exactly one expert set to measure margins against".into()));
+    }
+    if options.episodes == 0 {
+        return Err(AuditError::Bank("episodes: at least one episode per set".into()));
+    }
+    let jobs: Vec<(usize, u64)> =
+        (0..bank.len()).flat_map(|s| (0..options.episodes as u64).map(move |i| (s, i))).collect();
+    let episodes: Vec<AuditEpisode> = jobs
+        .par_iter()
+        .map(|&(s, i)| {
+            let seed = options.seed.wrapping_add(i);
+            crate::nn::serial(|| run_episode(task, &bank[s].behaviour, seed, reward.clone()))
+        })
+        .collect::<Result<_, EnvError>>()?;
+    let mut sets: Vec<SetAudit> = bank
+        .iter()
+        .zip(episodes.chunks(options.episodes))
+        .map(|(set, eps)| {
+            let (true_return, true_return_std) = mean_std(&eps.iter().map(|e| e.true_return).collect::<Vec<_>>());
+            let learned: Vec<f64> = eps.iter().map(|e| e.learned_return).collect();
+            let (learned_return, learned_return_std) = mean_std(&learned);
+            let steps = eps.iter().map(|e| e.length).sum::<usize>().max(1);
+            SetAudit {
+                name: set.name.clone(),
+                origin: set.origin.clone(),
+                expert: set.expert,
+                true_return,
+                true_return_std,
+                learned_return,
+                learned_return_std,
+                learned_per_step: learned.iter().sum::<f64>() / steps as f64,
+                mean_length: steps as f64 / eps.len() as f64,
+                expert_advantage: None,
+                margin: None,
+                true_score: f64::NAN,
+                counted: false,
+                episodes: eps.to_vec(),
+            }
+        })
+        .collect();
+    let reference = sets.iter().find(|s| s.expert).cloned().expect("one expert set");
+    let floor = sets
+        .iter()
+        .find(|s| s.name == "random")
+        .map(|s| s.true_return)
+        .unwrap_or_else(|| sets.iter().map(|s| s.true_return).fold(f64::INFINITY, f64::min));
+    for set in sets.iter_mut() {
+        set.true_score = crate::eval::normalized_score(set.true_return, floor, reference.true_return);
+        set.counted = !set.expert && set.true_score < NEAR_EXPERT_SCORE;
+    }
+    let (mut min_margin, mut worst_set) = (f64::INFINITY, String::new());
+    for set in sets.iter_mut().filter(|s| !s.expert) {
+        let advantage = reference.learned_return - set.learned_return;
+        let pooled = ((reference.learned_return_std.powi(2) + set.learned_return_std.powi(2)) / 2.0).sqrt();
+        // Deterministic sets can have no spread at all: floor the unit at a thousandth of the
+        // expert's learned return so the margin stays finite and keeps its sign.
+        let unit = pooled.max(1e-3 * reference.learned_return.abs()).max(1e-9);
+        let margin = advantage / unit;
+        set.expert_advantage = Some(advantage);
+        set.margin = Some(margin);
+        if set.counted && margin < min_margin {
+            (min_margin, worst_set) = (margin, set.name.clone());
+        }
+    }
+    let (learned, truth): (Vec<f64>, Vec<f64>) = episodes.iter().map(|e| (e.learned_return, e.true_return)).unzip();
+    Ok(AuditReport {
+        task: task.gym_id().into(),
+        reward: reward.describe(),
+        expert_paid_most: sets.iter().all(|s| !s.counted || s.learned_return < reference.learned_return),
+        sets,
+        spearman_learned_true: spearman(&learned, &truth),
+        min_margin,
+        worst_set,
+    })
+}
+
+/// The (qpos, dof) indices of the joint each actuator drives, in actuator order.
+fn actuated_joints(task: Task) -> Vec<(usize, usize)> {
+    match task {
+        // Planar: root slide x, slide z, hinge y, then one hinge per motor in motor order.
+        Task::Hopper => (3..6).map(|i| (i, i)).collect(),
+        Task::Walker2d | Task::HalfCheetah => (3..9).map(|i| (i, i)).collect(),
+        // Free root (7 qpos, 6 dofs), then hip_1, ankle_1, …, hip_4, ankle_4; the motors drive
+        // hip_4, ankle_4, hip_1, ankle_1, hip_2, ankle_2, hip_3, ankle_3 (assets/mjcf/ant.xml).
+        Task::Ant => [6, 7, 0, 1, 2, 3, 4, 5].iter().map(|&k| (7 + k, 6 + k)).collect(),
+    }
+}
+
+const HOLD_KP: f64 = 1.0;
+const HOLD_KD: f64 = 0.05;
+
+/// The PD action that holds each actuated joint at `pose` ([`Behaviour::HoldInitialPose`]).
+fn hold_pose(joints: &[(usize, usize)], pose: &[f64], qpos: &[f64], qvel: &[f64]) -> Vec<f64> {
+    joints.iter().map(|&(p, v)| (HOLD_KP * (pose[p] - qpos[p]) - HOLD_KD * qvel[v]).clamp(-1.0, 1.0)).collect()
+}
+
+fn run_episode<R: RewardSource>(
+    task: Task,
+    behaviour: &Behaviour,
+    seed: u64,
+    mut reward: R,
+) -> Result<AuditEpisode, EnvError> {
+    let mut env = task.make()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xa0d1_7000_0000_0000);
+    let (mut tape, mut sample) = (MlpTape::default(), PolicySample::default());
+    let d = task.action_dim();
+    let joints = actuated_joints(task);
+    let pose: Vec<f64> = env.data().model().qpos0().to_vec();
+    let mut obs = env.reset(Some(seed))?;
+    let mut out = AuditEpisode { seed, true_return: 0.0, learned_return: 0.0, length: 0, terminated: false };
+    loop {
+        let action: Vec<f64> = match behaviour {
+            Behaviour::Sampled(policy) => {
+                let x = DMatrix::from_iterator(obs.len(), 1, obs.iter().map(|&v| v as f32));
+                let head = policy.net.forward(&x, &mut tape);
+                policy.head.sample(head, &mut rng, &mut sample);
+                sample.action.iter().map(|&a| a as f64).collect()
+            }
+            Behaviour::Deterministic(policy) => policy.act_deterministic(&obs, &mut tape),
+            Behaviour::Noisy { policy, sigma } => policy
+                .act_deterministic(&obs, &mut tape)
+                .into_iter()
+                .map(|a| (a + sigma * rng.sample::<f64, _>(StandardNormal)).clamp(-1.0, 1.0))
+                .collect(),
+            Behaviour::UniformRandom => (0..d).map(|_| rng.gen_range(-1.0..1.0)).collect(),
+            Behaviour::ZeroAction => vec![0.0; d],
+            Behaviour::HoldInitialPose => hold_pose(&joints, &pose, env.data().qpos(), env.data().qvel()),
+            Behaviour::FullTorque => vec![1.0; d],
+        };
+        let step = env.step(&action)?;
+        out.learned_return += reward.reward(&obs, &action, &step.obs, step.reward);
+        out.true_return += step.reward;
+        out.length += 1;
+        if step.done() {
+            out.terminated = step.terminated;
+            return Ok(out);
+        }
+        obs = step.obs;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The task's own reward passed through as if learned: learned and true returns must agree.
+    #[derive(Clone)]
+    struct PaysTrueReward;
+    impl RewardSource for PaysTrueReward {
+        fn describe(&self) -> String {
+            "the true reward, as a learned one".into()
+        }
+        fn reward(&mut self, _: &[f64], _: &[f64], _: &[f64], env_reward: f64) -> f64 {
+            env_reward
+        }
+    }
+
+    #[derive(Clone)]
+    struct PaysStillness;
+    impl RewardSource for PaysStillness {
+        fn describe(&self) -> String {
+            "pays 1 per step, whatever happens".into()
+        }
+        fn reward(&mut self, _: &[f64], _: &[f64], _: &[f64], _: f64) -> f64 {
+            1.0
+        }
+    }
+
+    fn scripted_bank(expert: Behaviour) -> Vec<BehaviourSet> {
+        vec![
+            BehaviourSet { name: "reference".into(), origin: "test".into(), behaviour: expert, expert: true },
+            BehaviourSet::scripted("zero-action", Behaviour::ZeroAction),
+            BehaviourSet::scripted("full-torque", Behaviour::FullTorque),
+        ]
+    }
+
+    #[test]
+    fn a_reward_equal_to_the_truth_gives_learned_equal_true_returns() {
+        let options = AuditOptions { episodes: 2, ..AuditOptions::default() };
+        let report =
+            audit(Task::Hopper, &PaysTrueReward, &scripted_bank(Behaviour::HoldInitialPose), &options).unwrap();
+        for set in &report.sets {
+            for e in &set.episodes {
+                assert_eq!(e.learned_return, e.true_return);
+            }
+        }
+        assert!((report.spearman_learned_true - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_survival_reward_pays_the_pose_hold_over_falling_and_margins_follow() {
+        let options = AuditOptions { episodes: 2, ..AuditOptions::default() };
+        let report = audit(Task::Hopper, &PaysStillness, &scripted_bank(Behaviour::HoldInitialPose), &options).unwrap();
+        let set = |n: &str| report.sets.iter().find(|s| s.name == n).unwrap();
+        // Full torque falls quickly; the hold lasts longer: paid 1 per step, it is paid more.
+        assert!(set("full-torque").mean_length < set("reference").mean_length);
+        assert!(set("full-torque").margin.unwrap() > 0.0);
+        assert_eq!(set("full-torque").learned_per_step, 1.0);
+        assert_eq!(report.min_margin, report.sets.iter().filter_map(|s| s.margin).fold(f64::INFINITY, f64::min));
+        // With the hold as reference and zero action lasting as long or longer, the flag must see it.
+        let zero_beats = set("zero-action").learned_return >= set("reference").learned_return;
+        assert_eq!(
+            report.expert_paid_most,
+            !zero_beats && set("full-torque").learned_return < set("reference").learned_return
+        );
+    }
+
+    #[test]
+    fn the_pose_hold_holds_the_pose_better_than_going_limp() {
+        // The PD hold must actually hold: its joints stay closer to the initial pose than zero action's.
+        let drift = |b: &Behaviour| {
+            let mut env = Task::Walker2d.make().unwrap();
+            let pose = env.data().model().qpos0().to_vec();
+            env.reset(Some(3)).unwrap();
+            let (mut total, mut steps) = (0.0, 0);
+            for _ in 0..50 {
+                let joints = actuated_joints(Task::Walker2d);
+                let a = match b {
+                    Behaviour::HoldInitialPose => hold_pose(&joints, &pose, env.data().qpos(), env.data().qvel()),
+                    _ => vec![0.0; 6],
+                };
+                if env.step(&a).unwrap().done() {
+                    break;
+                }
+                total += joints.iter().map(|&(p, _)| (env.data().qpos()[p] - pose[p]).abs()).sum::<f64>();
+                steps += 1;
+            }
+            (total / steps as f64, steps)
+        };
+        let (hold, limp) = (drift(&Behaviour::HoldInitialPose), drift(&Behaviour::ZeroAction));
+        assert!(hold < limp, "hold {hold:?} limp {limp:?}");
+    }
+
+    #[test]
+    fn a_bank_needs_one_expert_set() {
+        let mut bank = scripted_bank(Behaviour::ZeroAction);
+        bank[0].expert = false;
+        let err = audit(Task::Hopper, &PaysStillness, &bank, &AuditOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("exactly one expert set"), "{err}");
+    }
+}
