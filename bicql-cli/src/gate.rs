@@ -32,6 +32,10 @@ pub struct GateArgs {
     /// The gate's width d₀ as a multiple of the median distance between demonstrations.
     #[arg(long, default_value_t = 1.0)]
     width: f64,
+    /// The occupancy gate: each demonstration point pays for a share of an episode's 1000 steps,
+    /// so revisiting the same states stops paying (bicql_core::support::Support::coupled_gate).
+    #[arg(long)]
+    occupancy: bool,
 }
 
 pub fn run(args: GateArgs) -> anyhow::Result<ExitCode> {
@@ -52,7 +56,13 @@ pub fn run(args: GateArgs) -> anyhow::Result<ExitCode> {
         Features::States => SupportFeatures::States,
         Features::StateActions => SupportFeatures::StateActions,
     };
-    let support = RewardModel::demonstration_support(&data, features, args.width).ok_or_else(|| {
+    let support = RewardModel::demonstration_support(
+        &data,
+        features,
+        args.width,
+        args.occupancy.then_some(bicql_core::bicql::EPISODE_STEPS),
+    )
+    .ok_or_else(|| {
         anyhow::anyhow!("{}: fewer than two distinct expert transitions to fit a support to", args.data.display())
     })?;
     println!(

@@ -3,6 +3,8 @@
 //! This binary only parses arguments and calls the libraries (`bicql-envs`, `bicql-core`);
 //! each subcommand has its own file.
 
+#![forbid(unsafe_code)]
+
 mod audit;
 mod bc;
 mod bench;
@@ -84,6 +86,9 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // A closed pipe on stdout (`bicql results | head`) ends the process quietly, as it does for
+    // Unix tools; every file bicql writes is atomic or resumable, so nothing is left half-written.
+    sigpipe::reset();
     let cli = Cli::parse();
     // Warnings (MuJoCo's among them) go to stderr; RUST_LOG=info or debug shows more.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();

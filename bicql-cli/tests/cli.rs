@@ -411,3 +411,40 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     assert!(stderr(&out).contains("bicql experts"), "{}", stderr(&out));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_closed_pipe_on_stdout_ends_quietly_without_a_panic() {
+    use std::process::Stdio;
+    // The reader goes away before bicql writes: every println! meets a broken pipe.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bicql"))
+        .args(["envs"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("bicql runs");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("bicql ends");
+    let err = stderr(&out);
+    assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{err}");
+}
+
+#[test]
+fn audit_reports_every_set_and_refuses_bad_policy_specs() {
+    let reward = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results/hopper-1traj-default-seed0/reward");
+    let reward = reward.display().to_string();
+    let out = bicql(&["audit", "--reward", &reward, "--episodes", "1", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("valid JSON");
+    let names: Vec<&str> = json["sets"].as_array().unwrap().iter().map(|s| s["name"].as_str().unwrap()).collect();
+    for name in ["expert", "medium", "random", "zero-action", "hold-initial-pose", "full-torque", "expert-noise-0.3"] {
+        assert!(names.contains(&name), "{name} missing from {names:?}");
+    }
+    assert!(names.iter().any(|n| n.starts_with("sac-on-paper-reward")), "the kept exploits are in the bank: {names:?}");
+    // The paper reward pays the kept SAC policy more than the expert (docs/results.md): the
+    // margin check must say so with a non-zero exit.
+    let out = bicql(&["audit", "--reward", &reward, "--episodes", "1", "--require-margin"]);
+    assert_eq!(out.status.code(), Some(3), "{}{}", stdout(&out), stderr(&out));
+    assert!(stdout(&out).contains("FAIL") && stderr(&out).contains("margin"), "{}", stdout(&out));
+    let out = bicql(&["audit", "--reward", &reward, "--policy", "no-equals-sign"]);
+    assert!(!out.status.success() && stderr(&out).contains("NAME=DIR"), "{}", stderr(&out));
+}

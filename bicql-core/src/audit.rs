@@ -393,6 +393,7 @@ fn run_episode<R: RewardSource>(
     let joints = actuated_joints(task);
     let pose: Vec<f64> = env.data().model().qpos0().to_vec();
     let mut obs = env.reset(Some(seed))?;
+    reward.episode_start();
     let mut out = AuditEpisode { seed, true_return: 0.0, learned_return: 0.0, length: 0, terminated: false };
     loop {
         let action: Vec<f64> = match behaviour {

@@ -94,7 +94,15 @@ pub struct SupportGate {
     pub features: SupportFeatures,
     /// d₀ as a multiple of the median distance between demonstrations.
     pub width: f64,
+    /// The occupancy gate (each demonstration point pays for a share of an episode's steps, so
+    /// standing where the demonstrations passed once stops paying) instead of the
+    /// nearest-neighbour gate; see [`crate::support::Support::coupled_gate`].
+    #[serde(default)]
+    pub occupancy: bool,
 }
+
+/// The episodes an occupancy gate is sized for: the tasks' time limit (Gymnasium's 1000 steps).
+pub const EPISODE_STEPS: usize = 1000;
 
 /// A named variant of the method, applied on top of a budget's configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -125,7 +133,7 @@ impl Preset {
         match self {
             Preset::Paper => BiCqlConfig { support_gate: None, ..config },
             Preset::Gated => BiCqlConfig {
-                support_gate: Some(SupportGate { features: SupportFeatures::States, width: 1.0 }),
+                support_gate: Some(SupportGate { features: SupportFeatures::States, width: 1.0, occupancy: true }),
                 ..config
             },
         }
@@ -873,9 +881,17 @@ pub fn learn(
     // The demonstrations' support, fitted once (distances only: no randomness, no training).
     let support = match config.support_gate {
         None => None,
-        Some(gate) => Some(RewardModel::demonstration_support(data, gate.features, gate.width).ok_or_else(|| {
-            BiCqlError::Data("support_gate: fewer than two distinct expert transitions to fit a support to".into())
-        })?),
+        Some(gate) => Some(
+            RewardModel::demonstration_support(
+                data,
+                gate.features,
+                gate.width,
+                gate.occupancy.then_some(EPISODE_STEPS),
+            )
+            .ok_or_else(|| {
+                BiCqlError::Data("support_gate: fewer than two distinct expert transitions to fit a support to".into())
+            })?,
+        ),
     };
     let reward_rows = match config.reward_data {
         RewardData::Expert => &splits.train_expert,

@@ -68,6 +68,7 @@ pub fn evaluate_with_reward<R: RewardSource + Clone + Sync>(
             crate::nn::serial(|| {
                 let seed = seed.wrapping_add(i);
                 let mut obs = env.reset(Some(seed))?;
+                reward.episode_start();
                 let mut out = TwoReturns {
                     episode: EpisodeStats { seed, episode_return: 0.0, length: 0, terminated: false },
                     learned_return: 0.0,

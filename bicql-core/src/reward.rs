@@ -55,6 +55,11 @@ pub trait RewardSource: Send {
         None
     }
 
+    /// Called when an episode starts (before its first [`RewardSource::reward`]): a reward that
+    /// depends on what happened earlier in the episode (the occupancy gate of
+    /// [`crate::support`]) starts afresh. Most rewards keep the default, which does nothing.
+    fn episode_start(&mut self) {}
+
     /// Restores what [`RewardSource::checkpoint`] returned; the error says what does not fit.
     fn restore(&mut self, _tensors: &[NamedTensor], _state: &serde_json::Value) -> Result<(), String> {
         Ok(())
@@ -110,6 +115,33 @@ impl RewardSource for LowestReward {
 
     fn reward(&mut self, obs: &[f64], action: &[f64], next_obs: &[f64], env_reward: f64) -> f64 {
         self.models.iter_mut().map(|m| m.reward(obs, action, next_obs, env_reward)).fold(f64::INFINITY, f64::min)
+    }
+
+    fn episode_start(&mut self) {
+        self.models.iter_mut().for_each(|m| m.episode_start());
+    }
+
+    fn checkpoint(&self) -> Option<(Vec<NamedTensor>, serde_json::Value)> {
+        let parts: Vec<_> = self.models.iter().map(|m| m.checkpoint()).collect();
+        parts.iter().any(Option::is_some).then(|| {
+            let mut tensors = Vec::new();
+            for (k, part) in parts.iter().enumerate() {
+                if let Some((t, _)) = part {
+                    tensors.extend(with_prefix(&format!("model{k}"), t.clone()));
+                }
+            }
+            (tensors, serde_json::json!({"models": parts.iter().map(|p| p.as_ref().map(|p| p.1.clone())).collect::<Vec<_>>()}))
+        })
+    }
+
+    fn restore(&mut self, tensors: &[NamedTensor], state: &serde_json::Value) -> Result<(), String> {
+        for (k, model) in self.models.iter_mut().enumerate() {
+            let saved = &state["models"][k];
+            if !saved.is_null() {
+                model.restore(&strip_prefix(&format!("model{k}"), tensors), saved)?;
+            }
+        }
+        Ok(())
     }
 }
 
@@ -210,6 +242,10 @@ pub struct RewardModel {
     /// g(d) ∈ (0, 1] (meant for [`RewardScaling::NonNegative`], where 0 is the value of ending an
     /// episode).
     pub support: Option<Support>,
+    /// The occupancy gate's state in the current episode: each point's remaining capacity
+    /// (empty until the first step of an episode), and scratch.
+    occupancy: Vec<f32>,
+    occupancy_scratch: Vec<(f64, usize)>,
     tape: MlpTape,
 }
 
@@ -243,6 +279,8 @@ impl RewardModel {
             },
             net,
             support: None,
+            occupancy: Vec::new(),
+            occupancy_scratch: Vec::new(),
             scaling: RewardScaling::Raw,
             tape: MlpTape::default(),
         };
@@ -267,12 +305,19 @@ impl RewardModel {
     pub fn with_support(mut self, support: Option<Support>) -> RewardModel {
         self.card.support = support.as_ref().map(|s| s.to_parts().0);
         self.support = support;
+        self.occupancy.clear();
         self
     }
 
     /// The support of the expert transitions of `data` (each expert episode a range), with the
     /// features and width scale given; `None` with fewer than two expert transitions.
-    pub fn demonstration_support(data: &Dataset, features: SupportFeatures, width_scale: f64) -> Option<Support> {
+    /// With `episode_steps`, the occupancy gate for episodes of that many steps.
+    pub fn demonstration_support(
+        data: &Dataset,
+        features: SupportFeatures,
+        width_scale: f64,
+        episode_steps: Option<usize>,
+    ) -> Option<Support> {
         let mut points = Vec::new();
         let mut episodes = Vec::new();
         for range in data.episodes() {
@@ -289,7 +334,7 @@ impl RewardModel {
             }
             episodes.push(start..points.len());
         }
-        Support::fit(&points, &episodes, features, width_scale)
+        Support::fit_with(&points, &episodes, features, width_scale, episode_steps)
     }
 
     /// The same model, scaled as `scaling` says when used as a reward.
@@ -386,7 +431,15 @@ impl RewardModel {
                 Some(support)
             }
         };
-        Ok(RewardModel { net, card, scaling: RewardScaling::Raw, support, tape: MlpTape::default() })
+        Ok(RewardModel {
+            net,
+            card,
+            scaling: RewardScaling::Raw,
+            support,
+            occupancy: Vec::new(),
+            occupancy_scratch: Vec::new(),
+            tape: MlpTape::default(),
+        })
     }
 }
 
@@ -408,7 +461,13 @@ impl RewardSource for RewardModel {
                 RewardScaling::NonNegative => " (non-negative: zero at its minimum on the data, std 1)",
             }
         ) + &self.support.as_ref().map_or(String::new(), |s| {
-            format!(", gated by the support of {} demonstration {:?} (width {:.3})", s.len(), s.features, s.width)
+            format!(
+                ", gated by the {} of {} demonstration {:?} (width {:.3})",
+                if s.capacity.is_some() { "occupancy" } else { "support" },
+                s.len(),
+                s.features,
+                s.width
+            )
         })
     }
 
@@ -418,7 +477,52 @@ impl RewardSource for RewardModel {
         let r = self.scale(raw);
         match &self.support {
             None => r,
+            Some(support) if support.capacity.is_some() => {
+                if self.occupancy.len() != support.len() {
+                    self.occupancy = support.fresh_capacity();
+                }
+                let x = support.features_of(obs, action);
+                r * support.coupled_gate(&x, &mut self.occupancy, &mut self.occupancy_scratch)
+            }
             Some(support) => r * support.gate(&support.features_of(obs, action)),
         }
+    }
+
+    fn episode_start(&mut self) {
+        if let Some(support) = &self.support {
+            if support.capacity.is_some() {
+                self.occupancy = support.fresh_capacity();
+            }
+        }
+    }
+
+    /// The occupancy gate's state within the current episode (none for other rewards), so a
+    /// run stopped mid-episode resumes paying exactly as it would have.
+    fn checkpoint(&self) -> Option<(Vec<NamedTensor>, serde_json::Value)> {
+        let support = self.support.as_ref().filter(|s| s.capacity.is_some())?;
+        let remaining =
+            if self.occupancy.len() == support.len() { self.occupancy.clone() } else { support.fresh_capacity() };
+        let n = remaining.len();
+        let tensor = remaining;
+        Some((
+            vec![NamedTensor { name: "occupancy".into(), shape: vec![n], data: tensor }],
+            serde_json::json!({"kind": "occupancy gate", "points": support.len()}),
+        ))
+    }
+
+    fn restore(&mut self, tensors: &[NamedTensor], state: &serde_json::Value) -> Result<(), String> {
+        let Some(support) = self.support.as_ref().filter(|s| s.capacity.is_some()) else {
+            return Err("the checkpoint holds an occupancy gate's state, this reward has none".into());
+        };
+        let t = tensors.iter().find(|t| t.name == "occupancy").ok_or("no tensor `occupancy` in the checkpoint")?;
+        if state["points"] != serde_json::json!(support.len()) || t.data.len() != support.len() {
+            return Err(format!(
+                "the occupancy state is for {} points, this reward's support has {}",
+                state["points"],
+                support.len()
+            ));
+        }
+        self.occupancy = t.data.clone();
+        Ok(())
     }
 }

@@ -644,6 +644,7 @@ pub fn train(
                 });
             }
             let obs = env.reset(Some(config.seed))?;
+            reward.episode_start();
             store::write_json(
                 &out.join("config.json"),
                 &serde_json::json!({ "algorithm": "SAC", "task": task.gym_id(), "reward": reward.describe(), "config": config }),
@@ -727,6 +728,7 @@ pub fn train(
                 state.recent_returns.remove(0);
             }
             state.obs = env.reset(None)?;
+            reward.episode_start();
             (state.episode_return, state.episode_learned_return, state.episode_length) = (0.0, 0.0, 0);
         } else {
             state.obs = step.obs;

@@ -62,6 +62,9 @@ pub struct Support {
     /// The standardised points, one after another (`len × dim`).
     pub points: Vec<f32>,
     pub dim: usize,
+    /// For the occupancy gate: agent steps each point can pay for per episode (none: the
+    /// nearest-neighbour gate, the same at every visit).
+    pub capacity: Option<f64>,
 }
 
 impl Support {
@@ -73,6 +76,20 @@ impl Support {
         episodes: &[Range<usize>],
         features: SupportFeatures,
         width_scale: f64,
+    ) -> Option<Support> {
+        Support::fit_with(points, episodes, features, width_scale, None)
+    }
+
+    /// [`Support::fit`], for the occupancy gate when `episode_steps` is given: each point can then
+    /// be paid for `episode_steps / len` agent steps per episode ([`Support::coupled_gate`]), and
+    /// d₀ is the median mean distance to the ⌈len / episode_steps⌉ nearest neighbours outside the
+    /// temporal window (what a demonstration-like step costs when coupled that way).
+    pub fn fit_with(
+        points: &[Vec<f32>],
+        episodes: &[Range<usize>],
+        features: SupportFeatures,
+        width_scale: f64,
+        episode_steps: Option<usize>,
     ) -> Option<Support> {
         let dim = points.first()?.len();
         if points.len() < 2 || dim == 0 {
@@ -90,7 +107,9 @@ impl Support {
         for p in points {
             standardised.extend(p.iter().zip(mean.iter().zip(&std)).map(|(x, (m, s))| (x - m) / s));
         }
-        let mut support = Support { features, mean, std, width: 1.0, points: standardised, dim };
+        let capacity = episode_steps.map(|t| t as f64 / points.len() as f64);
+        let neighbours = capacity.map_or(1, |c| (1.0 / c).ceil().max(1.0) as usize);
+        let mut support = Support { features, mean, std, width: 1.0, points: standardised, dim, capacity };
         let episode_of: Vec<Option<usize>> =
             (0..points.len()).map(|i| episodes.iter().position(|r| r.contains(&i))).collect();
         // O(n²): seconds for 10 trajectories; in parallel, each point's minimum is exact, so the
@@ -99,11 +118,16 @@ impl Support {
             .into_par_iter()
             .filter_map(|i| {
                 let x = &support.points[i * dim..(i + 1) * dim];
-                (0..points.len())
+                let mut d: Vec<f64> = (0..points.len())
                     .filter(|&j| episode_of[j] != episode_of[i] || j.abs_diff(i) > TEMPORAL_EXCLUSION)
-                    .map(|j| squared_distance(x, &support.points[j * dim..(j + 1) * dim]))
-                    .min_by(f64::total_cmp)
-                    .map(f64::sqrt)
+                    .map(|j| squared_distance(x, &support.points[j * dim..(j + 1) * dim]).sqrt())
+                    .collect();
+                let k = neighbours.min(d.len());
+                if k == 0 {
+                    return None;
+                }
+                d.select_nth_unstable_by(k - 1, f64::total_cmp);
+                Some(d[..k].iter().sum::<f64>() / k as f64)
             })
             .collect();
         if nearest.is_empty() {
@@ -140,6 +164,54 @@ impl Support {
         1.0 / (1.0 + d * d)
     }
 
+    /// What every point can still pay for at the start of an episode (the occupancy gate).
+    pub fn fresh_capacity(&self) -> Vec<f32> {
+        vec![self.capacity.unwrap_or(0.0) as f32; self.len()]
+    }
+
+    /// The occupancy gate (a greedy Wasserstein coupling, as PWIL's reward, Dadashi et al.,
+    /// ICLR 2021): the step's unit mass is matched to the nearest points that still have
+    /// capacity in this episode (`remaining`, from [`Support::fresh_capacity`], used up here),
+    /// and the gate is g(c) of the mass-weighted mean distance c. Revisiting the same states —
+    /// standing still where the demonstrations passed once — uses their capacity up, so it stops
+    /// paying; following the demonstrations keeps finding fresh points. `scratch` is reused
+    /// storage. Without any capacity left it is the nearest-neighbour gate.
+    /// Capacities are f32 so that a checkpoint holds them exactly.
+    pub fn coupled_gate(&self, x: &[f32], remaining: &mut [f32], scratch: &mut Vec<(f64, usize)>) -> f64 {
+        let z: Vec<f32> = x.iter().zip(self.mean.iter().zip(&self.std)).map(|(x, (m, s))| (x - m) / s).collect();
+        scratch.clear();
+        scratch.extend(
+            self.points
+                .chunks_exact(self.dim)
+                .enumerate()
+                .filter(|(j, _)| remaining[*j] > 0.0)
+                .map(|(j, p)| (squared_distance(&z, p), j)),
+        );
+        if scratch.is_empty() {
+            return self.gate(x);
+        }
+        let needed = self.capacity.map_or(1, |c| (1.0 / c).ceil() as usize + 1).min(scratch.len());
+        let by_distance = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        scratch.select_nth_unstable_by(needed - 1, by_distance);
+        scratch[..needed].sort_unstable_by(by_distance);
+        let (mut mass, mut cost) = (1.0f64, 0.0f64);
+        let mut i = 0;
+        while mass > 1e-12 && i < scratch.len() {
+            if i == needed {
+                // Partly used points did not cover the step: order the rest too (rare).
+                scratch[needed..].sort_unstable_by(by_distance);
+            }
+            let (d2, j) = scratch[i];
+            let w = mass.min(remaining[j] as f64);
+            cost += w * d2.sqrt();
+            remaining[j] = (remaining[j] as f64 - w) as f32;
+            mass -= w;
+            i += 1;
+        }
+        let c = cost / (1.0 - mass).max(1e-12) / self.width;
+        1.0 / (1.0 + c * c)
+    }
+
     /// The features of a transition, as [`Support::features`] says.
     pub fn features_of(&self, obs: &[f64], action: &[f64]) -> Vec<f32> {
         match self.features {
@@ -158,6 +230,9 @@ pub struct SupportCard {
     pub width: f64,
     /// Number of points.
     pub points: usize,
+    /// The occupancy gate's capacity per point (none: the nearest-neighbour gate).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capacity: Option<f64>,
 }
 
 impl Support {
@@ -169,6 +244,7 @@ impl Support {
             std: self.std.clone(),
             width: self.width,
             points: self.len(),
+            capacity: self.capacity,
         };
         (
             card,
@@ -189,6 +265,9 @@ impl Support {
         if !(card.width.is_finite() && card.width > 0.0) || card.std.iter().any(|s| !(*s > 0.0)) {
             return Err("the support's width and stds must be positive".into());
         }
+        if card.capacity.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
+            return Err("the support's capacity must be positive".into());
+        }
         Ok(Support {
             features: card.features,
             mean: card.mean.clone(),
@@ -196,6 +275,7 @@ impl Support {
             width: card.width,
             points: t.data.clone(),
             dim,
+            capacity: card.capacity,
         })
     }
 }
@@ -233,10 +313,40 @@ mod tests {
     }
 
     #[test]
+    fn the_occupancy_gate_stops_paying_for_standing_still_and_keeps_paying_along_the_demonstration() {
+        // One demonstration along a line, 100 steps, episodes of 100 steps: capacity 1 per point.
+        let points: Vec<Vec<f32>> = (0..100).map(|i| vec![i as f32, 0.0]).collect();
+        let s = Support::fit_with(&points, &[0..100], SupportFeatures::States, 1.0, Some(100)).unwrap();
+        assert_eq!(s.capacity, Some(1.0));
+        let mut scratch = Vec::new();
+        // Following the demonstration: every step finds its own point, the gate stays 1.
+        let mut remaining = s.fresh_capacity();
+        for p in &points {
+            assert!((s.coupled_gate(p, &mut remaining, &mut scratch) - 1.0).abs() < 1e-9);
+        }
+        assert!(remaining.iter().all(|&c| c.abs() < 1e-6));
+        // Standing on the first point: paid in full once, then less and less.
+        let mut remaining = s.fresh_capacity();
+        let gates: Vec<f64> = (0..30).map(|_| s.coupled_gate(&points[0], &mut remaining, &mut scratch)).collect();
+        assert!((gates[0] - 1.0).abs() < 1e-9);
+        assert!(gates.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{gates:?}");
+        // d₀ here is the 11 steps to the nearest point outside the temporal window: after 11
+        // steps in place the step is coupled 11 points away, and the gate is ½.
+        assert!((gates[11] - 0.5).abs() < 1e-3 && gates[29] < 0.15, "{gates:?}");
+        // The nearest-neighbour gate would have paid 1 every time.
+        assert_eq!(s.gate(&points[0]), 1.0);
+        // Card round trip keeps the capacity.
+        let (card, tensor) = s.to_parts();
+        assert_eq!(Support::from_parts(&card, &[tensor]).unwrap(), s);
+    }
+
+    #[test]
     fn state_action_features_join_observation_and_action() {
         let points = vec![vec![0.0, 1.0, 2.0], vec![1.0, 0.0, 1.0], vec![2.0, 2.0, 0.0]];
-        let s = Support::fit(&points, &[0..3], SupportFeatures::StateActions, 1.0).unwrap();
+        let s = Support::fit(&points, &[0..1, 1..2, 2..3], SupportFeatures::StateActions, 1.0).unwrap();
         assert_eq!(s.features_of(&[1.0, 2.0], &[3.0]), vec![1.0, 2.0, 3.0]);
         assert!(Support::fit(&points[..1], &[0..1], SupportFeatures::States, 1.0).is_none());
+        // Within one short episode every neighbour is inside the temporal window: no width.
+        assert!(Support::fit(&points, &[0..3], SupportFeatures::States, 1.0).is_none());
     }
 }
