@@ -448,3 +448,12 @@ fn audit_reports_every_set_and_refuses_bad_policy_specs() {
     let out = bicql(&["audit", "--reward", &reward, "--policy", "no-equals-sign"]);
     assert!(!out.status.success() && stderr(&out).contains("NAME=DIR"), "{}", stderr(&out));
 }
+
+#[test]
+fn a_missing_policy_or_reward_folder_is_named_as_given() {
+    let out = bicql(&["eval", "--policy", "/nonexistent/policy-dir"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("/nonexistent/policy-dir") && stderr(&out).contains("no such folder"), "{}", stderr(&out));
+    let out = bicql(&["audit", "--reward", "/nonexistent/reward-dir"]);
+    assert!(stderr(&out).contains("/nonexistent/reward-dir") && stderr(&out).contains("no such folder"), "{}", stderr(&out));
+}

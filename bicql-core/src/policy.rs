@@ -117,6 +117,12 @@ impl Policy {
 
     /// Loads a policy folder (or the path of its `policy.safetensors` or `policy.json`).
     pub fn load(path: &Path) -> Result<Policy, PolicyError> {
+        if !path.exists() {
+            return Err(PolicyError::Invalid {
+                path: path.to_path_buf(),
+                message: format!("no such folder (a policy folder holds {CARD_FILE} and {WEIGHTS_FILE})"),
+            });
+        }
         let dir =
             if path.is_dir() { path.to_path_buf() } else { path.parent().unwrap_or(Path::new(".")).to_path_buf() };
         let card_path = dir.join(CARD_FILE);

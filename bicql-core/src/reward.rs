@@ -383,6 +383,12 @@ impl RewardModel {
 
     /// Loads a reward folder (or the path of one of its two files).
     pub fn load(path: &Path) -> Result<RewardModel, RewardError> {
+        if !path.exists() {
+            return Err(RewardError::Invalid {
+                path: path.to_path_buf(),
+                message: "no such folder (a reward folder holds reward.json and reward.safetensors)".into(),
+            });
+        }
         let dir =
             if path.is_dir() { path.to_path_buf() } else { path.parent().unwrap_or(Path::new(".")).to_path_buf() };
         let card_path = dir.join("reward.json");

@@ -109,10 +109,20 @@ impl Proposal {
                 }
             }
         }
-        let Proposal::Mixture { gaussian_share, std } = *self else {
+        let Proposal::Mixture { std, .. } = *self else {
             log_q.iter_mut().for_each(|l| *l = log_uniform as f32);
             return;
         };
+        if gaussian == 0 {
+            // M = 1: the one action was drawn uniformly, so its density is the uniform one.
+            log_q.iter_mut().for_each(|l| *l = log_uniform as f32);
+            return;
+        }
+        // The density of the mixture with the share actually drawn (gaussian / M), not the
+        // configured one: a fixed count per part makes this the deterministic-mixture estimator,
+        // unbiased only with the realised share (they agree when share × M is an integer, as at
+        // the defaults: 5 of 10, 25 of 50, 250 of 500).
+        let gaussian_share = gaussian as f64 / m as f64;
         // The densities, state by state on the pool (no randomness left, so the split cannot
         // change a bit): log q = logaddexp(log(1 − w) + log 2^{−d}, log w + Σ_k log N_[−1,1]).
         let (ln_std, half_ln_2pi) = (std.ln(), 0.5 * (2.0 * std::f64::consts::PI).ln());
@@ -205,6 +215,18 @@ mod tests {
         assert!(input.rows(0, 2).iter().all(|&x| x == 0.0), "the states go into every column");
         assert!(input.rows(2, d).iter().all(|&x| (-1.0..=1.0).contains(&x)), "actions stay in the box");
         (input, log_q)
+    }
+
+    #[test]
+    fn the_density_uses_the_share_actually_drawn() {
+        // share 0.3 of M = 4 draws round(1.2) = 1 Gaussian action: the density's weight must be
+        // 1/4, so a configuration with share 0.25 gives the same log q bit for bit.
+        let (_, a) = draw(Proposal::Mixture { gaussian_share: 0.3, std: 0.3 }, &[0.2, -0.1, 0.4], 5, 4, 9);
+        let (_, b) = draw(Proposal::Mixture { gaussian_share: 0.25, std: 0.3 }, &[0.2, -0.1, 0.4], 5, 4, 9);
+        assert_eq!(a, b);
+        // With M = 1 the single action is uniform and so is its density.
+        let (_, one) = draw(Proposal::Mixture { gaussian_share: 0.5, std: 0.3 }, &[0.0; 3], 2, 1, 0);
+        assert!(one.iter().all(|&l| (l as f64 + 3.0 * std::f64::consts::LN_2).abs() < 1e-6), "{one:?}");
     }
 
     #[test]
