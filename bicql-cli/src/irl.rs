@@ -58,6 +58,11 @@ pub struct IrlArgs {
     resume: bool,
     #[arg(long)]
     quiet: bool,
+    /// Afterwards, audit every outer iteration's reward (bicql audit, non-negative scaling as SAC
+    /// sees it, the standard bank) and write `iteration_audit.csv`: how the exploits' margins
+    /// move over the outer loop. Needs --task or a dataset that names its task.
+    #[arg(long)]
+    audit: bool,
 }
 
 pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
@@ -114,7 +119,42 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     if let Some(dir) = &summary.reward_dir {
         println!("reward written to {}", dir.display());
     }
+    if args.audit {
+        let task = task.ok_or_else(|| anyhow::anyhow!("--audit needs the task: pass --task"))?;
+        audit_iterations(task, &args.out, summary.iterations)?;
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `bicql irl --audit`: one audit row per outer iteration's reward, printed and written to
+/// `OUT/iteration_audit.csv`.
+fn audit_iterations(task: Task, out: &std::path::Path, iterations: usize) -> anyhow::Result<()> {
+    use bicql_core::audit::{audit, kept_policies, standard_bank, AuditOptions};
+    use bicql_core::reward::{RewardModel, RewardScaling};
+    let mut extra = Vec::new();
+    let kept = crate::paths::audit_dir(task);
+    if kept.join("bank.json").exists() {
+        extra.extend(kept_policies(&kept)?);
+    }
+    let bank = standard_bank(task, &crate::paths::policies_dir(task), &extra)?;
+    let mut csv = String::from("iteration,expert_learned_per_step,min_margin,worst_set,expert_paid_most,spearman_learned_true\n");
+    println!("iteration | expert learned/step | smallest margin (set) | expert paid most | Spearman");
+    for k in 1..=iterations {
+        let dir = out.join("rewards").join(format!("iteration_{k:03}"));
+        let reward = RewardModel::load_for(&dir, task)?.scaled(RewardScaling::NonNegative);
+        let report = audit(task, &reward, &bank, &AuditOptions::default())?;
+        let expert = report.sets.iter().find(|s| s.expert).map_or(f64::NAN, |s| s.learned_per_step);
+        println!(
+            "{k:>9} | {expert:>19.3} | {:>8.2} ({}) | {} | {:.3}",
+            report.min_margin, report.worst_set, report.expert_paid_most, report.spearman_learned_true
+        );
+        csv.push_str(&format!(
+            "{k},{expert},{},{},{},{}\n",
+            report.min_margin, report.worst_set, report.expert_paid_most, report.spearman_learned_true
+        ));
+    }
+    store::write_atomic(&out.join("iteration_audit.csv"), csv.as_bytes())?;
+    Ok(())
 }
 
 /// Updates a bar with an outer iteration's key numbers.

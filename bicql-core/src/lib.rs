@@ -19,6 +19,34 @@
 //! * [`support`]: the distance to the demonstrations, and the gate that pays a reward only near them.
 //! * [`store`]: atomic file writes, JSON and safetensors tensor files.
 
+//!
+//! From demonstrations to an agent trained on the learned reward, auditing the reward first:
+//!
+//! ```no_run
+//! use bicql_core::{audit, bicql, dataset::Dataset, reward, sac};
+//! use bicql_envs::Task;
+//! use std::path::Path;
+//!
+//! let data = Dataset::read_hdf5(Path::new("demos.hdf5"))?; // ours or a D4RL file
+//! let config = bicql::Preset::Gated.apply(bicql::BiCqlConfig::default());
+//! let learned = bicql::learn(&data, Some("hopper"), &config, Path::new("out/irl"), &Default::default(), &mut |_| {})?;
+//! let mut reward =
+//!     reward::RewardModel::load(&learned.reward_dir.unwrap())?.scaled(reward::RewardScaling::NonNegative);
+//! // Before training an agent on it: does it pay the expert more than everything else?
+//! let bank = audit::standard_bank(Task::Hopper, Path::new("assets/policies/hopper"), &[])?;
+//! let report = audit::audit(Task::Hopper, &reward, &bank, &audit::AuditOptions::default())?;
+//! assert!(report.expert_paid_most, "{} is paid as much as the expert", report.worst_set);
+//! let summary = sac::train(
+//!     Task::Hopper,
+//!     &sac::SacConfig::default(),
+//!     &mut reward,
+//!     Path::new("out/sac"),
+//!     &Default::default(),
+//!     &mut |_| {},
+//! )?;
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
 pub mod audit;
 pub mod bc;
 pub mod bench;
