@@ -8,15 +8,17 @@
 # Each run also trains the baselines on its demonstrations: BC, ValueDICE unless --no-valuedice, and DAC (online,
 # the same env steps as SAC on the learned reward) unless --no-dac.
 #
-#   scripts/grid.sh [--budget default] [--seeds "0 1 2"] [--tasks "hopper walker2d halfcheetah ant"] [--out runs/grid]
-#                   [--no-valuedice] [--no-dac]
+#   scripts/grid.sh [--budget default] [--preset gated|paper] [--seeds "0 1 2"]
+#                   [--tasks "hopper walker2d halfcheetah ant"] [--out runs/grid] [--no-valuedice] [--no-dac]
+# Run folders are <out>/<task>-<N>traj-<budget>-<preset>-seed<seed>.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
-budget=default seeds="0" tasks="hopper walker2d halfcheetah ant" out=runs/grid trajectories="1 10" parallel=2
+budget=default preset=gated seeds="0" tasks="hopper walker2d halfcheetah ant" out=runs/grid trajectories="1 10" parallel=2
 valuedice=--valuedice dac=--dac
 while [ $# -gt 0 ]; do
   case "$1" in
     --budget) budget="$2"; shift 2 ;;
+    --preset) preset="$2"; shift 2 ;;
     --seeds) seeds="$2"; shift 2 ;;
     --tasks) tasks="$2"; shift 2 ;;
     --trajectories) trajectories="$2"; shift 2 ;;
@@ -49,8 +51,8 @@ if [ "${#jobs[@]}" -eq 0 ]; then
 fi
 run_one() {
   local task=$1 n=$2 seed=$3
-  local dir="$out/$task-${n}traj-$budget-seed$seed"
-  "$bicql" --threads 1 run --quiet --task "$task" --trajectories "$n" --budget "$budget" --seed "$seed" \
+  local dir="$out/$task-${n}traj-$budget-$preset-seed$seed"
+  "$bicql" --threads 1 run --quiet --task "$task" --trajectories "$n" --budget "$budget" --preset "$preset" --seed "$seed" \
     $valuedice $dac --out "$dir" > "$dir.log" 2>&1 && echo "done: $dir" || echo "FAILED: $dir (see $dir.log)" >&2
 }
 running=0

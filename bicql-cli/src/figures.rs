@@ -98,11 +98,14 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
     if runs.is_empty() {
         anyhow::bail!("no finished `bicql run` among the folders given (none holds a result.json yet)");
     }
-    // (budget, trajectories) → task → runs (seeds).
+    // (setting, trajectories) → task → runs (seeds); the setting is the budget, and the preset
+    // too when it is not the paper's (`default-gated`), so variants are never averaged together.
     let mut cells: BTreeMap<(String, usize), BTreeMap<String, Seeds<'_>>> = BTreeMap::new();
     for run in &runs {
         let r = &run.1;
-        cells.entry((r.budget.clone(), r.trajectories)).or_default().entry(r.task.clone()).or_default().push(run);
+        let setting =
+            if r.preset == "paper" { r.budget.clone() } else { format!("{}-{}", r.budget, r.preset) };
+        cells.entry((setting, r.trajectories)).or_default().entry(r.task.clone()).or_default().push(run);
     }
     let mut md = String::from("# Figures\n\nMade by `bicql figures`; every number is the last evaluation of each run ");
     md.push_str("(10 deterministic episodes), mean ± std over the seeds of its cell (for the baselines: over the\n");

@@ -43,8 +43,8 @@ pub struct IrlArgs {
     /// How much compute to spend [default: default].
     #[arg(long, value_enum)]
     budget: Option<Budget>,
-    /// The variant of the method: `gated` (the default: the reward gated by the support of the
-    /// demonstrations) or `paper` (the paper's reward as learned).
+    /// The variant of the method: `gated` (the default: the reward gated by the occupancy of the
+    /// demonstrations' states) or `paper` (the paper's reward as learned).
     #[arg(long)]
     preset: Option<Preset>,
     /// A JSON file of BiCqlConfig fields replacing the budget's and the preset's (fields left

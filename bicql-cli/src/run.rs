@@ -40,9 +40,8 @@ pub struct RunArgs {
     /// Output folder (default: runs/<task>-<trajectories>traj-<budget>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// The variant of the reward learner: `paper` (the paper's reward as learned) or `gated`
-    /// (gated by the support of the demonstrations' states) [default: the project's default
-    /// variant, see BiCqlConfig's `Preset`].
+    /// The variant of the reward learner: `gated` (the default: the reward gated by the
+    /// occupancy of the demonstrations' states) or `paper` (the paper's reward as learned).
     #[arg(long)]
     preset: Option<Preset>,
     /// A JSON file of BiCqlConfig fields replacing the budget's and the preset's reward-learning
@@ -124,8 +123,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.trajectories > 0, "--trajectories must be at least 1");
     let task = args.task;
     let budget = format!("{:?}", args.budget).to_lowercase();
+    let preset = args.preset.unwrap_or_default();
     let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("runs").join(format!("{}-{}traj-{budget}-seed{}", task.name(), args.trajectories, args.seed))
+        let setting = if args.irl_config.is_some() { format!("{budget}-custom") } else { format!("{budget}-{preset}") };
+        PathBuf::from("runs").join(format!("{}-{}traj-{setting}-seed{}", task.name(), args.trajectories, args.seed))
     });
     let policies = policies_dir(task);
     let returns = load_returns(&policies).map_err(|e| {
@@ -177,7 +178,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let irl_dir = out.join("irl");
     let irl_cfg = match &args.irl_config {
         Some(path) => store::read_json(path)?,
-        None => args.preset.unwrap_or_default().apply(BiCqlConfig { seed: args.seed, ..irl_config(args.budget) }),
+        None => preset.apply(BiCqlConfig { seed: args.seed, ..irl_config(args.budget) }),
     };
     let reward_dir = irl_dir.join("reward");
     // A finished reward learner resumes to its end at once (the loop has nothing left to do).

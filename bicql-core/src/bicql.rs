@@ -105,14 +105,16 @@ pub struct SupportGate {
 pub const EPISODE_STEPS: usize = 1000;
 
 /// A named variant of the method, applied on top of a budget's configuration.
+/// [`BiCqlConfig::default`] is the paper's learner; the command line's default preset (and
+/// `Preset::default()`) is [`Preset::Gated`], chosen by the screening in docs/results.md.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
     /// The paper's Algorithm 1 as it stands: the reward as learned, no gate.
-    #[default]
     Paper,
-    /// The paper's learner with its saved reward gated by the support of the demonstrations'
-    /// states (the project's default: docs/results.md, "The support gate").
+    /// The paper's learner, its saved reward gated by the occupancy of the demonstrations'
+    /// states (width 3 × the median neighbour distance): docs/results.md, "The support gate".
+    #[default]
     Gated,
 }
 
@@ -133,7 +135,7 @@ impl Preset {
         match self {
             Preset::Paper => BiCqlConfig { support_gate: None, ..config },
             Preset::Gated => BiCqlConfig {
-                support_gate: Some(SupportGate { features: SupportFeatures::States, width: 1.0, occupancy: true }),
+                support_gate: Some(SupportGate { features: SupportFeatures::States, width: 3.0, occupancy: true }),
                 ..config
             },
         }
