@@ -1,4 +1,4 @@
-<!-- Ant (Gymnasium v4/v5), written from envspec.md §5.
+<!-- Ant (Gymnasium v4/v5), written from docs/gymnasium-v4-spec.md §5.
      Quadruped: free root joint + 8 hinges (hip_i, ankle_i per leg), 8 motors. Angles in degrees.
      Note the action order (hip_4, ankle_4, hip_1, ...) differs from the qpos order. -->
 <mujoco model="ant">

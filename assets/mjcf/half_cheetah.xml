@@ -1,4 +1,4 @@
-<!-- HalfCheetah (Gymnasium v4), written from envspec.md §2.
+<!-- HalfCheetah (Gymnasium v4), written from docs/gymnasium-v4-spec.md §2.
      Planar cheetah: 3 root DOFs + 6 hinge joints, 6 motors. Angles in radians.
      Element order (bodies, joints, geoms, actuators) fixes the qpos/qvel and action layout. -->
 <mujoco model="half_cheetah">

@@ -1,4 +1,4 @@
-<!-- Hopper (Gymnasium v4/v5), written from envspec.md §3.
+<!-- Hopper (Gymnasium v4/v5), written from docs/gymnasium-v4-spec.md §3.
      Planar one-legged hopper: 3 root DOFs + 3 hinge joints, 3 motors. Angles in degrees.
      Local coordinates; the non-round literals (0.19999999999999996 etc.) are the exact doubles obtained
      from the original global-coordinate model and are needed for bit-exact replay. -->

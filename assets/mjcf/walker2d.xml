@@ -1,4 +1,4 @@
-<!-- Walker2d (Gymnasium v4), written from envspec.md §4.
+<!-- Walker2d (Gymnasium v4), written from docs/gymnasium-v4-spec.md §4.
      Planar biped: 3 root DOFs + 6 hinge joints (right leg, then left leg), 6 motors. Angles in degrees.
      Local coordinates with the same exact literals as hopper.xml. v4 feet: right 0.9, left 1.9 friction. -->
 <mujoco model="walker2d">

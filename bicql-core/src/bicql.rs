@@ -1,5 +1,5 @@
 //! BiCQL-ML: a reward from demonstrations by bi-level Conservative Q-Learning (the paper's
-//! Algorithm 1, on continuous actions as `shared/design/algorithm.md` defines it).
+//! Algorithm 1, on continuous actions as `docs/algorithm.md` defines it).
 //!
 //! One file, top to bottom: the configuration, the learner and its two levels, the per-iteration
 //! diagnostics, the training loop with checkpoints, and the saved reward ([`RewardModel`]).

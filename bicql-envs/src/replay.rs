@@ -1,6 +1,6 @@
 //! Replays recorded Gymnasium transitions and measures how far this crate's tasks deviate.
 //!
-//! A recording is the JSON written by `shared/fixtures/tools/gym_fixtures.py`:
+//! A recording is the JSON written by `tests/fixtures/tools/gym_fixtures.py`:
 //! `{ env, timestep, frame_skip, nq, nv, nu, episodes: [ { qpos0, qvel0, obs0,
 //! steps: [ { qpos, qvel, action, next_qpos, next_qvel, obs, reward, terminated, truncated,
 //! info } ] } ] }`. Two checks are made:

@@ -1,4 +1,4 @@
-//! Ant-v4 (envspec.md §5): walk forward on four legs, staying in the healthy height band.
+//! Ant-v4 (docs/gymnasium-v4-spec.md §5): walk forward on four legs, staying in the healthy height band.
 
 use super::numpy;
 use super::{Motion, Noise, Outcome, Progress, Rules, Sizes, TaskConfig};
@@ -12,7 +12,7 @@ pub(crate) const RULES: Rules = Rules {
     sizes: Sizes { nq: 15, nv: 14, nu: 8 },
     qvel_noise: Noise::Gaussian,
     // Gymnasium measures Ant's progress on the torso's xpos, which after mj_step lags qpos
-    // by one substep (envspec.md §1.3); reading the same array keeps rewards bit-identical.
+    // by one substep (docs/gymnasium-v4-spec.md §1.3); reading the same array keeps rewards bit-identical.
     progress: Progress::TorsoXpos,
     default_config,
     observation_dim,

@@ -1,4 +1,4 @@
-//! HalfCheetah-v4 (envspec.md §2): run forward; never terminates.
+//! HalfCheetah-v4 (docs/gymnasium-v4-spec.md §2): run forward; never terminates.
 
 use super::numpy;
 use super::{Motion, Noise, Outcome, Progress, Rules, Sizes, TaskConfig};

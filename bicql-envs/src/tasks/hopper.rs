@@ -1,4 +1,4 @@
-//! Hopper-v4 (envspec.md §3): hop forward without falling.
+//! Hopper-v4 (docs/gymnasium-v4-spec.md §3): hop forward without falling.
 
 use super::numpy;
 use super::{Motion, Noise, Outcome, Progress, Rules, Sizes, TaskConfig};

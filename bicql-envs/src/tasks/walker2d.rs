@@ -1,4 +1,4 @@
-//! Walker2d-v4 (envspec.md §4): walk forward on two legs without falling.
+//! Walker2d-v4 (docs/gymnasium-v4-spec.md §4): walk forward on two legs without falling.
 
 use super::hopper::walker_outcome;
 use super::{Motion, Noise, Outcome, Progress, Rules, Sizes, TaskConfig};
