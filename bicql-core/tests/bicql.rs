@@ -263,7 +263,9 @@ fn the_gated_preset_saves_a_reward_that_pays_in_full_on_the_demonstrations_and_l
     let gated = RewardModel::load(&out.join("reward")).unwrap().scaled(RewardScaling::NonNegative);
     let support = gated.support.clone().expect("the gated preset saves the support");
     assert_eq!(support.len(), d.expert_indices().len());
-    assert!(gated.card.support.is_some() && gated.describe().contains("gated by the support"));
+    // The preset's gate is the occupancy one: each point pays for 1000/|D_E| steps per episode.
+    assert!(gated.card.support.is_some() && gated.describe().contains("gated by the occupancy"));
+    assert_eq!(support.capacity, Some(bicql_core::bicql::EPISODE_STEPS as f64 / support.len() as f64));
     // Every iteration's reward carries it too (each folder loads on its own).
     assert!(RewardModel::load(&out.join("rewards/iteration_001")).unwrap().support.is_some());
     let ungated = gated.clone().with_support(None).scaled(RewardScaling::NonNegative);
