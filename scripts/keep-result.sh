@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Copies the small artifacts of a finished `bicql run` folder into docs/results/<name>/ (what the repo keeps of
-# a result: report, plot, result.json, both configs, the per-iteration and evaluation logs, the learned reward and
+# a result: report, plot, result.json, the reward audit, both configs, the per-iteration and evaluation logs, the learned reward and
 # the final SAC policy, and DAC's when it ran; not the demonstrations, checkpoints or policy snapshots). `bicql figures docs/results`
 # reads the kept folders.
 #
@@ -13,6 +13,7 @@ name=${2:-$(basename "$run")}
 dest="$root/docs/results/$name"
 mkdir -p "$dest"
 cp "$run/report.md" "$run/result.json" "$run/return.svg" "$dest/"
+if [ -f "$run/audit.json" ]; then cp "$run/audit.json" "$dest/"; fi
 cp "$run/irl/config.json" "$dest/irl_config.json"
 cp "$run/irl/iterations.csv" "$dest/irl_iterations.csv"
 cp "$run/sac/config.json" "$dest/sac_config.json"

@@ -78,3 +78,33 @@ fn every_kept_result_reproduces() {
     }
     assert!(checked >= 2, "expected the kept results of two seeds at least, found {checked}");
 }
+
+/// Issue 13's bar for a kept reward of the default (gated) preset: the audit, with the standard bank,
+/// the kept exploit policies and the run's own SAC policy, pays the expert more than every other set.
+#[test]
+fn every_kept_gated_reward_pays_the_expert_most() {
+    use bicql_core::audit::{audit, kept_policies, standard_bank, AuditOptions};
+    use bicql_core::reward::{RewardModel, RewardScaling};
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    for entry in std::fs::read_dir(root.join("docs/results")).unwrap() {
+        let dir = entry.unwrap().path();
+        let Ok(text) = std::fs::read_to_string(dir.join("result.json")) else { continue };
+        let result: serde_json::Value = serde_json::from_str(&text).unwrap();
+        if result["preset"] != "gated" {
+            continue;
+        }
+        let task: Task = result["task"].as_str().unwrap().parse().unwrap();
+        let reward = RewardModel::load_for(&dir.join("reward"), task).unwrap().scaled(RewardScaling::NonNegative);
+        let mut extra = kept_policies(&root.join("assets/audit").join(task.name())).unwrap();
+        extra.push(("sac-on-this-reward".into(), dir.join("policy")));
+        let bank = standard_bank(task, &root.join("assets/policies").join(task.name()), &extra).unwrap();
+        let report = audit(task, &reward, &bank, &AuditOptions::default()).unwrap();
+        assert!(
+            report.expert_paid_most,
+            "{}: {} is paid as much as the expert (margin {:.2})",
+            dir.display(),
+            report.worst_set,
+            report.min_margin
+        );
+    }
+}

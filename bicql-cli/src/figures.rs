@@ -103,8 +103,7 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
     let mut cells: BTreeMap<(String, usize), BTreeMap<String, Seeds<'_>>> = BTreeMap::new();
     for run in &runs {
         let r = &run.1;
-        let setting =
-            if r.preset == "paper" { r.budget.clone() } else { format!("{}-{}", r.budget, r.preset) };
+        let setting = if r.preset == "paper" { r.budget.clone() } else { format!("{}-{}", r.budget, r.preset) };
         cells.entry((setting, r.trajectories)).or_default().entry(r.task.clone()).or_default().push(run);
     }
     let mut md = String::from("# Figures\n\nMade by `bicql figures`; every number is the last evaluation of each run ");

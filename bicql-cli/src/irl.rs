@@ -137,7 +137,8 @@ fn audit_iterations(task: Task, out: &std::path::Path, iterations: usize) -> any
         extra.extend(kept_policies(&kept)?);
     }
     let bank = standard_bank(task, &crate::paths::policies_dir(task), &extra)?;
-    let mut csv = String::from("iteration,expert_learned_per_step,min_margin,worst_set,expert_paid_most,spearman_learned_true\n");
+    let mut csv =
+        String::from("iteration,expert_learned_per_step,min_margin,worst_set,expert_paid_most,spearman_learned_true\n");
     println!("iteration | expert learned/step | smallest margin (set) | expert paid most | Spearman");
     for k in 1..=iterations {
         let dir = out.join("rewards").join(format!("iteration_{k:03}"));

@@ -299,6 +299,11 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     assert!(svg.contains("DAC (online)"), "{svg}");
     assert!(report.contains("baseline: DAC (online, same env steps)"), "{report}");
     assert!(report.contains("baseline: BC (offline) on the same demonstrations"), "{report}");
+    // The chosen reward went through the audit, with the run's own BC and SAC policies in the bank.
+    assert!(report.contains("## Reward audit") && report.contains("| sac-on-this-reward"), "{report}");
+    let audit: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(report_dir.join("audit.json")).unwrap()).unwrap();
+    assert!(audit["sets"].as_array().unwrap().iter().any(|s| s["name"] == "bc"), "{audit}");
     // The run's numbers, for tables over many runs; an unfinished folder is skipped, said so.
     let out = bicql(&["results", &p(&report_dir), &p(&dir.join("unfinished"))]);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -306,6 +311,7 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     let json: serde_json::Value =
         serde_json::from_str(stdout(&bicql(&["results", "--json", &p(&report_dir)])).trim()).unwrap();
     assert_eq!(json["reward_scaling"], "non-negative");
+    assert!(json["audit_min_margin"].is_number() && json["audit_expert_paid_most"].is_boolean(), "{json}");
     assert!(json["normalised_score"].is_number() && json["env_steps"] == 3000, "{json}");
     assert!(json["bc_normalised_score"].is_number() && json["valuedice_normalised_score"].is_number(), "{json}");
     assert!(json["dac_normalised_score"].is_number(), "{json}");
@@ -453,7 +459,15 @@ fn audit_reports_every_set_and_refuses_bad_policy_specs() {
 fn a_missing_policy_or_reward_folder_is_named_as_given() {
     let out = bicql(&["eval", "--policy", "/nonexistent/policy-dir"]);
     assert!(!out.status.success());
-    assert!(stderr(&out).contains("/nonexistent/policy-dir") && stderr(&out).contains("no such folder"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("/nonexistent/policy-dir") && stderr(&out).contains("no such folder"),
+        "{}",
+        stderr(&out)
+    );
     let out = bicql(&["audit", "--reward", "/nonexistent/reward-dir"]);
-    assert!(stderr(&out).contains("/nonexistent/reward-dir") && stderr(&out).contains("no such folder"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("/nonexistent/reward-dir") && stderr(&out).contains("no such folder"),
+        "{}",
+        stderr(&out)
+    );
 }
