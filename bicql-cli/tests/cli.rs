@@ -471,3 +471,12 @@ fn a_missing_policy_or_reward_folder_is_named_as_given() {
         stderr(&out)
     );
 }
+
+#[test]
+fn irl_resume_refuses_settings_it_would_ignore() {
+    for extra in [["--budget", "quick"], ["--preset", "paper"], ["--config", "c.json"]] {
+        let out = bicql(&["irl", "--data", "d.hdf5", "--out", "o", "--resume", extra[0], extra[1]]);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}: {}", stderr(&out));
+        assert!(stderr(&out).contains("cannot be used with"), "{extra:?}: {}", stderr(&out));
+    }
+}

@@ -134,7 +134,7 @@ pub fn standard_bank(
                 task.action_dim()
             )));
         }
-        Ok((policy, dir.display().to_string()))
+        Ok((policy, origin_of(&dir)))
     };
     let (expert, expert_origin) = load(policies.join("expert"))?;
     let (medium, medium_origin) = load(policies.join("medium"))?;
@@ -206,6 +206,17 @@ pub fn kept_policies(dir: &Path) -> Result<Vec<(String, PathBuf)>, AuditError> {
     let bank: KeptBank = crate::store::read_json(&dir.join("bank.json"))
         .map_err(|e| AuditError::Bank(format!("{e} (a kept bank lists its policies in bank.json)")))?;
     Ok(bank.sets.into_iter().map(|s| (s.name.clone(), dir.join(&s.name))).collect())
+}
+
+/// A policy folder as a machine-independent origin: from `assets/` on for shipped ones, else its
+/// last three components (`<run>/bc/policy`), so reports and kept JSON name no machine's paths.
+fn origin_of(dir: &Path) -> String {
+    let parts: Vec<String> = dir.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+    let from = match parts.iter().rposition(|p| p == "assets") {
+        Some(i) => i,
+        None => parts.len().saturating_sub(3),
+    };
+    parts[from..].join("/")
 }
 
 /// How the audit runs.
@@ -516,6 +527,13 @@ mod tests {
         };
         let (hold, limp) = (drift(&Behaviour::HoldInitialPose), drift(&Behaviour::ZeroAction));
         assert!(hold < limp, "hold {hold:?} limp {limp:?}");
+    }
+
+    #[test]
+    fn origins_name_no_machine_paths() {
+        assert_eq!(origin_of(Path::new("/x/y/bicql-cli/../assets/policies/hopper/expert")), "assets/policies/hopper/expert");
+        assert_eq!(origin_of(Path::new("/data/runs/grid/hopper-seed0/bc/policy")), "hopper-seed0/bc/policy");
+        assert_eq!(origin_of(Path::new("bc")), "bc");
     }
 
     #[test]
