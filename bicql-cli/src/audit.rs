@@ -73,7 +73,7 @@ pub fn run(args: AuditArgs) -> anyhow::Result<ExitCode> {
         print!("{}", table(&report));
     }
     match args.require_margin {
-        Some(m) if !(report.min_margin > m) => {
+        Some(m) if report.min_margin.is_nan() || report.min_margin <= m => {
             eprintln!(
                 "bicql audit: the expert's margin over {} is {:.2}, not above the required {m}",
                 report.worst_set, report.min_margin

@@ -262,7 +262,7 @@ impl Support {
                 t.shape, card.points
             ));
         }
-        if !(card.width.is_finite() && card.width > 0.0) || card.std.iter().any(|s| !(*s > 0.0)) {
+        if !(card.width.is_finite() && card.width > 0.0) || card.std.iter().any(|s| s.is_nan() || *s <= 0.0) {
             return Err("the support's width and stds must be positive".into());
         }
         if card.capacity.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
@@ -285,6 +285,8 @@ fn squared_distance(a: &[f32], b: &[f32]) -> f64 {
 }
 
 #[cfg(test)]
+// Episodes are ranges of points; a one-episode list is `&[0..n]`.
+#[allow(clippy::single_range_in_vec_init)]
 mod tests {
     use super::*;
 

@@ -87,8 +87,7 @@ fn the_discriminator_separates_the_data_and_its_reward_pulls_sac_to_the_demonstr
     let last: serde_json::Value = read(&out.join("log.jsonl"))
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["kind"] == "train")
-        .last()
+        .rfind(|v| v["kind"] == "train")
         .unwrap();
     let stats = &last["reward_stats"];
     assert!(stats["accuracy"].as_f64().unwrap() > 0.8, "{stats}");

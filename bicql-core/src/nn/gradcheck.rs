@@ -263,7 +263,7 @@ fn input_gradient_penalty_params_match_numeric() {
     let mut grads = net.zero_grads();
     net.forward(&x, &mut tape);
     net.input_gradient_penalty(&mut tape, &mut grads, weight).unwrap();
-    let numeric = numeric(&net, |n| params_of(n), penalty_of);
+    let numeric = numeric(&net, params_of, penalty_of);
     let analytic: Vec<&[f32]> = grads.tensors().collect();
     assert_close(&analytic, &numeric, "gradient penalty");
     // Biases only move the masks: no gradient.

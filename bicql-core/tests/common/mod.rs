@@ -17,8 +17,8 @@ pub fn demonstrations() -> Dataset {
         Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[32], &mut rng).unwrap();
     let last = demonstrator.net.layers.last_mut().unwrap();
     last.weight *= 0.05;
-    for k in 0..3 {
-        last.bias[k] = TARGET[k].atanh();
+    for (k, target) in TARGET.iter().enumerate() {
+        last.bias[k] = target.atanh();
         last.bias[3 + k] = -4.0;
     }
     generate(task, &[(Behaviour::Policy { name: "expert", policy: &demonstrator }, true)], 8, 2, "expert").unwrap()
