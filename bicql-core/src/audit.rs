@@ -531,7 +531,10 @@ mod tests {
 
     #[test]
     fn origins_name_no_machine_paths() {
-        assert_eq!(origin_of(Path::new("/x/y/bicql-cli/../assets/policies/hopper/expert")), "assets/policies/hopper/expert");
+        assert_eq!(
+            origin_of(Path::new("/x/y/bicql-cli/../assets/policies/hopper/expert")),
+            "assets/policies/hopper/expert"
+        );
         assert_eq!(origin_of(Path::new("/data/runs/grid/hopper-seed0/bc/policy")), "hopper-seed0/bc/policy");
         assert_eq!(origin_of(Path::new("bc")), "bc");
     }
