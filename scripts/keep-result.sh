@@ -21,9 +21,11 @@ cp "$run/sac/evals.csv" "$dest/sac_evals.csv"
 for baseline in bc valuedice dac; do
   if [ -f "$run/$baseline/evals.csv" ]; then cp "$run/$baseline/evals.csv" "$dest/${baseline}_evals.csv"; fi
 done
-rm -rf "$dest/reward" "$dest/policy" "$dest/dac_policy"
+rm -rf "$dest/reward" "$dest/policy" "$dest/dac_policy" "$dest/bc_policy"
 cp -r "$run/irl/reward" "$dest/reward"
 cp -r "$run/sac/policy" "$dest/policy"
+# BC's policy too when the run audited its reward: it is in the audit's bank, so the audit can be re-run.
+if [ -f "$run/audit.json" ] && [ -d "$run/bc/policy" ]; then cp -r "$run/bc/policy" "$dest/bc_policy"; fi
 if [ -d "$run/dac/policy" ]; then
   cp "$run/dac/config.json" "$dest/dac_sac_config.json"
   cp "$run/dac/dac.json" "$dest/dac_config.json"
