@@ -508,10 +508,8 @@ impl RewardSource for RewardModel {
         let support = self.support.as_ref().filter(|s| s.capacity.is_some())?;
         let remaining =
             if self.occupancy.len() == support.len() { self.occupancy.clone() } else { support.fresh_capacity() };
-        let n = remaining.len();
-        let tensor = remaining;
         Some((
-            vec![NamedTensor { name: "occupancy".into(), shape: vec![n], data: tensor }],
+            vec![NamedTensor { name: "occupancy".into(), shape: vec![remaining.len()], data: remaining }],
             serde_json::json!({"kind": "occupancy gate", "points": support.len()}),
         ))
     }

@@ -280,6 +280,32 @@ fn the_gated_preset_saves_a_reward_that_pays_in_full_on_the_demonstrations_and_l
     let far: Vec<f64> = obs.iter().zip(&support.std).map(|(o, s)| o + 50.0 * *s as f64).collect();
     let (g, u) = (pay(&gated, &far, &act), pay(&ungated, &far, &act));
     assert!(g.abs() <= 0.01 * u.abs() + 1e-9, "gated {g} vs ungated {u}");
+    // The occupancy state travels through a checkpoint: a reward restored mid-episode pays the rest
+    // of the episode exactly as the uninterrupted one (what SAC's exact resume relies on).
+    let row = |k: usize| -> (Vec<f64>, Vec<f64>) {
+        let i = d.expert_indices()[k];
+        (d.obs(i).iter().map(|&v| v as f64).collect(), d.action(i).iter().map(|&v| v as f64).collect())
+    };
+    let mut first = gated.clone();
+    first.episode_start();
+    let (o, a) = row(0);
+    for _ in 0..7 {
+        first.reward(&o, &a, &[], 0.0);
+    }
+    let (tensors, state) = first.checkpoint().expect("the occupancy gate has a state");
+    let mut resumed = RewardModel::load(&out.join("reward")).unwrap().scaled(RewardScaling::NonNegative);
+    resumed.restore(&tensors, &state).unwrap();
+    for k in 0..5 {
+        let (o, a) = row(k);
+        assert_eq!(first.reward(&o, &a, &[], 0.0), resumed.reward(&o, &a, &[], 0.0), "step {k} after the restore");
+    }
+    // Standing on one demonstration step uses its capacity up: the same step pays less the 8th time.
+    let mut fresh = gated.clone();
+    fresh.episode_start();
+    let (o, a) = row(0);
+    let once = fresh.reward(&o, &a, &[], 0.0);
+    let paid: Vec<f64> = (0..40).map(|_| fresh.reward(&o, &a, &[], 0.0)).collect();
+    assert!(paid[39] < once, "{once} then {paid:?}");
     // A support that does not fit the reward's inputs is refused by name.
     let card_path = out.join("reward/reward.json");
     let mut card: serde_json::Value = serde_json::from_slice(&std::fs::read(&card_path).unwrap()).unwrap();
