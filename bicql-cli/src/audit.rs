@@ -1,6 +1,8 @@
 //! `bicql audit`: does a learned reward pay the expert more than a bank of other behaviours?
 
-use bicql_core::audit::{audit, kept_policies, standard_bank, AuditOptions, AuditReport, AUDIT_SEED_BASE};
+use bicql_core::audit::{
+    audit, kept_policies, standard_bank, AuditOptions, AuditReport, BehaviourSet, AUDIT_SEED_BASE,
+};
 use bicql_core::reward::{LowestReward, RewardModel, RewardScaling};
 use bicql_envs::Task;
 use clap::Args;
@@ -53,19 +55,13 @@ pub fn run(args: AuditArgs) -> anyhow::Result<ExitCode> {
     }
     let reward = LowestReward::new(models).expect("models of the task's sizes");
     let mut extra = Vec::new();
-    if !args.no_kept {
-        let dir = crate::paths::audit_dir(task);
-        if dir.join("bank.json").exists() {
-            extra.extend(kept_policies(&dir)?);
-        }
-    }
     for spec in &args.policies {
         let (name, dir) = spec
             .split_once('=')
             .ok_or_else(|| anyhow::anyhow!("--policy {spec:?}: expected NAME=DIR, e.g. bc=runs/hopper/bc/policy"))?;
         extra.push((name.to_string(), PathBuf::from(dir)));
     }
-    let bank = standard_bank(task, &crate::paths::policies_dir(task), &extra)?;
+    let bank = bank(task, !args.no_kept, extra)?;
     let report = audit(task, &reward, &bank, &AuditOptions { episodes: args.episodes, seed: args.seed })?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -82,6 +78,18 @@ pub fn run(args: AuditArgs) -> anyhow::Result<ExitCode> {
         }
         _ => Ok(ExitCode::SUCCESS),
     }
+}
+
+/// The standard bank of `task` from the shipped assets, with the kept exploit policies
+/// (`assets/audit/<task>`, when `with_kept` and present) and then `extra`, in that order.
+pub fn bank(task: Task, with_kept: bool, extra: Vec<(String, PathBuf)>) -> anyhow::Result<Vec<BehaviourSet>> {
+    let mut policies = Vec::new();
+    let kept = crate::paths::audit_dir(task);
+    if with_kept && kept.join("bank.json").exists() {
+        policies.extend(kept_policies(&kept)?);
+    }
+    policies.extend(extra);
+    Ok(standard_bank(task, &crate::paths::policies_dir(task), &policies)?)
 }
 
 /// The audit as a markdown table with a verdict line (also used by `bicql run`'s report).

@@ -129,14 +129,9 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
 /// `bicql irl --audit`: one audit row per outer iteration's reward, printed and written to
 /// `OUT/iteration_audit.csv`.
 fn audit_iterations(task: Task, out: &std::path::Path, iterations: usize) -> anyhow::Result<()> {
-    use bicql_core::audit::{audit, kept_policies, standard_bank, AuditOptions};
+    use bicql_core::audit::{audit, AuditOptions};
     use bicql_core::reward::{RewardModel, RewardScaling};
-    let mut extra = Vec::new();
-    let kept = crate::paths::audit_dir(task);
-    if kept.join("bank.json").exists() {
-        extra.extend(kept_policies(&kept)?);
-    }
-    let bank = standard_bank(task, &crate::paths::policies_dir(task), &extra)?;
+    let bank = crate::audit::bank(task, true, Vec::new())?;
     let mut csv =
         String::from("iteration,expert_learned_per_step,min_margin,worst_set,expert_paid_most,spearman_learned_true\n");
     println!("iteration | expert learned/step | smallest margin (set) | expert paid most | Spearman");

@@ -326,17 +326,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     // and SAC policies in it (forward passes: seconds).
     let audit_report = {
         let reward = RewardModel::load(&reward_dir)?.scaled(args.reward_scaling);
-        let mut extra = Vec::new();
-        let kept = crate::paths::audit_dir(task);
-        if kept.join("bank.json").exists() {
-            extra.extend(bicql_core::audit::kept_policies(&kept)?);
-        }
-        for (name, dir) in [("bc", bc_dir.join("policy")), ("sac-on-this-reward", sac_dir.join("policy"))] {
-            if dir.join("policy.json").exists() {
-                extra.push((name.to_string(), dir));
-            }
-        }
-        let bank = bicql_core::audit::standard_bank(task, &policies, &extra)?;
+        let extra = [("bc", bc_dir.join("policy")), ("sac-on-this-reward", sac_dir.join("policy"))]
+            .into_iter()
+            .filter(|(_, dir)| dir.join("policy.json").exists())
+            .map(|(name, dir)| (name.to_string(), dir))
+            .collect();
+        let bank = crate::audit::bank(task, true, extra)?;
         let report = bicql_core::audit::audit(task, &reward, &bank, &bicql_core::audit::AuditOptions::default())?;
         store::write_json(&out.join("audit.json"), &report)?;
         println!(
