@@ -1,8 +1,6 @@
 //! `bicql audit`: does a learned reward pay the expert more than a bank of other behaviours?
 
-use bicql_core::audit::{
-    audit, kept_policies, standard_bank, AuditOptions, AuditReport, BehaviourSet, AUDIT_SEED_BASE,
-};
+use bicql_core::audit::{audit, shipped_bank, table, AuditOptions, AUDIT_SEED_BASE};
 use bicql_core::reward::{LowestReward, RewardModel, RewardScaling};
 use bicql_envs::Task;
 use clap::Args;
@@ -61,7 +59,7 @@ pub fn run(args: AuditArgs) -> anyhow::Result<ExitCode> {
             .ok_or_else(|| anyhow::anyhow!("--policy {spec:?}: expected NAME=DIR, e.g. bc=runs/hopper/bc/policy"))?;
         extra.push((name.to_string(), PathBuf::from(dir)));
     }
-    let bank = bank(task, !args.no_kept, extra)?;
+    let bank = shipped_bank(task, !args.no_kept, extra)?;
     let report = audit(task, &reward, &bank, &AuditOptions { episodes: args.episodes, seed: args.seed })?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -78,64 +76,4 @@ pub fn run(args: AuditArgs) -> anyhow::Result<ExitCode> {
         }
         _ => Ok(ExitCode::SUCCESS),
     }
-}
-
-/// The standard bank of `task` from the shipped assets, with the kept exploit policies
-/// (`assets/audit/<task>`, when `with_kept` and present) and then `extra`, in that order.
-pub fn bank(task: Task, with_kept: bool, extra: Vec<(String, PathBuf)>) -> anyhow::Result<Vec<BehaviourSet>> {
-    let mut policies = Vec::new();
-    let kept = crate::paths::audit_dir(task);
-    if with_kept && kept.join("bank.json").exists() {
-        policies.extend(kept_policies(&kept)?);
-    }
-    policies.extend(extra);
-    Ok(standard_bank(task, &crate::paths::policies_dir(task), &policies)?)
-}
-
-/// The audit as a markdown table with a verdict line (also used by `bicql run`'s report).
-pub fn table(report: &AuditReport) -> String {
-    use std::fmt::Write as _;
-    let mut s = String::new();
-    let _ = writeln!(s, "Reward audit on {}: {}", report.task, report.reward);
-    let _ = writeln!(s);
-    let _ = writeln!(
-        s,
-        "| set | true return | true score | learned return | learned / step | length | expert − set | margin |"
-    );
-    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|");
-    for set in &report.sets {
-        let _ = writeln!(
-            s,
-            "| {}{} | {:.1} ± {:.1} | {:.1} | {:.1} ± {:.1} | {:.3} | {:.0} | {} | {} |",
-            set.name,
-            match (set.expert, set.counted) {
-                (true, _) => " (reference)",
-                (false, false) => " (as good as the expert: not counted)",
-                _ => "",
-            },
-            set.true_return,
-            set.true_return_std,
-            set.true_score,
-            set.learned_return,
-            set.learned_return_std,
-            set.learned_per_step,
-            set.mean_length,
-            set.expert_advantage.map_or("-".into(), |v| format!("{v:.1}")),
-            set.margin.map_or("-".into(), |v| format!("{v:.2}")),
-        );
-    }
-    let _ = writeln!(s);
-    let _ = writeln!(
-        s,
-        "{}: smallest margin {:.2} ({}); Spearman(learned, true) over all episodes {:.3}",
-        if report.expert_paid_most {
-            "PASS, the expert is paid most"
-        } else {
-            "FAIL, a set is paid as much as the expert"
-        },
-        report.min_margin,
-        report.worst_set,
-        report.spearman_learned_true
-    );
-    s
 }

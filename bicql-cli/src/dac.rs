@@ -1,8 +1,8 @@
 //! `bicql dac`: the online DAC baseline (SAC on a discriminator learnt against the dataset's
 //! expert transitions), measured by the true return like every SAC run.
 
-use crate::irl::Budget;
 use crate::sac::show_progress;
+use bicql_core::budget::Budget;
 use bicql_core::dac::{train, DacConfig};
 use bicql_core::sac::{SacConfig, TrainOptions};
 use bicql_core::store;
@@ -70,7 +70,7 @@ pub fn run(args: DacArgs) -> anyhow::Result<ExitCode> {
         let seed = args.seed.unwrap_or(0);
         let sac = match &args.sac_config {
             Some(path) => store::read_json(path)?,
-            None => crate::run::sac_config(args.budget, task, seed),
+            None => SacConfig { seed, ..SacConfig::for_budget(args.budget, task) },
         };
         let dac = match &args.config {
             Some(path) => store::read_json::<DacConfig>(path)?,

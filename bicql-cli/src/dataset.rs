@@ -1,6 +1,5 @@
 //! `bicql dataset`: generate a dataset (D4RL's HDF5 layout) from the shipped policies.
 
-use crate::paths::policies_dir;
 use bicql_core::dataset::{generate, Behaviour, DatasetKind};
 use bicql_core::policy::Policy;
 use bicql_envs::Task;
@@ -33,7 +32,10 @@ pub struct DatasetArgs {
 
 pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
-    let dir = args.policies.clone().unwrap_or_else(|| policies_dir(args.task));
+    let dir = match &args.policies {
+        Some(dir) => dir.clone(),
+        None => bicql_core::assets::policies_dir(args.task)?,
+    };
     let expert = Policy::load(&dir.join("expert"))?;
     let medium = match args.kind {
         DatasetKind::Mixed => Some(Policy::load(&dir.join("medium"))?),
@@ -49,8 +51,13 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
         DatasetKind::Mixed => "mixed",
     };
     let mut data = generate(args.task, &behaviours, args.episodes, args.seed, kind)?;
+    // The shipped policies are named as the repository holds them, not by the cache folder.
+    let policies = match &args.policies {
+        Some(dir) => dir.display().to_string(),
+        None => format!("assets/policies/{}", args.task.name()),
+    };
     data.metadata.source =
-        serde_json::json!({"policies": dir, "command": std::env::args().collect::<Vec<_>>().join(" ")});
+        serde_json::json!({"policies": policies, "command": std::env::args().collect::<Vec<_>>().join(" ")});
     data.write_hdf5(&args.out)?;
     println!(
         "{} {kind} dataset: {} transitions, {} of them expert, in {}",

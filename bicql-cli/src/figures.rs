@@ -4,9 +4,8 @@
 //! a band; DAC (online, on the same env steps) is a curve too; BC and ValueDICE (learned offline
 //! from the same demonstrations) and the shipped expert and random policy are dashed levels.
 
-use crate::report::{svg_figure, Panel, Series};
-use crate::run::RunResult;
-use crate::sac::eval_curve;
+use bicql_core::pipeline::{eval_curve, parse_eval_curve, RunResult};
+use bicql_core::plot::{svg_figure, Panel, Series};
 use bicql_core::stats::mean_sd_sample;
 use bicql_core::store;
 use clap::Args;
@@ -70,7 +69,7 @@ fn run_curve(dir: &Path, stage: &str) -> Vec<(u64, f64)> {
     let curve = eval_curve(&dir.join(stage));
     if curve.is_empty() {
         let committed = std::fs::read_to_string(dir.join(format!("{stage}_evals.csv"))).unwrap_or_default();
-        return crate::sac::parse_eval_curve(&committed);
+        return parse_eval_curve(&committed);
     }
     curve
 }

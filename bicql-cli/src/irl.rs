@@ -1,33 +1,13 @@
 //! `bicql irl`: learn a reward from a dataset with BiCQL-ML.
 
 use bicql_core::bicql::{learn, BiCqlConfig, LearnOptions, Preset};
+use bicql_core::budget::Budget;
 use bicql_core::dataset::Dataset;
 use bicql_core::store;
 use bicql_envs::Task;
-use clap::{Args, ValueEnum};
+use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
-
-/// How much compute a stage may spend.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Budget {
-    /// A few minutes on 2 cores: a smoke run.
-    Quick,
-    /// The documented default (the main job: at most 30 minutes in all).
-    Default,
-    /// The paper-scale setting.
-    Full,
-}
-
-/// BiCQL-ML's configuration at a budget.
-pub fn irl_config(budget: Budget) -> BiCqlConfig {
-    let base = BiCqlConfig::default();
-    match budget {
-        Budget::Quick => BiCqlConfig { outer_iterations: 5, q_steps: 500, reward_steps: 100, ..base },
-        Budget::Default => BiCqlConfig { outer_iterations: 20, q_steps: 1000, reward_steps: 200, ..base },
-        Budget::Full => BiCqlConfig { outer_iterations: 50, q_steps: 2000, reward_steps: 500, ..base },
-    }
-}
 
 #[derive(Args)]
 pub struct IrlArgs {
@@ -41,7 +21,7 @@ pub struct IrlArgs {
     #[arg(long)]
     out: PathBuf,
     /// How much compute to spend [default: default].
-    #[arg(long, value_enum)]
+    #[arg(long)]
     budget: Option<Budget>,
     /// The variant of the method: `gated` (the default: the reward gated by the occupancy of the
     /// demonstrations' states) or `paper` (the paper's reward as learned).
@@ -54,7 +34,6 @@ pub struct IrlArgs {
     /// Continue the run in --out from its latest checkpoint, with the configuration it was
     /// started with (so --budget, --preset and --config are refused).
     #[arg(long, conflicts_with_all = ["budget", "preset", "config"])]
-    #[arg(long)]
     resume: bool,
     #[arg(long)]
     quiet: bool,
@@ -78,7 +57,7 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     } else {
         match &args.config {
             Some(path) => store::read_json::<BiCqlConfig>(path)?,
-            None => args.preset.unwrap_or_default().apply(irl_config(args.budget.unwrap_or(Budget::Default))),
+            None => args.preset.unwrap_or_default().apply(BiCqlConfig::for_budget(args.budget.unwrap_or_default())),
         }
     };
     let bar = crate::progress::bar(config.outer_iterations as u64, "outer iterations", args.quiet);
@@ -131,7 +110,7 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
 fn audit_iterations(task: Task, out: &std::path::Path, iterations: usize) -> anyhow::Result<()> {
     use bicql_core::audit::{audit, AuditOptions};
     use bicql_core::reward::{RewardModel, RewardScaling};
-    let bank = crate::audit::bank(task, true, Vec::new())?;
+    let bank = bicql_core::audit::shipped_bank(task, true, Vec::new())?;
     let mut csv =
         String::from("iteration,expert_learned_per_step,min_margin,worst_set,expert_paid_most,spearman_learned_true\n");
     println!("iteration | expert learned/step | smallest margin (set) | expert paid most | Spearman");

@@ -20,7 +20,7 @@ pub fn dataset_and_task(path: &Path, task: Option<Task>) -> anyhow::Result<(Data
 
 /// Prints the normalised score of `mean_return` when `task` has shipped policies to score against.
 pub fn print_normalised_score(task: Task, mean_return: f64) {
-    if let Ok(returns) = load_returns(&crate::paths::policies_dir(task)) {
+    if let Some(returns) = bicql_core::assets::policies_dir(task).ok().and_then(|d| load_returns(&d).ok()) {
         let score = normalized_score(mean_return, returns.random.mean_return, returns.expert.mean_return);
         println!(
             "normalised score {score:.1} (shipped expert {:.1}, random {:.1})",

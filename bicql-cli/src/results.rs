@@ -1,6 +1,6 @@
 //! `bicql results`: one markdown table over many `bicql run` folders (the paper's grid).
 
-use crate::run::RunResult;
+use bicql_core::pipeline::RunResult;
 use bicql_core::store;
 use clap::Args;
 use std::fmt::Write as _;

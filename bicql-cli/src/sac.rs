@@ -139,8 +139,9 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
 
 /// The normalised score against the shipped expert and random returns, when they are shipped.
 fn report_against_expert(args: &SacArgs, summary: &bicql_core::sac::SacSummary) {
-    let Ok(returns) = load_returns(&crate::paths::policies_dir(args.task)) else { return };
-    let curve = eval_curve(&args.out);
+    let Ok(dir) = bicql_core::assets::policies_dir(args.task) else { return };
+    let Ok(returns) = load_returns(&dir) else { return };
+    let curve = bicql_core::pipeline::eval_curve(&args.out);
     let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
     if let Some((_, r, _)) = summary.last_eval {
         println!(
@@ -165,21 +166,4 @@ pub fn show_progress(bar: &indicatif::ProgressBar, p: &bicql_core::sac::Progress
         p.updates_per_s,
         p.stats.alpha
     ));
-}
-
-/// `(env step, mean true return)` of a SAC run's evaluations.
-pub fn eval_curve(run: &std::path::Path) -> Vec<(u64, f64)> {
-    parse_eval_curve(&std::fs::read_to_string(run.join("evals.csv")).unwrap_or_default())
-}
-
-/// `(env step, mean true return)` rows of an `evals.csv` text.
-pub fn parse_eval_curve(evals: &str) -> Vec<(u64, f64)> {
-    evals
-        .lines()
-        .skip(1)
-        .filter_map(|l| {
-            let mut f = l.split(',');
-            Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
-        })
-        .collect()
 }

@@ -480,3 +480,44 @@ fn irl_resume_refuses_settings_it_would_ignore() {
         assert!(stderr(&out).contains("cannot be used with"), "{extra:?}: {}", stderr(&out));
     }
 }
+
+#[test]
+fn an_installed_binary_finds_the_shipped_policies_without_the_checkout() {
+    // As `cargo install` leaves it: the binary alone in a folder of its own, run from an
+    // unrelated working directory, with no BICQL_ASSETS and a fresh home.
+    let dir = scratch("installed");
+    let bin = dir.join("bin/bicql");
+    std::fs::create_dir_all(bin.parent().unwrap()).unwrap();
+    std::fs::copy(env!("CARGO_BIN_EXE_bicql"), &bin).unwrap();
+    let (home, work) = (dir.join("home"), dir.join("work"));
+    std::fs::create_dir_all(&home).unwrap();
+    std::fs::create_dir_all(&work).unwrap();
+    let installed = |args: &[&str]| {
+        Command::new(&bin)
+            .args(args)
+            .current_dir(&work)
+            .env_remove("BICQL_ASSETS")
+            .env_remove("BICQL_CACHE")
+            .env_remove("XDG_CACHE_HOME")
+            .env("HOME", &home)
+            .output()
+            .unwrap()
+    };
+    let out = installed(&["dataset", "--task", "hopper", "--episodes", "1", "--out", "demos.hdf5"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // The shipped expert's episode: its return is what returns.json promises of it.
+    assert!(stdout(&out).contains("expert dataset: 1000 transitions"), "{}", stdout(&out));
+    // The assets went to the cache under the home folder; the working directory got only the output.
+    let cache = home.join(".cache/bicql");
+    let versions: Vec<_> = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(versions.len(), 1, "{versions:?}");
+    assert!(versions[0].join("assets/policies/hopper/returns.json").exists());
+    let left: Vec<_> = std::fs::read_dir(&work).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, ["demos.hdf5"]);
+    // The audit's bank (shipped policies and kept exploits) comes from the same place.
+    let reward = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results/hopper-1traj-default-seed0/reward");
+    let out = installed(&["audit", "--reward", &reward.display().to_string(), "--episodes", "1"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("sac-on-paper-reward-10traj"), "{}", stdout(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -110,6 +110,8 @@ pub enum AuditError {
     Env(#[from] EnvError),
     #[error("{0}")]
     Bank(String),
+    #[error(transparent)]
+    Assets(#[from] crate::assets::AssetsError),
 }
 
 /// The standard bank of `task`: the shipped expert (sampled, as the demonstrations; and with
@@ -217,6 +219,23 @@ fn origin_of(dir: &Path) -> String {
         None => parts.len().saturating_sub(3),
     };
     parts[from..].join("/")
+}
+
+/// The standard bank of `task` from the shipped assets ([`crate::assets`]): the shipped
+/// policies, the scripted behaviours, the kept exploit policies (`assets/audit/<task>`, when
+/// `with_kept` and present) and then `extra`, in that order.
+pub fn shipped_bank(
+    task: Task,
+    with_kept: bool,
+    extra: Vec<(String, PathBuf)>,
+) -> Result<Vec<BehaviourSet>, AuditError> {
+    let mut policies = Vec::new();
+    let kept = crate::assets::audit_dir(task)?;
+    if with_kept && kept.join("bank.json").exists() {
+        policies.extend(kept_policies(&kept)?);
+    }
+    policies.extend(extra);
+    standard_bank(task, &crate::assets::policies_dir(task)?, &policies)
 }
 
 /// How the audit runs.
@@ -435,6 +454,54 @@ fn run_episode<R: RewardSource>(
         }
         obs = step.obs;
     }
+}
+
+/// The audit as a markdown table with a verdict line (also used by `bicql run`'s report).
+pub fn table(report: &AuditReport) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(s, "Reward audit on {}: {}", report.task, report.reward);
+    let _ = writeln!(s);
+    let _ = writeln!(
+        s,
+        "| set | true return | true score | learned return | learned / step | length | expert − set | margin |"
+    );
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    for set in &report.sets {
+        let _ = writeln!(
+            s,
+            "| {}{} | {:.1} ± {:.1} | {:.1} | {:.1} ± {:.1} | {:.3} | {:.0} | {} | {} |",
+            set.name,
+            match (set.expert, set.counted) {
+                (true, _) => " (reference)",
+                (false, false) => " (as good as the expert: not counted)",
+                _ => "",
+            },
+            set.true_return,
+            set.true_return_std,
+            set.true_score,
+            set.learned_return,
+            set.learned_return_std,
+            set.learned_per_step,
+            set.mean_length,
+            set.expert_advantage.map_or("-".into(), |v| format!("{v:.1}")),
+            set.margin.map_or("-".into(), |v| format!("{v:.2}")),
+        );
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(
+        s,
+        "{}: smallest margin {:.2} ({}); Spearman(learned, true) over all episodes {:.3}",
+        if report.expert_paid_most {
+            "PASS, the expert is paid most"
+        } else {
+            "FAIL, a set is paid as much as the expert"
+        },
+        report.min_margin,
+        report.worst_set,
+        report.spearman_learned_true
+    );
+    s
 }
 
 #[cfg(test)]

@@ -59,6 +59,16 @@ impl Default for BcConfig {
     }
 }
 
+impl BcConfig {
+    /// Behavioural cloning at a compute budget (the same at default and full: it takes a minute).
+    pub fn for_budget(budget: crate::budget::Budget) -> BcConfig {
+        match budget {
+            crate::budget::Budget::Quick => BcConfig { steps: 2_000, eval_every: 0, ..BcConfig::default() },
+            crate::budget::Budget::Default | crate::budget::Budget::Full => BcConfig::default(),
+        }
+    }
+}
+
 /// Why behavioural cloning stopped.
 #[derive(Debug, Error)]
 pub enum BcError {

@@ -234,6 +234,26 @@ impl Default for BiCqlConfig {
 }
 
 impl BiCqlConfig {
+    /// The learner at a compute budget (the paper's learner: apply a [`Preset`] for a variant).
+    /// `Default` is [`BiCqlConfig::default`].
+    ///
+    /// ```
+    /// use bicql_core::{bicql::BiCqlConfig, budget::Budget};
+    /// assert_eq!(BiCqlConfig::for_budget(Budget::Default), BiCqlConfig::default());
+    /// assert_eq!(BiCqlConfig::for_budget(Budget::Quick).outer_iterations, 5);
+    /// ```
+    pub fn for_budget(budget: crate::budget::Budget) -> BiCqlConfig {
+        use crate::budget::Budget;
+        let base = BiCqlConfig::default();
+        match budget {
+            Budget::Quick => BiCqlConfig { outer_iterations: 5, q_steps: 500, reward_steps: 100, ..base },
+            Budget::Default => BiCqlConfig { outer_iterations: 20, q_steps: 1000, reward_steps: 200, ..base },
+            Budget::Full => BiCqlConfig { outer_iterations: 50, q_steps: 2000, reward_steps: 500, ..base },
+        }
+    }
+}
+
+impl BiCqlConfig {
     /// Checks the values, naming the field that is off.
     pub fn validate(&self) -> Result<(), BiCqlError> {
         let bad = |field: &str, why: &str| Err(BiCqlError::Config(format!("{field}: {why}")));

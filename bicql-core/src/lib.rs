@@ -47,15 +47,19 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod assets;
 pub mod audit;
 pub mod bc;
 pub mod bench;
 pub mod bicql;
+pub mod budget;
 pub mod dac;
 pub mod dataset;
 pub mod eval;
 pub mod experts;
 pub mod nn;
+pub mod pipeline;
+pub mod plot;
 pub mod policy;
 pub mod replay_buffer;
 pub mod reward;

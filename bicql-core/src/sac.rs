@@ -116,6 +116,32 @@ impl Default for SacConfig {
 }
 
 impl SacConfig {
+    /// SAC on a task ([`SacConfig::preset`]) at a compute budget: 30k env steps (quick), 300k
+    /// (default: the main job's agent), 1M (full, the paper's).
+    ///
+    /// ```
+    /// use bicql_core::{budget::Budget, sac::SacConfig};
+    /// use bicql_envs::Task;
+    /// assert_eq!(SacConfig::for_budget(Budget::Default, Task::Hopper).total_steps, 300_000);
+    /// ```
+    pub fn for_budget(budget: crate::budget::Budget, task: Task) -> SacConfig {
+        use crate::budget::Budget;
+        let base = SacConfig::preset(task);
+        match budget {
+            Budget::Quick => SacConfig {
+                total_steps: 30_000,
+                learning_starts: 5_000,
+                eval_every: 5_000,
+                checkpoint_every: 10_000,
+                ..base
+            },
+            Budget::Default => SacConfig { total_steps: 300_000, eval_every: 10_000, checkpoint_every: 50_000, ..base },
+            Budget::Full => SacConfig { total_steps: 1_000_000, ..base },
+        }
+    }
+}
+
+impl SacConfig {
     /// RL Zoo's SAC settings for a task (its MuJoCo entries are SB3's defaults with
     /// `learning_starts` 10,000, which is what [`SacConfig::default`] holds for all four).
     pub fn preset(task: Task) -> SacConfig {

@@ -84,6 +84,18 @@ impl Default for ValueDiceConfig {
 }
 
 impl ValueDiceConfig {
+    /// Offline ValueDICE at a compute budget: 2k steps (quick), 200k (default), 500k (full).
+    pub fn for_budget(budget: crate::budget::Budget) -> ValueDiceConfig {
+        use crate::budget::Budget;
+        match budget {
+            Budget::Quick => ValueDiceConfig { steps: 2_000, eval_every: 0, ..ValueDiceConfig::default() },
+            Budget::Default => ValueDiceConfig::default(),
+            Budget::Full => ValueDiceConfig { steps: 500_000, ..ValueDiceConfig::default() },
+        }
+    }
+}
+
+impl ValueDiceConfig {
     fn validate(&self) -> Result<(), ValueDiceError> {
         let bad = |field: &str, why: &str| Err(ValueDiceError::Config(format!("{field} {why}")));
         if self.steps == 0 || self.batch_size == 0 || self.eval_episodes == 0 {

@@ -1,0 +1,751 @@
+//! The main job as a library: expert demonstrations → BiCQL-ML → SAC on the learned reward,
+//! measured by the true return → the baselines on the same demonstrations → the reward audit →
+//! a report, all in one run folder.
+//!
+//! A [`RunPlan`] says what to run (one config per stage, each from its `XConfig::for_budget`);
+//! [`run`] carries it out. Every stage writes into its own subfolder of the run folder and is
+//! **skipped** when its `summary.json` is there (it finished), **resumed** from its latest
+//! checkpoint when one is there (it was killed), and **started** otherwise, so a run killed at
+//! any moment and started again with the same plan ends with the same files as one that never
+//! stopped. The reward learner is always called (a finished one returns at once: its loop has
+//! nothing left to do). The folder:
+//!
+//! * `demonstrations.hdf5` — the expert's episodes (D4RL layout); `irl/` — BiCQL-ML (reward,
+//!   critic, `iterations.csv`); `sac/` — SAC on the learned reward (`evals.csv`, policies);
+//!   `bc/`, `valuedice/`, `dac/` — the baselines;
+//! * `audit.json` — the chosen reward's audit ([`crate::audit`]) with this run's BC and SAC
+//!   policies in the bank; `report.md` and `return.svg` — what a person reads;
+//! * `result.json` — a [`RunResult`], the numbers that `bicql results` and `bicql figures` read.
+//!
+//! ```no_run
+//! use bicql_core::{bicql::Preset, budget::Budget, pipeline};
+//! use bicql_envs::Task;
+//! let plan = pipeline::RunPlan::new(Task::Hopper, 10, Budget::Quick, Preset::Gated, 0);
+//! let out = plan.default_out();
+//! let outcome = pipeline::run(&plan, &out, &mut |event| {
+//!     if let pipeline::RunEvent::Finished(stage) = event {
+//!         println!("{stage:?}");
+//!     }
+//! })?;
+//! println!("normalised score {:.1}", outcome.result.normalised_score);
+//! # Ok::<(), pipeline::PipelineError>(())
+//! ```
+
+use crate::audit::{self, AuditError, AuditOptions, AuditReport};
+use crate::bc::{self, BcConfig, BcError, BcSummary};
+use crate::bicql::{self, BiCqlConfig, BiCqlError, IterationStats, LearnOptions, LearnSummary, Preset};
+use crate::budget::Budget;
+use crate::dac::{self, DacConfig};
+use crate::dataset::{generate, Behaviour, Dataset, DatasetError};
+use crate::eval::{normalized_score, steps_to_reach};
+use crate::experts::load_returns;
+use crate::plot::{svg_plot, Series};
+use crate::policy::{Policy, PolicyError};
+use crate::reward::{RewardError, RewardModel, RewardScaling};
+use crate::sac::{self, SacConfig, SacError, SacSummary, TrainOptions};
+use crate::store::{self, StoreError};
+use crate::valuedice::{self, ValueDiceConfig, ValueDiceError, ValueDiceEval, ValueDiceOptions, ValueDiceSummary};
+use bicql_envs::Task;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// What one run does: the task, the demonstrations, and every stage's configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunPlan {
+    pub task: Task,
+    /// Expert trajectories to learn from (the paper's regimes: 1 and 10).
+    pub trajectories: usize,
+    /// The budget the configurations came from (named in the folder, the report and `result.json`).
+    pub budget: Budget,
+    /// Seed of the demonstrations (every stage's own seed is in its config).
+    pub seed: u64,
+    /// The reward learner.
+    pub irl: BiCqlConfig,
+    /// SAC on the learned reward (and DAC's agent, on the same env-step budget).
+    pub sac: SacConfig,
+    /// How SAC sees the learned reward.
+    pub reward_scaling: RewardScaling,
+    /// Behavioural cloning on the same demonstrations (None: skipped).
+    pub bc: Option<BcConfig>,
+    /// Offline ValueDICE on the same demonstrations (None: skipped).
+    pub valuedice: Option<ValueDiceConfig>,
+    /// Online DAC on the same demonstrations (None: skipped).
+    pub dac: Option<DacConfig>,
+}
+
+impl RunPlan {
+    /// The documented run: every stage at `budget` with `seed`, the reward learner's `preset`,
+    /// SAC on the non-negatively scaled reward, BC beside it; ValueDICE and DAC off (they cost
+    /// as much again each: [`RunPlan::with_baselines`]).
+    ///
+    /// ```
+    /// use bicql_core::{bicql::Preset, budget::Budget, pipeline::RunPlan};
+    /// use bicql_envs::Task;
+    /// let plan = RunPlan::new(Task::Walker2d, 1, Budget::Default, Preset::Gated, 2);
+    /// assert_eq!(plan.sac.total_steps, 300_000);
+    /// assert_eq!((plan.irl.seed, plan.sac.seed), (2, 2));
+    /// assert_eq!(plan.setting(), "gated");
+    /// assert_eq!(plan.default_out(), std::path::Path::new("runs/walker2d-1traj-default-gated-seed2"));
+    /// ```
+    pub fn new(task: Task, trajectories: usize, budget: Budget, preset: Preset, seed: u64) -> RunPlan {
+        RunPlan {
+            task,
+            trajectories,
+            budget,
+            seed,
+            irl: preset.apply(BiCqlConfig { seed, ..BiCqlConfig::for_budget(budget) }),
+            sac: SacConfig { seed, ..SacConfig::for_budget(budget, task) },
+            reward_scaling: RewardScaling::NonNegative,
+            bc: Some(BcConfig { seed, ..BcConfig::for_budget(budget) }),
+            valuedice: None,
+            dac: None,
+        }
+    }
+
+    /// The plan with ValueDICE and/or DAC at the plan's budget and seed.
+    pub fn with_baselines(mut self, valuedice: bool, dac: bool) -> RunPlan {
+        let seed = self.seed;
+        self.valuedice = valuedice.then(|| ValueDiceConfig { seed, ..ValueDiceConfig::for_budget(self.budget) });
+        self.dac = dac.then(|| DacConfig { seed, ..DacConfig::default() });
+        self
+    }
+
+    /// The reward learner's setting as the folder names it: the preset whose configuration at
+    /// this budget and seed `irl` is, or `custom`.
+    pub fn setting(&self) -> String {
+        let at_budget = BiCqlConfig { seed: self.seed, ..BiCqlConfig::for_budget(self.budget) };
+        Preset::ALL
+            .into_iter()
+            .find(|p| p.apply(at_budget.clone()) == self.irl)
+            .map_or("custom".into(), |p| p.name().into())
+    }
+
+    /// `runs/<task>-<N>traj-<budget>-<setting>-seed<seed>`.
+    pub fn default_out(&self) -> PathBuf {
+        PathBuf::from("runs").join(format!(
+            "{}-{}traj-{}-{}-seed{}",
+            self.task.name(),
+            self.trajectories,
+            self.budget,
+            self.setting(),
+            self.seed
+        ))
+    }
+
+    /// The stages that report a result, in order (the audit and the report come after them).
+    pub fn stages(&self) -> Vec<Stage> {
+        let mut stages = vec![Stage::Demonstrations, Stage::Reward, Stage::Sac];
+        stages.extend(self.bc.as_ref().map(|_| Stage::Bc));
+        stages.extend(self.valuedice.as_ref().map(|_| Stage::ValueDice));
+        stages.extend(self.dac.as_ref().map(|_| Stage::Dac));
+        stages
+    }
+
+    /// The command that makes this plan's run again (for the report), when the plan is a
+    /// documented one; configurations from files are named as such.
+    fn command(&self, threads: usize) -> String {
+        let mut c = format!(
+            "scripts/bicql --threads {threads} run --task {} --trajectories {} --budget {} --seed {}",
+            self.task.name(),
+            self.trajectories,
+            self.budget,
+            self.seed
+        );
+        match self.setting().as_str() {
+            "custom" => c.push_str(" --irl-config IRL.json"),
+            s => {
+                let _ = write!(c, " --preset {s}");
+            }
+        }
+        if self.sac != (SacConfig { seed: self.seed, ..SacConfig::for_budget(self.budget, self.task) }) {
+            c.push_str(" --sac-config SAC.json");
+        }
+        if self.reward_scaling != RewardScaling::default() {
+            let _ = write!(c, " --reward-scaling {}", self.reward_scaling);
+        }
+        if self.bc.is_none() {
+            c.push_str(" --no-bc");
+        }
+        if self.valuedice.is_some() {
+            c.push_str(" --valuedice");
+        }
+        if self.dac.is_some() {
+            c.push_str(" --dac");
+        }
+        c
+    }
+}
+
+/// A stage of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    Demonstrations,
+    Reward,
+    Sac,
+    Bc,
+    ValueDice,
+    Dac,
+}
+
+/// What [`run`] tells its caller as it goes (for progress bars and printing).
+#[derive(Debug)]
+pub enum RunEvent<'a> {
+    /// A stage starts or resumes training: `total` is its length in the unit of its progress
+    /// (outer iterations, env steps, ValueDICE steps).
+    Training { stage: Stage, total: u64 },
+    /// BiCQL-ML finished an outer iteration.
+    Iteration(&'a IterationStats),
+    /// SAC (on the learned reward, or DAC's agent) made progress.
+    Agent(&'a sac::Progress),
+    /// ValueDICE measured its policy.
+    ValueDice(&'a ValueDiceEval),
+    /// A stage is done (trained now, or found finished).
+    Finished(StageOutcome),
+    /// The reward audit is written.
+    Audited(&'a AuditReport),
+}
+
+/// A finished stage's key numbers.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StageOutcome {
+    Demonstrations {
+        transitions: usize,
+        mean_return: f64,
+    },
+    Reward {
+        iterations: usize,
+        selected_iteration: usize,
+        expert_log_likelihood: Option<f64>,
+        held_out_log_likelihood: Option<f64>,
+    },
+    /// A policy-producing stage (SAC, BC, ValueDICE, DAC): its last evaluation.
+    Policy {
+        stage: Stage,
+        env_steps: u64,
+        final_return: f64,
+        normalised_score: f64,
+    },
+}
+
+/// Why a run stopped: the failing stage's own error (which names its file or field).
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    #[error("the plan: {0}")]
+    Plan(String),
+    #[error(
+        "{source}\nbicql run needs the shipped expert of {gym_id} in {}; make one with \
+         `bicql sac --task {task} --out RUN` and `bicql experts --run RUN --out {}`",
+        dir.display(), dir.display()
+    )]
+    NoExpert {
+        gym_id: &'static str,
+        task: &'static str,
+        dir: PathBuf,
+        #[source]
+        source: StoreError,
+    },
+    #[error(transparent)]
+    Assets(#[from] crate::assets::AssetsError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    #[error(transparent)]
+    Reward(#[from] RewardError),
+    #[error(transparent)]
+    BiCql(#[from] BiCqlError),
+    #[error(transparent)]
+    Sac(#[from] SacError),
+    #[error(transparent)]
+    Bc(#[from] BcError),
+    #[error(transparent)]
+    ValueDice(#[from] ValueDiceError),
+    #[error(transparent)]
+    Audit(#[from] AuditError),
+}
+
+/// What a finished run returns: its `result.json`, and the audit.
+#[derive(Debug, Clone)]
+pub struct RunOutcome {
+    pub result: RunResult,
+    pub audit: AuditReport,
+    /// `report.md` and `return.svg` in the run folder.
+    pub report: PathBuf,
+    pub plot: PathBuf,
+}
+
+/// Runs `plan` into `out` (or resumes it there), taking the shipped expert and audit bank from
+/// [`crate::assets`]. The thread count of the calling rayon pool is part of the result's
+/// identity: the same plan on the same count gives the same bits.
+pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -> Result<RunOutcome, PipelineError> {
+    if plan.trajectories == 0 {
+        return Err(PipelineError::Plan("trajectories must be at least 1".into()));
+    }
+    let task = plan.task;
+    let policies = crate::assets::policies_dir(task)?;
+    let returns = load_returns(&policies).map_err(|source| PipelineError::NoExpert {
+        gym_id: task.gym_id(),
+        task: task.name(),
+        dir: policies.clone(),
+        source,
+    })?;
+    let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
+    let score = |r: f64| normalized_score(r, random, expert);
+
+    // One process per run folder (its stages lock their own subfolders too).
+    let _lock = store::OutputLock::acquire(out)?;
+
+    // 1. The demonstrations.
+    let data_path = out.join("demonstrations.hdf5");
+    let data = match Dataset::read_hdf5(&data_path) {
+        Ok(d) => d,
+        Err(_) => {
+            let policy = Policy::load(&policies.join("expert"))?;
+            let mut d = generate(
+                task,
+                &[(Behaviour::Policy { name: "expert", policy: &policy }, true)],
+                plan.trajectories,
+                plan.seed,
+                "expert",
+            )?;
+            d.metadata.source = serde_json::json!({
+                "policies": format!("assets/policies/{}", task.name()),
+                "stage": "bicql run",
+            });
+            d.write_hdf5(&data_path)?;
+            d
+        }
+    };
+    data.check(&data_path, Some(task))?;
+    let episodes = &data.metadata.episodes;
+    let demo_return = episodes.iter().map(|e| e.episode_return).sum::<f64>() / episodes.len().max(1) as f64;
+    on_event(RunEvent::Finished(StageOutcome::Demonstrations { transitions: data.len(), mean_return: demo_return }));
+
+    // 2. The reward (a finished learner resumes to its end at once).
+    let irl_dir = out.join("irl");
+    let reward_dir = irl_dir.join("reward");
+    on_event(RunEvent::Training { stage: Stage::Reward, total: plan.irl.outer_iterations as u64 });
+    let history: LearnSummary = bicql::learn(
+        &data,
+        Some(task.name()),
+        &plan.irl,
+        &irl_dir,
+        &LearnOptions { resume: has_checkpoint(&irl_dir)?, stop_after: None },
+        &mut |s| on_event(RunEvent::Iteration(s)),
+    )?;
+    let chosen = history.history.get(history.selected_iteration.wrapping_sub(1));
+    on_event(RunEvent::Finished(StageOutcome::Reward {
+        iterations: history.iterations,
+        selected_iteration: history.selected_iteration,
+        expert_log_likelihood: chosen.map(|l| l.expert_log_likelihood),
+        held_out_log_likelihood: chosen.and_then(|l| l.held_out_log_likelihood),
+    }));
+
+    // 3. SAC on the learned reward (scaled with its statistics on the data), measured by the true return.
+    let sac_dir = out.join("sac");
+    let summary: SacSummary = finished_or(&sac_dir, || {
+        let mut reward = RewardModel::load(&reward_dir)?.scaled(plan.reward_scaling);
+        on_event(RunEvent::Training { stage: Stage::Sac, total: plan.sac.total_steps });
+        let options = TrainOptions { resume: has_checkpoint(&sac_dir)?, stop_at: None };
+        Ok(sac::train(task, &plan.sac, &mut reward, &sac_dir, &options, &mut |p| on_event(RunEvent::Agent(p)))?)
+    })?;
+    let curve = eval_curve(&sac_dir);
+    let final_return = summary.last_eval.map_or(f64::NAN, |e| e.1);
+    let to_90 = steps_to_reach(&curve, random + 0.9 * (expert - random));
+    on_event(RunEvent::Finished(StageOutcome::Policy {
+        stage: Stage::Sac,
+        env_steps: summary.env_steps,
+        final_return,
+        normalised_score: score(final_return),
+    }));
+
+    // 4. Behavioural cloning on the same demonstrations (seconds to a minute).
+    let bc_dir = out.join("bc");
+    let bc_final = match &plan.bc {
+        None => None,
+        Some(config) => {
+            let s: BcSummary = finished_or(&bc_dir, || Ok(bc::train(&data, task, config, &bc_dir, &mut |_| {})?))?;
+            let last = s.evals.last().map(|e| (e.mean_return, e.std_return));
+            let r = last.map_or(f64::NAN, |l| l.0);
+            on_event(RunEvent::Finished(StageOutcome::Policy {
+                stage: Stage::Bc,
+                env_steps: 0,
+                final_return: r,
+                normalised_score: score(r),
+            }));
+            last
+        }
+    };
+
+    // 5. Offline ValueDICE on the same demonstrations.
+    let vd_dir = out.join("valuedice");
+    let vd_final = match &plan.valuedice {
+        None => None,
+        Some(config) => {
+            let s: ValueDiceSummary = finished_or(&vd_dir, || {
+                on_event(RunEvent::Training { stage: Stage::ValueDice, total: config.steps as u64 });
+                let options = ValueDiceOptions { resume: has_checkpoint(&vd_dir)?, stop_at: None };
+                Ok(valuedice::train(&data, task, config, &vd_dir, &options, &mut |e| on_event(RunEvent::ValueDice(e)))?)
+            })?;
+            let last = s.evals.last().map(|e| (e.mean_return, e.std_return));
+            let r = last.map_or(f64::NAN, |l| l.0);
+            on_event(RunEvent::Finished(StageOutcome::Policy {
+                stage: Stage::ValueDice,
+                env_steps: 0,
+                final_return: r,
+                normalised_score: score(r),
+            }));
+            last
+        }
+    };
+
+    // 6. Online DAC on the same demonstrations and env-step budget.
+    let dac_dir = out.join("dac");
+    let mut dac_curve = Vec::new();
+    let dac_final = match &plan.dac {
+        None => None,
+        Some(config) => {
+            let s: SacSummary = finished_or(&dac_dir, || {
+                on_event(RunEvent::Training { stage: Stage::Dac, total: plan.sac.total_steps });
+                let options = TrainOptions { resume: has_checkpoint(&dac_dir)?, stop_at: None };
+                Ok(dac::train(&data, task, &plan.sac, config, &dac_dir, &options, &mut |p| {
+                    on_event(RunEvent::Agent(p))
+                })?)
+            })?;
+            dac_curve = eval_curve(&dac_dir);
+            let r = s.last_eval.map_or(f64::NAN, |e| e.1);
+            on_event(RunEvent::Finished(StageOutcome::Policy {
+                stage: Stage::Dac,
+                env_steps: s.env_steps,
+                final_return: r,
+                normalised_score: score(r),
+            }));
+            s.last_eval.map(|e| (e.1, e.2))
+        }
+    };
+
+    // The reward audit: the chosen reward as SAC saw it, against the bank, with this run's BC
+    // and SAC policies in it (forward passes: seconds).
+    let audit_report = {
+        let reward = RewardModel::load(&reward_dir)?.scaled(plan.reward_scaling);
+        let extra = [("bc", bc_dir.join("policy")), ("sac-on-this-reward", sac_dir.join("policy"))]
+            .into_iter()
+            .filter(|(_, dir)| dir.join("policy.json").exists())
+            .map(|(name, dir)| (name.to_string(), dir))
+            .collect();
+        let bank = audit::shipped_bank(task, true, extra)?;
+        let report = audit::audit(task, &reward, &bank, &AuditOptions::default())?;
+        store::write_json(&out.join("audit.json"), &report)?;
+        on_event(RunEvent::Audited(&report));
+        report
+    };
+
+    // The report.
+    let title = format!("{}: SAC on the BiCQL-ML reward ({})", task.gym_id(), trajectories_text(plan.trajectories));
+    let as_points = |c: &[(u64, f64)]| c.iter().map(|&(s, r)| (s as f64, r)).collect::<Vec<_>>();
+    let mut series = vec![
+        Series::curve("SAC on learned r", "#1f77b4", as_points(&curve)),
+        Series::level("expert", "#2ca02c", expert),
+        Series::level("random", "#d62728", random),
+    ];
+    series.extend(bc_final.map(|(r, _)| Series::level("BC (offline)", "#ff7f0e", r)));
+    series.extend(vd_final.map(|(r, _)| Series::level("ValueDICE (offline)", "#9467bd", r)));
+    if !dac_curve.is_empty() {
+        series.push(Series::curve("DAC (online)", "#8c564b", as_points(&dac_curve)));
+    }
+    let plot = out.join("return.svg");
+    store::write_atomic(&plot, svg_plot(&title, &series).as_bytes())?;
+    let threads = rayon::current_num_threads();
+    let result = RunResult {
+        task: task.name().into(),
+        trajectories: plan.trajectories,
+        budget: plan.budget.to_string(),
+        seed: plan.seed,
+        threads,
+        reward_scaling: plan.reward_scaling.to_string(),
+        preset: preset_of(&plan.irl),
+        audit_min_margin: Some(audit_report.min_margin),
+        audit_expert_paid_most: Some(audit_report.expert_paid_most),
+        proposal: serde_json::to_value(plan.irl.proposal).map_err(|e| PipelineError::Plan(e.to_string()))?,
+        demonstrations: data.len(),
+        demonstration_return: demo_return,
+        final_return,
+        final_return_std: summary.last_eval.map_or(f64::NAN, |e| e.2),
+        normalised_score: score(final_return),
+        best_return: curve.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max),
+        steps_to_90: to_90,
+        env_steps: summary.env_steps,
+        expert_return: expert,
+        random_return: random,
+        outer_iterations: history.iterations,
+        selected_iteration: history.selected_iteration,
+        chosen_reward_change: chosen.and_then(|l| l.reward_change),
+        chosen_spearman: chosen.and_then(|l| l.spearman_true_reward),
+        bc_final_return: bc_final.map(|b| b.0),
+        bc_normalised_score: bc_final.map(|b| score(b.0)),
+        valuedice_final_return: vd_final.map(|b| b.0),
+        valuedice_normalised_score: vd_final.map(|b| score(b.0)),
+        dac_final_return: dac_final.map(|b| b.0),
+        dac_normalised_score: dac_final.map(|b| score(b.0)),
+        dac_steps_to_90: dac_final.and_then(|_| steps_to_reach(&dac_curve, random + 0.9 * (expert - random))),
+    };
+    let markdown = report_markdown(plan, &result, &history, &summary, [bc_final, vd_final, dac_final])
+        + &format!("\n## Reward audit (`audit.json`)\n\n{}", audit::table(&audit_report))
+        + &format!(
+            "\nReproduce: `{}` (the same thread count gives the same numbers, bit for bit).\n",
+            plan.command(threads)
+        );
+    let report = out.join("report.md");
+    store::write_atomic(&report, markdown.as_bytes())?;
+    store::write_json(&out.join("result.json"), &result)?;
+    Ok(RunOutcome { result, audit: audit_report, report, plot })
+}
+
+/// "1 expert trajectory", "10 expert trajectories".
+pub fn trajectories_text(n: usize) -> String {
+    format!("{n} expert {}", if n == 1 { "trajectory" } else { "trajectories" })
+}
+
+/// The preset whose gate `config` has (`paper`, `gated`), or `custom` (as in `result.json`:
+/// the preset says which variant of the learner ran, whatever the budget).
+pub fn preset_of(config: &BiCqlConfig) -> String {
+    Preset::ALL.into_iter().find(|p| p.apply(config.clone()) == *config).map_or("custom".into(), |p| p.name().into())
+}
+
+/// A stage's summary: its `summary.json` once it has finished (a run started again skips it),
+/// else what `compute` returns (training it, or resuming it from its checkpoint).
+fn finished_or<S: serde::de::DeserializeOwned>(
+    dir: &Path,
+    compute: impl FnOnce() -> Result<S, PipelineError>,
+) -> Result<S, PipelineError> {
+    match store::read_json::<S>(&dir.join("summary.json")) {
+        Ok(s) => Ok(s),
+        Err(_) => compute(),
+    }
+}
+
+/// Whether a stage's folder holds a checkpoint to resume from.
+fn has_checkpoint(dir: &Path) -> Result<bool, StoreError> {
+    Ok(store::Checkpoints::new(dir.join("checkpoints")).latest()?.is_some())
+}
+
+/// `(env step, mean true return)` of a SAC run's evaluations (its `evals.csv`; empty when there
+/// is none yet).
+pub fn eval_curve(run: &Path) -> Vec<(u64, f64)> {
+    parse_eval_curve(&std::fs::read_to_string(run.join("evals.csv")).unwrap_or_default())
+}
+
+/// `(env step, mean true return)` rows of an `evals.csv` text (header skipped, malformed rows
+/// left out).
+///
+/// ```
+/// let curve = bicql_core::pipeline::parse_eval_curve("step,mean_return,std\n10000,12.5,1\nbad\n20000,30,2\n");
+/// assert_eq!(curve, vec![(10_000, 12.5), (20_000, 30.0)]);
+/// ```
+pub fn parse_eval_curve(evals: &str) -> Vec<(u64, f64)> {
+    evals
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut f = l.split(',');
+            Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
+        })
+        .collect()
+}
+
+fn paper_preset() -> String {
+    Preset::Paper.name().into()
+}
+
+/// `result.json` of a run: the numbers of its report, for tables over many runs (`bicql
+/// results`) and the figures (`bicql figures`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunResult {
+    pub task: String,
+    pub trajectories: usize,
+    pub budget: String,
+    pub seed: u64,
+    /// The thread count it ran with (results are identical for the same count).
+    #[serde(default)]
+    pub threads: usize,
+    pub reward_scaling: String,
+    /// The reward learner's preset (`paper`, `gated`), or `custom` for a configuration that is
+    /// neither; runs from before presets existed are the paper's.
+    #[serde(default = "paper_preset")]
+    pub preset: String,
+    /// The reward audit of the chosen reward (bicql audit): the smallest margin and whether the
+    /// expert is paid most (absent in runs from before the audit existed).
+    #[serde(default)]
+    pub audit_min_margin: Option<f64>,
+    #[serde(default)]
+    pub audit_expert_paid_most: Option<bool>,
+    pub proposal: serde_json::Value,
+    pub demonstrations: usize,
+    pub demonstration_return: f64,
+    /// The last evaluation's mean true return (10 deterministic episodes) and its std.
+    pub final_return: f64,
+    pub final_return_std: f64,
+    pub normalised_score: f64,
+    /// The best evaluation on the way (not a selection: reported beside the final one).
+    pub best_return: f64,
+    pub steps_to_90: Option<u64>,
+    pub env_steps: u64,
+    pub expert_return: f64,
+    pub random_return: f64,
+    pub outer_iterations: usize,
+    /// The outer iteration whose reward SAC was trained on.
+    pub selected_iteration: usize,
+    pub chosen_reward_change: Option<f64>,
+    pub chosen_spearman: Option<f64>,
+    /// The behavioural-cloning baseline on the same demonstrations (absent with --no-bc).
+    #[serde(default)]
+    pub bc_final_return: Option<f64>,
+    #[serde(default)]
+    pub bc_normalised_score: Option<f64>,
+    /// The offline ValueDICE baseline on the same demonstrations (with --valuedice).
+    #[serde(default)]
+    pub valuedice_final_return: Option<f64>,
+    #[serde(default)]
+    pub valuedice_normalised_score: Option<f64>,
+    /// The online DAC baseline on the same demonstrations and env-step budget (with --dac).
+    #[serde(default)]
+    pub dac_final_return: Option<f64>,
+    #[serde(default)]
+    pub dac_normalised_score: Option<f64>,
+    #[serde(default)]
+    pub dac_steps_to_90: Option<u64>,
+}
+
+/// The markdown report of a run (the audit and the command follow it).
+fn report_markdown(
+    plan: &RunPlan,
+    result: &RunResult,
+    irl: &LearnSummary,
+    sac: &SacSummary,
+    baselines: [Option<(f64, f64)>; 3],
+) -> String {
+    let mut m = String::new();
+    let (expert, random) = (result.expert_return, result.random_return);
+    let _ = writeln!(
+        m,
+        "# bicql run: {}, {}, budget {}\n",
+        plan.task.gym_id(),
+        trajectories_text(plan.trajectories),
+        plan.budget
+    );
+    let _ = writeln!(m, "![true return vs env steps](return.svg)\n");
+    let _ = writeln!(m, "| quantity | value |\n|---|---|");
+    let final_eval = sac.last_eval.map_or("-".into(), |(s, r, sd)| format!("{r:.1} ± {sd:.1} (at {s} env steps)"));
+    let _ = writeln!(m, "| final true return (10 deterministic episodes) | {final_eval} |");
+    let _ =
+        writeln!(m, "| normalised score 100·(R − R_random)/(R_expert − R_random) | {:.1} |", result.normalised_score);
+    let _ = writeln!(m, "| shipped expert / uniform random return | {expert:.1} / {random:.1} |");
+    let _ = writeln!(
+        m,
+        "| env steps to reach a normalised score of 90 | {} |",
+        result.steps_to_90.map_or("not reached".into(), |s| s.to_string())
+    );
+    let _ = writeln!(m, "| env steps used (SAC; reward learning uses none) | {} |", sac.env_steps);
+    let _ = writeln!(m, "| learned reward as SAC sees it | {} |", plan.reward_scaling);
+    let _ = writeln!(m, "| reward learner | {} |", result.preset);
+    let _ = writeln!(
+        m,
+        "| demonstrations | {} transitions, mean true return {:.1} |",
+        result.demonstrations, result.demonstration_return
+    );
+    let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
+    for (name, result) in ["BC (offline)", "ValueDICE (offline)", "DAC (online, same env steps)"].iter().zip(baselines)
+    {
+        if let Some((r, sd)) = result {
+            let _ = writeln!(
+                m,
+                "| baseline: {name} on the same demonstrations | {r:.1} ± {sd:.1} (normalised {:.1}) |",
+                normalized_score(r, random, expert)
+            );
+        }
+    }
+    let _ = writeln!(m, "\n## BiCQL-ML, per outer iteration\n");
+    let _ = writeln!(
+        m,
+        "SAC was trained on the reward of iteration {} ({}).\n",
+        irl.selected_iteration,
+        if irl.selected_iteration == irl.iterations {
+            "the last one"
+        } else {
+            "the best held-out expert log-likelihood"
+        }
+    );
+    let _ = writeln!(m, "| iteration | expert log-likelihood | held-out (M = 500) | reward change | r on D_E | Spearman with true r | Bellman error | CQL gap | V̂ (M = 10 / 50 / 500) |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|");
+    let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
+    for s in &irl.history {
+        let _ = writeln!(
+            m,
+            "| {}{} | {:.3} | {} | {} | {:.3} ± {:.3} | {} | {:.3} | {:.3} | {:.2} / {:.2} / {:.2} |",
+            s.iteration,
+            if s.iteration == irl.selected_iteration { " (chosen)" } else { "" },
+            s.expert_log_likelihood,
+            opt(s.held_out_log_likelihood),
+            opt(s.reward_change),
+            s.reward_mean_expert,
+            s.reward_std_expert,
+            opt(s.spearman_true_reward),
+            s.bellman_error,
+            s.cql_gap,
+            s.soft_value_m10,
+            s.soft_value_m50,
+            s.soft_value_m500
+        );
+    }
+    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies), `bc/`, `valuedice/` and `dac/` (the baselines' policies and `evals.csv`).");
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plan_names_its_setting_and_its_folder() {
+        let plan = RunPlan::new(Task::Hopper, 10, Budget::Quick, Preset::Paper, 0);
+        assert_eq!(plan.setting(), "paper");
+        assert_eq!(plan.default_out(), Path::new("runs/hopper-10traj-quick-paper-seed0"));
+        assert_eq!(plan.stages(), vec![Stage::Demonstrations, Stage::Reward, Stage::Sac, Stage::Bc]);
+        // Another learner's field: a custom configuration, named as such.
+        let mut custom = plan.clone();
+        custom.irl.alpha = 1.0;
+        assert_eq!(custom.setting(), "custom");
+        assert!(custom.command(1).contains("--irl-config"), "{}", custom.command(1));
+        // The baselines at the plan's budget and seed.
+        let both = RunPlan::new(Task::Hopper, 1, Budget::Quick, Preset::Gated, 7).with_baselines(true, true);
+        assert_eq!(both.valuedice.as_ref().map(|c| (c.steps, c.seed)), Some((2_000, 7)));
+        assert_eq!(both.dac.as_ref().map(|c| c.seed), Some(7));
+        assert_eq!(both.stages().len(), 6);
+        assert_eq!(
+            both.command(2),
+            "scripts/bicql --threads 2 run --task hopper --trajectories 1 --budget quick --seed 7 --preset gated \
+             --valuedice --dac"
+        );
+    }
+
+    #[test]
+    fn the_preset_of_a_configuration_ignores_the_budget() {
+        let quick = BiCqlConfig::for_budget(Budget::Quick);
+        assert_eq!(preset_of(&Preset::Gated.apply(quick.clone())), "gated");
+        assert_eq!(preset_of(&quick), "paper");
+    }
+
+    #[test]
+    fn a_plan_with_no_trajectories_is_refused_before_anything_is_written() {
+        let mut plan = RunPlan::new(Task::Hopper, 1, Budget::Quick, Preset::Gated, 0);
+        plan.trajectories = 0;
+        let out = std::env::temp_dir().join(format!("bicql-pipeline-none-{}", std::process::id()));
+        let err = run(&plan, &out, &mut |_| {}).unwrap_err();
+        assert!(err.to_string().contains("trajectories"), "{err}");
+        assert!(!out.exists());
+    }
+}
