@@ -40,21 +40,13 @@ pub struct DacArgs {
     /// A JSON file of SacConfig fields replacing the budget's SAC settings.
     #[arg(long)]
     sac_config: Option<PathBuf>,
-    /// Continue the run in --out from its latest checkpoint (its configuration is reused;
-    /// --steps may extend it).
-    #[arg(long)]
-    resume: bool,
-    /// Stop after this env step as if interrupted (resume later with --resume).
-    #[arg(long)]
-    stop_at: Option<u64>,
-    /// No progress bar.
-    #[arg(long)]
-    quiet: bool,
+    #[command(flatten)]
+    control: crate::args::RunControl,
 }
 
 pub fn run(args: DacArgs) -> anyhow::Result<ExitCode> {
     let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
-    let (mut sac_config, config): (SacConfig, DacConfig) = if args.resume {
+    let (mut sac_config, config): (SacConfig, DacConfig) = if args.control.resume {
         anyhow::ensure!(
             args.config.is_none() && args.sac_config.is_none() && args.seed.is_none(),
             "--resume continues the run's own configuration ({} and {}); only --steps may change it",
@@ -81,8 +73,8 @@ pub fn run(args: DacArgs) -> anyhow::Result<ExitCode> {
     if let Some(steps) = args.steps {
         sac_config.total_steps = steps;
     }
-    let bar = crate::progress::bar(sac_config.total_steps, "DAC env steps", args.quiet);
-    let options = TrainOptions { resume: args.resume, stop_at: args.stop_at };
+    let bar = crate::progress::bar(sac_config.total_steps, "DAC env steps", args.control.quiet);
+    let options = TrainOptions { resume: args.control.resume, stop_at: args.control.stop_at };
     let summary = train(&data, task, &sac_config, &config, &args.out, &options, &mut |p| show_progress(&bar, p))?;
     bar.finish_and_clear();
     println!(

@@ -26,10 +26,6 @@ pub struct SacArgs {
     /// Output folder (logs, evaluations, policies, checkpoints).
     #[arg(long)]
     out: PathBuf,
-    /// Continue the run in --out from its latest checkpoint (its configuration is reused;
-    /// --steps may extend it).
-    #[arg(long)]
-    resume: bool,
     /// A JSON file of SacConfig fields to override the task's preset (the rest keep defaults).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -39,9 +35,6 @@ pub struct SacArgs {
     /// Write a checkpoint every N env steps.
     #[arg(long)]
     checkpoint_every: Option<u64>,
-    /// Stop after this env step as if interrupted (resume later with --resume).
-    #[arg(long)]
-    stop_at: Option<u64>,
     /// Train on this learned reward (a `bicql irl` reward folder) instead of the task's; the
     /// true return is still what is evaluated and logged. Pass it again with --resume.
     /// Given several times, each transition is paid the lowest of the learned rewards (each
@@ -53,13 +46,12 @@ pub struct SacArgs {
     /// covers is worth less than ending the episode). Needs --reward.
     #[arg(long)]
     reward_scaling: Option<RewardScaling>,
-    /// No progress bar (logs still go to the files).
-    #[arg(long)]
-    quiet: bool,
+    #[command(flatten)]
+    control: crate::args::RunControl,
 }
 
 fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
-    let mut config = if args.resume {
+    let mut config = if args.control.resume {
         let path = args.out.join("config.json");
         let saved: serde_json::Value = store::read_json(&path)?;
         serde_json::from_value(saved["config"].clone())
@@ -73,7 +65,7 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
     if let Some(steps) = args.steps {
         config.total_steps = steps;
     }
-    if !args.resume {
+    if !args.control.resume {
         if let Some(seed) = args.seed {
             config.seed = seed;
         }
@@ -102,8 +94,8 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
 
 pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
     let config = config_for(&args)?;
-    let bar = crate::progress::bar(config.total_steps, "env steps", args.quiet);
-    let options = TrainOptions { resume: args.resume, stop_at: args.stop_at };
+    let bar = crate::progress::bar(config.total_steps, "env steps", args.control.quiet);
+    let options = TrainOptions { resume: args.control.resume, stop_at: args.control.stop_at };
     let scaling = args.reward_scaling.unwrap_or_default();
     let mut models = Vec::new();
     for dir in &args.reward {

@@ -27,20 +27,13 @@ pub struct ValueDiceArgs {
     /// A JSON file of ValueDiceConfig fields (the rest keep their defaults).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Continue the run in --out from its latest checkpoint (its configuration is reused; --steps may extend it).
-    #[arg(long)]
-    resume: bool,
-    /// Stop after this step as if interrupted (resume later with --resume).
-    #[arg(long)]
-    stop_at: Option<usize>,
-    /// No progress lines.
-    #[arg(long)]
-    quiet: bool,
+    #[command(flatten)]
+    control: crate::args::RunControl,
 }
 
 pub fn run(args: ValueDiceArgs) -> anyhow::Result<ExitCode> {
     let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
-    let mut config = if args.resume {
+    let mut config = if args.control.resume {
         let path = args.out.join("config.json");
         let saved: serde_json::Value = store::read_json(&path)?;
         anyhow::ensure!(
@@ -62,8 +55,8 @@ pub fn run(args: ValueDiceArgs) -> anyhow::Result<ExitCode> {
     if let Some(seed) = args.seed {
         config.seed = seed;
     }
-    let quiet = args.quiet;
-    let options = ValueDiceOptions { resume: args.resume, stop_at: args.stop_at };
+    let quiet = args.control.quiet;
+    let options = ValueDiceOptions { resume: args.control.resume, stop_at: args.control.stop_at.map(|s| s as usize) };
     let summary = train(&data, task, &config, &args.out, &options, &mut |e| {
         if !quiet {
             eprintln!(
