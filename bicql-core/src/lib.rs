@@ -18,9 +18,23 @@
 //! * [`replay_buffer`]: the ring of transitions off-policy learners sample from.
 //! * [`support`]: the distance to the demonstrations, and the gate that pays a reward only near them.
 //! * [`store`]: atomic file writes, JSON and safetensors tensor files.
-
+//! * [`pipeline`]: the main job (`bicql run`) as a library: plan, stage runner with its resume rules, `result.json`.
+//! * [`budget`]: one compute budget for every stage; [`assets`]: the shipped policies, embedded;
+//!   [`plot`]: SVG charts.
 //!
-//! From demonstrations to an agent trained on the learned reward, auditing the reward first:
+//! The whole main job (`bicql run`: same folder, same `result.json`, same bits):
+//!
+//! ```no_run
+//! use bicql_core::{bicql::Preset, budget::Budget, pipeline};
+//! use bicql_envs::Task;
+//!
+//! let plan = pipeline::RunPlan::new(Task::Hopper, 10, Budget::Default, Preset::Gated, 0);
+//! let outcome = pipeline::run(&plan, &plan.default_out(), &mut |_event| {})?;
+//! println!("normalised score {:.1}", outcome.result.normalised_score);
+//! # Ok::<(), bicql_core::pipeline::PipelineError>(())
+//! ```
+//!
+//! From demonstrations to an agent trained on the learned reward, stage by stage, auditing the reward first:
 //!
 //! ```no_run
 //! use bicql_core::{audit, bicql, dataset::Dataset, reward, sac};
@@ -33,7 +47,7 @@
 //! let mut reward =
 //!     reward::RewardModel::load(&learned.reward_dir.unwrap())?.scaled(reward::RewardScaling::NonNegative);
 //! // Before training an agent on it: does it pay the expert more than everything else?
-//! let bank = audit::standard_bank(Task::Hopper, Path::new("assets/policies/hopper"), &[])?;
+//! let bank = audit::shipped_bank(Task::Hopper, true, Vec::new())?; // shipped policies, kept exploits
 //! let report = audit::audit(Task::Hopper, &reward, &bank, &audit::AuditOptions::default())?;
 //! assert!(report.expert_paid_most, "{} is paid as much as the expert", report.worst_set);
 //! let summary = sac::train(
