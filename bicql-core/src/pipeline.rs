@@ -54,6 +54,7 @@ use thiserror::Error;
 /// What one run does: the task, the demonstrations, and every stage's configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunPlan {
+    /// The task the demonstrations, the learner and every agent run on.
     pub task: Task,
     /// Expert trajectories to learn from (the paper's regimes: 1 and 10).
     pub trajectories: usize,
@@ -181,11 +182,17 @@ impl RunPlan {
 /// A stage of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
+    /// The expert's episodes, generated from the shipped expert (`demonstrations.hdf5`).
     Demonstrations,
+    /// BiCQL-ML learning the reward (`irl/`).
     Reward,
+    /// SAC on the learned reward, measured by the true return (`sac/`).
     Sac,
+    /// Behavioural cloning on the same demonstrations (`bc/`).
     Bc,
+    /// Offline ValueDICE on the same demonstrations (`valuedice/`).
     ValueDice,
+    /// Online DAC on the same demonstrations and env-step budget (`dac/`).
     Dac,
 }
 
@@ -194,7 +201,12 @@ pub enum Stage {
 pub enum RunEvent<'a> {
     /// A stage starts or resumes training: `total` is its length in the unit of its progress
     /// (outer iterations, env steps, ValueDICE steps).
-    Training { stage: Stage, total: u64 },
+    Training {
+        /// The stage.
+        stage: Stage,
+        /// Its length: outer iterations, env steps or ValueDICE steps.
+        total: u64,
+    },
     /// BiCQL-ML finished an outer iteration.
     Iteration(&'a IterationStats),
     /// SAC (on the learned reward, or DAC's agent) made progress.
@@ -210,21 +222,33 @@ pub enum RunEvent<'a> {
 /// A finished stage's key numbers.
 #[derive(Debug, Clone, PartialEq)]
 pub enum StageOutcome {
+    /// The demonstrations are there.
     Demonstrations {
+        /// Transitions in the dataset (all of them the expert's).
         transitions: usize,
+        /// Mean true return of its episodes.
         mean_return: f64,
     },
+    /// The reward is learned.
     Reward {
+        /// Outer iterations run (the selection rule may stop before the configured count).
         iterations: usize,
+        /// The iteration whose reward SAC is trained on (1-based).
         selected_iteration: usize,
+        /// The demonstrations' log-likelihood under the chosen iteration's soft policy.
         expert_log_likelihood: Option<f64>,
+        /// The same on held-out expert transitions (M = 500 soft-value samples).
         held_out_log_likelihood: Option<f64>,
     },
     /// A policy-producing stage (SAC, BC, ValueDICE, DAC): its last evaluation.
     Policy {
+        /// Which stage.
         stage: Stage,
+        /// Env steps it took (0 for the offline learners).
         env_steps: u64,
+        /// Mean true return of its last evaluation (deterministic episodes).
         final_return: f64,
+        /// 100·(R − R_random)/(R_expert − R_random) against the shipped returns.
         normalised_score: f64,
     },
 }
@@ -232,6 +256,7 @@ pub enum StageOutcome {
 /// Why a run stopped: the failing stage's own error (which names its file or field).
 #[derive(Debug, Error)]
 pub enum PipelineError {
+    /// The plan cannot run as given (the message says which field).
     #[error("the plan: {0}")]
     Plan(String),
     #[error(
@@ -239,31 +264,46 @@ pub enum PipelineError {
          `bicql sac --task {task} --out RUN` and `bicql experts --run RUN --out {}`",
         dir.display(), dir.display()
     )]
+    /// The task has no shipped expert (its `returns.json` cannot be read).
     NoExpert {
+        /// The task's Gymnasium id, for the message.
         gym_id: &'static str,
+        /// The task's command-line name, for the commands that make an expert.
         task: &'static str,
+        /// The folder the expert was looked for in.
         dir: PathBuf,
+        /// Why `returns.json` could not be read.
         #[source]
         source: StoreError,
     },
+    /// The shipped assets could not be made available.
     #[error(transparent)]
     Assets(#[from] crate::assets::AssetsError),
+    /// A file of the run folder could not be read or written.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The demonstrations could not be generated, read or checked.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// The shipped expert policy could not be loaded.
     #[error(transparent)]
     Policy(#[from] PolicyError),
+    /// The learned reward could not be loaded.
     #[error(transparent)]
     Reward(#[from] RewardError),
+    /// The reward learner stopped.
     #[error(transparent)]
     BiCql(#[from] BiCqlError),
+    /// SAC (or DAC's agent) stopped.
     #[error(transparent)]
     Sac(#[from] SacError),
+    /// Behavioural cloning stopped.
     #[error(transparent)]
     Bc(#[from] BcError),
+    /// ValueDICE stopped.
     #[error(transparent)]
     ValueDice(#[from] ValueDiceError),
+    /// The reward audit could not run.
     #[error(transparent)]
     Audit(#[from] AuditError),
 }
@@ -271,10 +311,13 @@ pub enum PipelineError {
 /// What a finished run returns: its `result.json`, and the audit.
 #[derive(Debug, Clone)]
 pub struct RunOutcome {
+    /// What `result.json` holds.
     pub result: RunResult,
+    /// The chosen reward's audit (`audit.json`).
     pub audit: AuditReport,
-    /// `report.md` and `return.svg` in the run folder.
+    /// `report.md` in the run folder.
     pub report: PathBuf,
+    /// `return.svg` in the run folder.
     pub plot: PathBuf,
 }
 
@@ -565,13 +608,18 @@ fn paper_preset() -> String {
 /// results`) and the figures (`bicql figures`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunResult {
+    /// The task's command-line name (`hopper`, …).
     pub task: String,
+    /// Expert trajectories learned from.
     pub trajectories: usize,
+    /// The budget's name (`quick`, `default`, `full`).
     pub budget: String,
+    /// Seed of the demonstrations (and of every stage, for the documented plans).
     pub seed: u64,
     /// The thread count it ran with (results are identical for the same count).
     #[serde(default)]
     pub threads: usize,
+    /// How SAC saw the learned reward (`raw`, `standardised`, `non-negative`).
     pub reward_scaling: String,
     /// The reward learner's preset (`paper`, `gated`), or `custom` for a configuration that is
     /// neither; runs from before presets existed are the paper's.
@@ -581,41 +629,59 @@ pub struct RunResult {
     /// expert is paid most (absent in runs from before the audit existed).
     #[serde(default)]
     pub audit_min_margin: Option<f64>,
+    /// Whether the audit paid the expert more than every counted set.
     #[serde(default)]
     pub audit_expert_paid_most: Option<bool>,
+    /// The soft value's proposal distribution of the reward learner (its JSON form).
     pub proposal: serde_json::Value,
+    /// Transitions in the demonstrations.
     pub demonstrations: usize,
+    /// Mean true return of the demonstrations' episodes.
     pub demonstration_return: f64,
     /// The last evaluation's mean true return (10 deterministic episodes) and its std.
     pub final_return: f64,
+    /// The standard deviation of the last evaluation's returns.
     pub final_return_std: f64,
+    /// `final_return` as 100·(R − R_random)/(R_expert − R_random).
     pub normalised_score: f64,
     /// The best evaluation on the way (not a selection: reported beside the final one).
     pub best_return: f64,
+    /// The first evaluation's env step at a normalised score of 90 or more (None: never).
     pub steps_to_90: Option<u64>,
+    /// Env steps SAC took.
     pub env_steps: u64,
+    /// The shipped expert's mean return (the 100 of the normalised score).
     pub expert_return: f64,
+    /// The uniform random policy's mean return (the 0 of the normalised score).
     pub random_return: f64,
+    /// Outer iterations BiCQL-ML ran.
     pub outer_iterations: usize,
     /// The outer iteration whose reward SAC was trained on.
     pub selected_iteration: usize,
+    /// The chosen iteration's reward change: mean |r_k − r_{k−1}| on the probe set.
     pub chosen_reward_change: Option<f64>,
+    /// The chosen reward's Spearman correlation with the true reward on held-out transitions
+    /// (a diagnostic: the learner never sees the true reward).
     pub chosen_spearman: Option<f64>,
     /// The behavioural-cloning baseline on the same demonstrations (absent with --no-bc).
     #[serde(default)]
     pub bc_final_return: Option<f64>,
+    /// BC's normalised score.
     #[serde(default)]
     pub bc_normalised_score: Option<f64>,
     /// The offline ValueDICE baseline on the same demonstrations (with --valuedice).
     #[serde(default)]
     pub valuedice_final_return: Option<f64>,
+    /// ValueDICE's normalised score.
     #[serde(default)]
     pub valuedice_normalised_score: Option<f64>,
     /// The online DAC baseline on the same demonstrations and env-step budget (with --dac).
     #[serde(default)]
     pub dac_final_return: Option<f64>,
+    /// DAC's normalised score.
     #[serde(default)]
     pub dac_normalised_score: Option<f64>,
+    /// DAC's first env step at a normalised score of 90 (None: never).
     #[serde(default)]
     pub dac_steps_to_90: Option<u64>,
 }
