@@ -35,7 +35,9 @@ impl Default for EnvBenchConfig {
 /// One task's numbers.
 #[derive(Debug, Clone, Serialize)]
 pub struct TaskBench {
+    /// Gymnasium's id of the task, e.g. `Hopper-v4`.
     pub task: String,
+    /// MuJoCo steps per env step.
     pub frame_skip: usize,
     /// Env steps per second of one env on one thread.
     pub env_steps_per_s: f64,
@@ -52,16 +54,22 @@ pub struct TaskBench {
 /// Throughput of a batch of envs on the rayon pool.
 #[derive(Debug, Clone, Serialize)]
 pub struct ParallelBench {
+    /// Envs in the batch, stepped in parallel.
     pub envs: usize,
+    /// Threads of the rayon pool it ran on.
     pub threads: usize,
+    /// Env steps per second, summed over the batch.
     pub env_steps_per_s: f64,
 }
 
 /// The whole benchmark.
 #[derive(Debug, Clone, Serialize)]
 pub struct EnvBenchReport {
+    /// Threads of the rayon pool the benchmark ran on.
     pub threads: usize,
+    /// Env steps per timed run ([`EnvBenchConfig::steps`]).
     pub steps_per_run: usize,
+    /// One entry per task benchmarked, in the order asked for.
     pub tasks: Vec<TaskBench>,
 }
 

@@ -8,7 +8,9 @@ use thiserror::Error;
 /// A box-shaped space: every element lies in `[low[i], high[i]]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BoxSpace {
+    /// Lower bound of each element (`-∞` where unbounded).
     pub low: Vec<f64>,
+    /// Upper bound of each element (`+∞` where unbounded); as long as `low`.
     pub high: Vec<f64>,
 }
 
@@ -34,6 +36,7 @@ impl BoxSpace {
 pub struct EnvSpec {
     /// Gymnasium's id of the task this env reproduces, e.g. `Hopper-v4`.
     pub id: String,
+    /// Unbounded in every element, as in Gymnasium: only its dimension informs.
     pub observation_space: BoxSpace,
     /// Actions are not clipped by the env; MuJoCo clamps controls to this range internally.
     pub action_space: BoxSpace,
@@ -99,12 +102,15 @@ impl Info {
 /// The result of one env step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Step {
+    /// The observation of the state after the step.
     pub obs: Vec<f64>,
+    /// The step's reward, Gymnasium v4's: forward (and healthy) reward minus the costs.
     pub reward: f64,
     /// The episode ended in a terminal state (e.g. the hopper fell): no bootstrapping.
     pub terminated: bool,
     /// The episode hit the step limit; the state is not terminal.
     pub truncated: bool,
+    /// The task's named quantities for this step: reward terms, positions, velocities.
     pub info: Info,
 }
 
@@ -118,24 +124,76 @@ impl Step {
 /// Why a reset or step was refused.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum EnvError {
+    /// MuJoCo failed or the simulation blew up; after a failed step the env needs a reset.
     #[error(transparent)]
     Sim(#[from] SimError),
+    /// The action's length is not the action space's dimension.
     #[error("action has {got} elements, but {env} takes {expected}")]
-    ActionShape { env: String, expected: usize, got: usize },
+    ActionShape {
+        /// Gymnasium's id of the env, e.g. `Hopper-v4`.
+        env: String,
+        /// The action space's dimension.
+        expected: usize,
+        /// The length of the action given.
+        got: usize,
+    },
+    /// An action element is NaN or infinite.
     #[error("action[{index}] is {value}: actions must be finite numbers")]
-    NonFiniteAction { index: usize, value: f64 },
+    NonFiniteAction {
+        /// Position of the first non-finite element.
+        index: usize,
+        /// Its value (NaN, `inf` or `-inf`).
+        value: f64,
+    },
+    /// `step()` was called outside an episode: before the first reset, after the episode
+    /// terminated or was truncated, or after a failed step.
     #[error("{env}: step() called {reason}; call reset() first")]
-    NeedsReset { env: String, reason: &'static str },
+    NeedsReset {
+        /// Gymnasium's id of the env, e.g. `Hopper-v4`.
+        env: String,
+        /// When it was called, e.g. `after the episode terminated`.
+        reason: &'static str,
+    },
+    /// A model given to [`Task::make_on_model`](crate::Task::make_on_model) has other qpos,
+    /// qvel or actuator sizes than the task.
     #[error("the model does not fit {task}: {what} is {got}, the task needs {expected}")]
-    ModelMismatch { task: String, what: &'static str, expected: usize, got: usize },
+    ModelMismatch {
+        /// Gymnasium's id of the task, e.g. `Ant-v4`.
+        task: String,
+        /// The size that differs: `nq`, `nv` or `nu (actuators)`.
+        what: &'static str,
+        /// The task's size.
+        expected: usize,
+        /// The model's size.
+        got: usize,
+    },
+    /// The model lacks something every task reads: a body named `torso`.
     #[error("the model does not fit {task}: {what}")]
-    ModelLacks { task: String, what: String },
+    ModelLacks {
+        /// Gymnasium's id of the task, e.g. `Ant-v4`.
+        task: String,
+        /// What is missing, in words.
+        what: String,
+    },
+    /// A [`TaskConfig`](crate::TaskConfig) value is out of range (a non-finite weight, a
+    /// negative noise scale, a range with low > high, a zero episode limit), or a snapshot of
+    /// another task was restored; holds the explanation.
     #[error("invalid task configuration: {0}")]
     InvalidConfig(String),
+    /// A name that `Task::from_str` does not recognise; holds the name as given.
     #[error("unknown task {0:?}; the tasks are halfcheetah, hopper, walker2d and ant")]
     UnknownTask(String),
+    /// A state vector passed to `reset_to_state`, or held by a restored snapshot, has the wrong
+    /// length.
     #[error("state vector {what} has {got} elements, expected {expected}")]
-    StateShape { what: &'static str, expected: usize, got: usize },
+    StateShape {
+        /// Which vector: `qpos`, `qvel`, `act`, `ctrl` or `qacc_warmstart`.
+        what: &'static str,
+        /// The model's size of it (`nq`, `nv`, `na` or `nu`).
+        expected: usize,
+        /// The length given.
+        got: usize,
+    },
 }
 
 /// An environment in Gymnasium's shape. `Send`, so many envs can step in parallel.

@@ -30,6 +30,8 @@
 //! # let _ = (obs, episode_return);
 //! # Ok::<(), bicql_envs::EnvError>(())
 //! ```
+#![warn(missing_docs)]
+
 pub mod bench;
 pub mod env;
 pub mod replay;

@@ -25,41 +25,65 @@ use thiserror::Error;
 pub struct Recording {
     /// Gymnasium's env id, e.g. `Hopper-v4`.
     pub env: String,
+    /// The Gymnasium version that recorded it, if noted.
     #[serde(default)]
     pub gymnasium: Option<String>,
+    /// The MuJoCo (Python bindings) version that recorded it, if noted.
     #[serde(default)]
     pub mujoco: Option<String>,
+    /// The model's `opt.timestep` in seconds; must equal the env's.
     pub timestep: f64,
+    /// MuJoCo steps per env step; must equal the task's.
     pub frame_skip: usize,
+    /// Size of qpos; every qpos vector must have it.
     pub nq: usize,
+    /// Size of qvel; every qvel vector must have it.
     pub nv: usize,
+    /// Number of actuators; every action must have it.
     pub nu: usize,
+    /// The recorded episodes, in order.
     pub episodes: Vec<RecordedEpisode>,
 }
 
 /// One recorded episode.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RecordedEpisode {
+    /// The seed Gymnasium's `reset` was given, if noted (the replay starts from `qpos0`/`qvel0`
+    /// instead).
     #[serde(default)]
     pub reset_seed: Option<u64>,
+    /// qpos right after the reset.
     pub qpos0: Vec<f64>,
+    /// qvel right after the reset.
     pub qvel0: Vec<f64>,
+    /// The observation `reset` returned.
     pub obs0: Vec<f64>,
+    /// The episode's transitions, in order (up to and including the one that ended it).
     pub steps: Vec<RecordedStep>,
 }
 
 /// One recorded transition: the state before, the action, and what `env.step` returned.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RecordedStep {
+    /// qpos before the step.
     pub qpos: Vec<f64>,
+    /// qvel before the step.
     pub qvel: Vec<f64>,
+    /// The action passed to `env.step`.
     pub action: Vec<f64>,
+    /// qpos after the step.
     pub next_qpos: Vec<f64>,
+    /// qvel after the step.
     pub next_qvel: Vec<f64>,
+    /// The observation `env.step` returned.
     pub obs: Vec<f64>,
+    /// The reward `env.step` returned.
     pub reward: f64,
+    /// Gymnasium's `terminated` flag.
     pub terminated: bool,
+    /// Gymnasium's `truncated` flag.
     pub truncated: bool,
+    /// The scalar entries of Gymnasium's `info` dict, by name (empty if not recorded).
     #[serde(default)]
     pub info: BTreeMap<String, f64>,
 }
@@ -67,12 +91,32 @@ pub struct RecordedStep {
 /// Why a recording could not be replayed.
 #[derive(Debug, Error)]
 pub enum ReplayError {
+    /// The file could not be read.
     #[error("cannot read {path}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The file's path.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not JSON of a [`Recording`]'s shape.
     #[error("{path} is not a recording of Gymnasium transitions (JSON as in tests/fixtures/gymnasium-v4)")]
-    Parse { path: String, source: serde_json::Error },
+    Parse {
+        /// The file's path.
+        path: String,
+        /// The JSON error.
+        source: serde_json::Error,
+    },
+    /// The recording is inconsistent (a vector of another size than its header declares) or
+    /// does not fit the env (task, frame skip, timestep or sizes differ).
     #[error("{path}: {message}")]
-    Invalid { path: String, message: String },
+    Invalid {
+        /// The file's path, or the recording's env id when the replay refused it.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The env refused a reset or step, or the recording's env id names no task.
     #[error(transparent)]
     Env(#[from] EnvError),
 }
@@ -80,9 +124,12 @@ pub enum ReplayError {
 /// The largest absolute deviation seen for one quantity, and where.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Deviation {
+    /// The largest absolute difference between replayed and recorded values; infinite where one
+    /// side is NaN or the lengths differ.
     pub max_abs: f64,
     /// Episode and step index of the largest deviation (`step` is `None` for `obs0`).
     pub episode: usize,
+    /// Step index within that episode; `None` when it is in `obs0`.
     pub step: Option<usize>,
     /// How many values were compared.
     pub compared: usize,
@@ -91,24 +138,34 @@ pub struct Deviation {
 /// A step where the termination or truncation flag disagreed.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FlagMismatch {
+    /// Index of the episode in the recording.
     pub episode: usize,
+    /// Index of the step within the episode.
     pub step: usize,
+    /// Which flag: `terminated` or `truncated`.
     pub flag: &'static str,
+    /// The flag as Gymnasium recorded it.
     pub recorded: bool,
+    /// The flag as this crate's env returned it.
     pub replayed: bool,
 }
 
 /// Everything a replay measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct ReplayReport {
+    /// Gymnasium's env id of the recording, e.g. `Hopper-v4`.
     pub env: String,
+    /// Episodes in the recording.
     pub episodes: usize,
+    /// Transitions replayed in the trajectory check (an episode's replay stops where the env
+    /// ended it).
     pub steps: usize,
     /// Trajectory replay: per quantity (`obs0`, `obs`, `reward`, `next_qpos`, `next_qvel`,
     /// `info.<name>`), the largest deviation.
     pub trajectory: BTreeMap<String, Deviation>,
     /// One-step checks from each recorded state: `next_qpos`, `next_qvel`.
     pub one_step: BTreeMap<String, Deviation>,
+    /// Steps where the replayed `terminated` or `truncated` flag differed from the recording.
     pub flag_mismatches: Vec<FlagMismatch>,
     /// Info terms the recording has and the replay does not report (or vice versa).
     pub missing_info: Vec<String>,

@@ -23,9 +23,13 @@ pub struct EpisodeStats {
 /// Mean and (population) standard deviation of the returns of several episodes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReturnSummary {
+    /// Number of episodes summarised.
     pub episodes: usize,
+    /// Mean of the undiscounted episode returns (0 for no episodes).
     pub mean_return: f64,
+    /// Population standard deviation of the returns.
     pub std_return: f64,
+    /// Mean episode length in env steps.
     pub mean_length: f64,
 }
 

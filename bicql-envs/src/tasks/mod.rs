@@ -25,9 +25,16 @@ use std::sync::Arc;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Task {
+    /// HalfCheetah-v4: a planar cheetah runs forward; episodes end only by truncation.
     HalfCheetah,
+    /// Hopper-v4: a planar one-legged hopper hops forward; by default the episode terminates
+    /// when it leaves the healthy set (falls).
     Hopper,
+    /// Walker2d-v4: a planar biped walks forward; by default the episode terminates when it
+    /// falls.
     Walker2d,
+    /// Ant-v4: a four-legged robot walks in 3-D, rewarded along x; by default the episode
+    /// terminates when the torso leaves the healthy height band or the state is not finite.
     Ant,
 }
 
@@ -299,14 +306,25 @@ pub struct LocomotionEnv {
 /// it continues bit for bit as the original env would.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnvSnapshot {
+    /// The task the snapshot was taken of; it restores only into an env of that task.
     pub task: Task,
+    /// Joint positions (`nq`).
     pub qpos: Vec<f64>,
+    /// Joint velocities (`nv`).
     pub qvel: Vec<f64>,
+    /// Actuator activations (`na`; empty for the shipped models, whose actuators are plain
+    /// motors).
     pub act: Vec<f64>,
+    /// Controls (`nu`): the last action applied, zeros right after a reset.
     pub ctrl: Vec<f64>,
+    /// The constraint solver's warm start: the previous step's accelerations (`nv`).
     pub qacc_warmstart: Vec<f64>,
+    /// Simulated time in seconds.
     pub time: f64,
+    /// Steps taken in the current episode.
     pub elapsed_steps: usize,
+    /// Where forward progress was last measured (root x, or Ant's torso x and y): the next
+    /// step's "before".
     pub last_position: [f64; 2],
     phase: Phase,
     rng: ChaCha8Rng,
