@@ -34,12 +34,17 @@ static AUDIT: Dir<'static> = include_dir!("$CARGO_MANIFEST_DIR/../assets/audit")
 /// Why the shipped assets could not be made available.
 #[derive(Debug, Error)]
 pub enum AssetsError {
+    /// The cache folder could not be created or filled, or the filled folder not renamed into
+    /// place.
     #[error(
         "cannot write the shipped assets into the cache folder {path} ({source}); \
          set BICQL_CACHE to a writable folder, or BICQL_ASSETS to a folder holding policies/ and audit/"
     )]
     Cache {
+        /// The folder that could not be written: the cache folder, or the content-addressed
+        /// folder in it.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },

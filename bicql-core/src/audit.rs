@@ -70,7 +70,12 @@ pub enum Behaviour {
     /// The policy's deterministic action (how SAC's evaluations and kept policies act).
     Deterministic(Policy),
     /// The deterministic action plus N(0, σ²) per dimension, clipped to the box.
-    Noisy { policy: Policy, sigma: f64 },
+    Noisy {
+        /// The policy whose deterministic action is perturbed.
+        policy: Policy,
+        /// Standard deviation σ of the noise, in action units (the box is [-1, 1]).
+        sigma: f64,
+    },
     /// Uniform actions in [-1, 1]^d.
     UniformRandom,
     /// The zero action: the robot goes limp under gravity.
@@ -90,6 +95,7 @@ pub struct BehaviourSet {
     pub name: String,
     /// Where the behaviour comes from (a policy folder, or "scripted").
     pub origin: String,
+    /// How the set's episodes choose their actions.
     pub behaviour: Behaviour,
     /// The reference set the margins are measured against (exactly one per bank).
     pub expert: bool,
@@ -104,12 +110,18 @@ impl BehaviourSet {
 /// Why a bank cannot be built.
 #[derive(Debug, thiserror::Error)]
 pub enum AuditError {
+    /// A policy folder of the bank could not be loaded.
     #[error(transparent)]
     Policy(#[from] PolicyError),
+    /// An env failed while running an episode.
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// The bank cannot be used: a policy of other sizes than the task, two sets of one name,
+    /// not exactly one expert set, zero episodes per set, or an unreadable `bank.json`; holds
+    /// the explanation.
     #[error("{0}")]
     Bank(String),
+    /// The shipped assets could not be written to the cache folder ([`crate::assets`]).
     #[error(transparent)]
     Assets(#[from] crate::assets::AssetsError),
 }
@@ -191,6 +203,7 @@ pub fn standard_bank(
 pub struct KeptBank {
     /// What the folder is.
     pub about: String,
+    /// The kept policies, in the order they join the bank.
     pub sets: Vec<KeptSet>,
 }
 
@@ -244,6 +257,8 @@ pub struct AuditOptions {
     /// Episodes per set (episode i of a set resets with seed `seed + i`; the same seeds for
     /// every set, so the sets differ only in behaviour).
     pub episodes: usize,
+    /// Seed of each set's first episode; [`AUDIT_SEED_BASE`] by default, clear of dataset and
+    /// evaluation seeds.
     pub seed: u64,
 }
 
@@ -256,26 +271,38 @@ impl Default for AuditOptions {
 /// One episode, measured twice.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AuditEpisode {
+    /// The seed the episode's reset used (and from which its action noise is drawn).
     pub seed: u64,
+    /// Sum of the task's rewards.
     pub true_return: f64,
+    /// Sum of the audited reward over the same transitions: what the agent would be paid.
     pub learned_return: f64,
+    /// Steps taken.
     pub length: usize,
+    /// Whether it ended in a terminal state (rather than by truncation).
     pub terminated: bool,
 }
 
 /// What the audit found for one set.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SetAudit {
+    /// The set's name ([`BehaviourSet::name`]).
     pub name: String,
+    /// Where the behaviour comes from ([`BehaviourSet::origin`]).
     pub origin: String,
+    /// Whether this is the reference set the margins are measured against.
     pub expert: bool,
     /// Mean and (population) std over the set's episodes.
     pub true_return: f64,
+    /// Population standard deviation of the true returns.
     pub true_return_std: f64,
+    /// Mean learned return, R̂ in the module docs.
     pub learned_return: f64,
+    /// Population standard deviation of the learned returns.
     pub learned_return_std: f64,
     /// The learned return divided by the steps taken.
     pub learned_per_step: f64,
+    /// Mean episode length in env steps.
     pub mean_length: f64,
     /// R̂_expert − R̂_set (none for the expert set).
     pub expert_advantage: Option<f64>,
@@ -286,20 +313,25 @@ pub struct SetAudit {
     pub true_score: f64,
     /// Whether the set counts toward the verdict (a non-expert set below [`NEAR_EXPERT_SCORE`]).
     pub counted: bool,
+    /// Every episode of the set, in seed order.
     pub episodes: Vec<AuditEpisode>,
 }
 
 /// The whole audit of one reward.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AuditReport {
+    /// Gymnasium's id of the task, e.g. `Hopper-v4`.
     pub task: String,
     /// [`RewardSource::describe`] of the audited reward (its scaling included).
     pub reward: String,
+    /// One entry per set of the bank, in the bank's order.
     pub sets: Vec<SetAudit>,
     /// Spearman correlation of learned with true return over every episode of the bank.
     pub spearman_learned_true: f64,
     /// The smallest margin over the counted sets and the set it belongs to.
     pub min_margin: f64,
+    /// Name of the counted set with the smallest margin; empty (and `min_margin` infinite) when
+    /// no set counts.
     pub worst_set: String,
     /// Every counted set's mean learned return is below the expert's.
     pub expert_paid_most: bool,

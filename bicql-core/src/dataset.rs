@@ -36,6 +36,7 @@ pub struct DatasetMetadata {
     pub task: Option<String>,
     /// `expert`, `mixed`, or where the data came from.
     pub kind: String,
+    /// The seed [`generate`] was given; `None` for files from elsewhere.
     pub seed: Option<u64>,
     /// Per episode: which policy made it (`expert`, `medium`, `random`) and its true return.
     pub episodes: Vec<EpisodeInfo>,
@@ -47,38 +48,82 @@ pub struct DatasetMetadata {
 /// One generated episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeInfo {
+    /// The behaviour's name: `expert`, `medium`, `random` (or a name given in
+    /// [`Behaviour::Policy`]).
     pub policy: String,
+    /// Undiscounted sum of the task's rewards.
     pub episode_return: f64,
+    /// Transitions in the episode.
     pub length: usize,
 }
 
 /// An offline dataset; row-major f32 arrays, one row per transition.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dataset {
+    /// Entries per observation (a row of `observations` and `next_observations`).
     pub obs_dim: usize,
+    /// Entries per action (a row of `actions`).
     pub act_dim: usize,
+    /// The states s, `len() × obs_dim`, row-major.
     pub observations: Vec<f32>,
+    /// The actions a, `len() × act_dim`, row-major, as passed to the env.
     pub actions: Vec<f32>,
+    /// The task's reward of each transition; kept for reports, never learned from.
     pub rewards: Vec<f32>,
+    /// The next states s', `len() × obs_dim`, row-major.
     pub next_observations: Vec<f32>,
+    /// s' is terminal (the env terminated): no bootstrapping from it.
     pub terminals: Vec<bool>,
+    /// The episode was truncated (timed out) after this transition.
     pub timeouts: Vec<bool>,
     /// Membership in the demonstrations D_E.
     pub is_expert: Vec<bool>,
+    /// How the dataset was made (for a file without bicql's metadata, `kind` says it is
+    /// external).
     pub metadata: DatasetMetadata,
 }
 
 /// Why a dataset cannot be read, written or used.
 #[derive(Debug, Error)]
 pub enum DatasetError {
+    /// The file is missing or HDF5 cannot open it.
     #[error("{path} is not a readable HDF5 file: {message}")]
-    NotHdf5 { path: PathBuf, message: String },
+    NotHdf5 {
+        /// The file's path.
+        path: PathBuf,
+        /// HDF5's error, or `no such file`.
+        message: String,
+    },
+    /// One of the file's datasets is missing, has the wrong shape or type, or holds non-finite
+    /// numbers.
     #[error("{path}: dataset `{name}` {problem}")]
-    Field { path: PathBuf, name: String, problem: String },
+    Field {
+        /// The file's path.
+        path: PathBuf,
+        /// The HDF5 dataset's name, e.g. `observations` or `infos/is_expert`.
+        name: String,
+        /// What is wrong with it, as a predicate (`is missing ...`, `has 3 rows, ...`).
+        problem: String,
+    },
+    /// The dataset cannot be used as a whole: no transitions, sizes that do not fit the task,
+    /// or no expert transition.
     #[error("{path}: {message}")]
-    Invalid { path: PathBuf, message: String },
+    Invalid {
+        /// The file's path.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The file (or its directory) could not be created or written, or the temporary file not
+    /// renamed.
     #[error("cannot write {path}: {message}")]
-    Write { path: PathBuf, message: String },
+    Write {
+        /// The path being written.
+        path: PathBuf,
+        /// The HDF5 or I/O error.
+        message: String,
+    },
+    /// An env failed while generating episodes.
     #[error(transparent)]
     Env(#[from] EnvError),
 }
@@ -343,7 +388,12 @@ impl std::str::FromStr for DatasetKind {
 /// A policy to generate data with.
 pub enum Behaviour<'a> {
     /// Actions sampled from a squashed-Gaussian policy (as D4RL's datasets are).
-    Policy { name: &'a str, policy: &'a Policy },
+    Policy {
+        /// Recorded as [`EpisodeInfo::policy`], e.g. `expert` or `medium`.
+        name: &'a str,
+        /// The policy whose actions are sampled (stochastically, not its mean).
+        policy: &'a Policy,
+    },
     /// Uniform random actions.
     Random,
 }

@@ -45,6 +45,7 @@ pub fn steps_to_reach(curve: &[(u64, f64)], threshold: f64) -> Option<u64> {
 /// One deterministic episode measured twice: by the task's true reward and by a learned one.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TwoReturns {
+    /// The episode by the task's reward: seed, true return, length, termination.
     pub episode: EpisodeStats,
     /// The sum of the learned reward (as scaled by the model) over the same steps.
     pub learned_return: f64,

@@ -32,14 +32,25 @@ pub const SELECTION_EPISODES: usize = 20;
 /// Why experts could not be chosen.
 #[derive(Debug, Error)]
 pub enum ExpertsError {
+    /// A file of the run or of the output folder could not be read or written (`config.json`, a
+    /// policy's files, `returns.json`).
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// An env failed while measuring a policy.
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// A policy snapshot could not be loaded.
     #[error(transparent)]
     Policy(#[from] crate::policy::PolicyError),
+    /// The folder is not a usable SAC run: `evals.csv` unreadable or naming no saved snapshot,
+    /// or `config.json` naming no known task.
     #[error("{path}: {why}")]
-    Run { path: PathBuf, why: String },
+    Run {
+        /// The file at fault (`evals.csv` or `config.json` in the run folder).
+        path: PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
 }
 
 /// One shipped policy's measured return.
@@ -51,23 +62,34 @@ pub struct ShippedPolicy {
     pub env_steps: u64,
     /// Its evaluation during training (10 episodes).
     pub training_eval: f64,
+    /// Mean return of the deterministic policy over the shipping episodes.
     pub mean_return: f64,
+    /// Population standard deviation of those returns.
     pub std_return: f64,
+    /// Number of shipping episodes.
     pub episodes: usize,
+    /// Seed of the first shipping episode ([`SHIP_SEED_BASE`]); episode i resets with
+    /// `first_seed + i`.
     pub first_seed: u64,
 }
 
 /// The `returns.json` of a shipped task.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ShippedReturns {
+    /// Gymnasium's id of the task, e.g. `Hopper-v4`.
     pub task: String,
+    /// The chosen expert (module docs), measured on the shipping episodes.
     pub expert: ShippedPolicy,
+    /// The medium policy: the snapshot, no later than the expert's, whose training evaluation
+    /// is closest to a third of the way from the random return to the expert's.
     pub medium: ShippedPolicy,
     /// The uniform random policy (for normalised scores).
     pub random: ReturnSummary,
     /// Env steps and wall time of the whole training run.
     pub run_env_steps: u64,
+    /// Wall-clock seconds of the run (the last row of its `train.csv`; 0 when unreadable).
     pub run_wall_s: f64,
+    /// The run's seed (`config.seed` in its `config.json`; 0 when absent).
     pub run_seed: u64,
     /// The commands that made these files.
     pub commands: Vec<String>,

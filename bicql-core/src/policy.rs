@@ -28,12 +28,17 @@ pub struct PolicyCard {
     pub kind: String,
     /// The task's short name, e.g. `hopper`.
     pub task: String,
+    /// Observation size the policy takes.
     pub obs_dim: usize,
+    /// Action size; actions lie in `[-1, 1]^act_dim`.
     pub act_dim: usize,
     /// Layer widths, input first: `[obs_dim, 256, 256, 2 * act_dim]`.
     pub sizes: Vec<usize>,
+    /// Activation of the hidden layers (ReLU for SAC's actors); the output layer is linear.
     pub hidden_activation: Activation,
+    /// Lower end of the range the head maps the raw log-std into (CleanRL's -5).
     pub log_std_min: f32,
+    /// Upper end of that range (CleanRL's 2).
     pub log_std_max: f32,
     /// Mean and std per observation entry, applied before the network; `None`: raw observations.
     pub obs_normalization: Option<(Vec<f32>, Vec<f32>)>,
@@ -45,13 +50,26 @@ pub struct PolicyCard {
 /// Why a policy cannot be loaded or used.
 #[derive(Debug, Error)]
 pub enum PolicyError {
+    /// The card or the weights file is missing or unreadable (not JSON of a card, not a
+    /// safetensors file).
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The path does not exist, or the card contradicts itself (an unknown `kind`, `sizes` that
+    /// do not fit `obs_dim` and `act_dim`).
     #[error("{path}: {message}")]
-    Invalid { path: PathBuf, message: String },
+    Invalid {
+        /// The path given, or the card's path.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The weights file's tensors do not fit the network the card describes (a tensor missing
+    /// or of another shape).
     #[error("{path}: {source}")]
     Weights {
+        /// The weights file (`policy.safetensors`).
         path: PathBuf,
+        /// Which tensor did not fit, and how.
         #[source]
         source: NnError,
     },
@@ -62,7 +80,9 @@ pub enum PolicyError {
 pub struct Policy {
     /// Observation → `[mean; raw log-std]` (`2 act_dim` outputs).
     pub net: Mlp,
+    /// The squashing head: turns the net's output into actions, with the card's log-std range.
     pub head: SquashedGaussian,
+    /// The policy's description, saved beside the weights as `policy.json`.
     pub card: PolicyCard,
 }
 

@@ -150,16 +150,22 @@ impl RewardSource for LowestReward {
 pub struct RewardCard {
     /// Always `"bicql_reward_mlp"`.
     pub kind: String,
+    /// The task's short name (`hopper`), when the learner knew it.
     pub task: Option<String>,
+    /// Observation size: the first `obs_dim` inputs.
     pub obs_dim: usize,
+    /// Action size: the last `act_dim` inputs.
     pub act_dim: usize,
     /// Layer widths, input `[s; a]` first, output 1.
     pub sizes: Vec<usize>,
+    /// Activation of the hidden layers (ReLU); the output layer is linear.
     pub hidden_activation: Activation,
     /// Mean, std and minimum of r_θ over the dataset it was learned from: what
     /// [`RewardScaling`] shifts and divides by.
     pub mean_on_data: f64,
+    /// Population std of r_θ over the data (1 where it came out 0).
     pub std_on_data: f64,
+    /// The lowest r_θ over the data: the zero of [`RewardScaling::NonNegative`].
     pub min_on_data: f64,
     /// The learner's configuration (JSON), for provenance.
     pub config: serde_json::Value,
@@ -234,7 +240,9 @@ impl std::str::FromStr for RewardScaling {
 /// ```
 #[derive(Debug, Clone)]
 pub struct RewardModel {
+    /// r_θ: `[s; a]` (`obs_dim + act_dim` inputs) → one raw reward, linear output.
     pub net: Mlp,
+    /// The reward's description, saved beside the weights as `reward.json`.
     pub card: RewardCard,
     /// How [`RewardSource::reward`] scales r_θ (raw by default; see [`RewardModel::scaled`]).
     pub scaling: RewardScaling,
@@ -252,10 +260,19 @@ pub struct RewardModel {
 /// Why a saved reward cannot be loaded.
 #[derive(Debug, Error)]
 pub enum RewardError {
+    /// `reward.json`, `reward.safetensors` or `support.safetensors` is missing or unreadable.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The path does not exist, the card contradicts itself or the task (kind, sizes,
+    /// non-finite statistics or a non-positive std, a support of other features), or the
+    /// weights or support points do not fit the card.
     #[error("{path}: {message}")]
-    Invalid { path: PathBuf, message: String },
+    Invalid {
+        /// The path given, or the file at fault.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
 }
 
 impl RewardModel {

@@ -52,15 +52,19 @@ const TEMPORAL_EXCLUSION: usize = 10;
 /// points as one tensor.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Support {
+    /// Whether distances are measured on s or on [s; a].
     pub features: SupportFeatures,
     /// Per-feature mean and std of the demonstrations (std floored at 1e-3 · the mean std, so a
     /// constant feature does not divide by zero).
     pub mean: Vec<f32>,
+    /// Per-feature std (population, floored as said above); features are divided by it.
     pub std: Vec<f32>,
     /// d₀, in standardised units.
     pub width: f64,
     /// The standardised points, one after another (`len × dim`).
     pub points: Vec<f32>,
+    /// Features per point: `obs_dim`, or `obs_dim + act_dim` for
+    /// [`SupportFeatures::StateActions`].
     pub dim: usize,
     /// For the occupancy gate: agent steps each point can pay for per episode (none: the
     /// nearest-neighbour gate, the same at every visit).
@@ -224,9 +228,13 @@ impl Support {
 /// Everything of a [`Support`] but its points: what a reward's card records.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SupportCard {
+    /// As [`Support::features`].
     pub features: SupportFeatures,
+    /// As [`Support::mean`]: per-feature mean of the demonstrations.
     pub mean: Vec<f32>,
+    /// As [`Support::std`]: per-feature std of the demonstrations.
     pub std: Vec<f32>,
+    /// As [`Support::width`]: d₀, in standardised units.
     pub width: f64,
     /// Number of points.
     pub points: usize,

@@ -8,7 +8,16 @@ pub enum NnError {
     InvalidConfig(String),
     /// A saved tensor does not fit the network or optimiser it is loaded into.
     #[error("tensor {name}: expected shape {expected:?}, found {found:?}")]
-    ShapeMismatch { name: String, expected: Vec<usize>, found: Vec<usize> },
+    ShapeMismatch {
+        /// The tensor's name, e.g. `layers.0.weight` (without the prefix of
+        /// [`with_prefix`](crate::nn::with_prefix)).
+        name: String,
+        /// The shape the network needs: `[out, in]` for a weight, `[out]` for a bias.
+        expected: Vec<usize>,
+        /// The saved tensor's shape (equal to `expected` when its data has another length than
+        /// the shape says).
+        found: Vec<usize>,
+    },
     /// A tensor the network needs is absent from the saved set.
     #[error("missing tensor {0}")]
     MissingTensor(String),
