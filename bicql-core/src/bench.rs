@@ -22,27 +22,39 @@ use std::time::Instant;
 /// One task at one thread setting.
 #[derive(Debug, Clone, Serialize)]
 pub struct SacBench {
+    /// Gymnasium's id of the task whose sizes are used, e.g. `Hopper-v4`.
     pub task: String,
+    /// Observation size of the task.
     pub obs_dim: usize,
+    /// Action size of the task.
     pub act_dim: usize,
     /// `"1 thread"`, `"2 threads"`, or `"2 × 1 thread side by side"`.
     pub setting: String,
+    /// Cores in use: 1, or all of them (shared by one learner, or one learner each).
     pub threads: usize,
     /// Updates per second (summed over the runs side by side).
     pub updates_per_s: f64,
+    /// GEMM GFLOP of one training step (the SAC update, plus the discriminator step for DAC).
     pub gflop_per_update: f64,
+    /// Achieved GEMM GFLOP/s: `updates_per_s × gflop_per_update`.
     pub gflops: f64,
     /// GEMM peak of the threads used, measured in this run.
     pub peak_gflops: f64,
+    /// `gflops / peak_gflops`.
     pub fraction_of_peak: f64,
 }
 
 /// The whole report.
 #[derive(Debug, Clone, Serialize)]
 pub struct SacBenchReport {
+    /// The best kernel family the CPU offers the `gemm` crate: `avx512f`, `avx2+fma` or
+    /// `scalar/other`.
     pub simd: String,
+    /// Transitions per update batch (SAC's default, 256).
     pub batch: usize,
+    /// Hidden-layer widths of SAC's actor and critics (the defaults).
     pub hidden: Vec<usize>,
+    /// One row per task and thread setting, in the order measured.
     pub results: Vec<SacBench>,
 }
 
@@ -178,15 +190,25 @@ fn bench_updates(
 /// BiCQL-ML steps for one task at one thread count.
 #[derive(Debug, Clone, Serialize)]
 pub struct IrlBench {
+    /// Gymnasium's id of the task whose sizes are used, e.g. `Hopper-v4`.
     pub task: String,
+    /// Threads of the rayon pool: 1 or all.
     pub threads: usize,
+    /// Actions sampled per state for V̂, M (the default config's).
     pub num_samples: usize,
+    /// Critic (Q) steps per second, best window.
     pub q_steps_per_s: f64,
+    /// Achieved GEMM GFLOP/s of the critic steps.
     pub q_step_gflops: f64,
+    /// Critic GFLOP/s divided by `peak_gflops`.
     pub q_step_fraction_of_peak: f64,
+    /// Reward steps per second, best window.
     pub reward_steps_per_s: f64,
+    /// Achieved GEMM GFLOP/s of the reward steps.
     pub reward_step_gflops: f64,
+    /// Reward GFLOP/s divided by `peak_gflops`.
     pub reward_step_fraction_of_peak: f64,
+    /// GEMM peak of the pool at this thread count, measured in this run.
     pub peak_gflops: f64,
 }
 

@@ -6,8 +6,13 @@ use std::fmt::Write as _;
 
 /// A line of a panel.
 pub struct Series<'a> {
+    /// The legend's text.
     pub label: &'a str,
+    /// An SVG colour for the line, its band and its legend entry, e.g. `#1f77b4` (written into
+    /// the attributes as is).
     pub color: &'a str,
+    /// `(x, y)` points in drawing order: env steps and true return; for a reference line, one
+    /// point whose `y` is the level.
     pub points: Vec<(f64, f64)>,
     /// Dashed horizontal reference line (expert, random, an offline baseline) rather than a curve.
     pub reference: bool,
@@ -29,7 +34,9 @@ impl<'a> Series<'a> {
 
 /// One chart: a title and its series (x: env steps, y: true return).
 pub struct Panel<'a> {
+    /// The panel's title, drawn centred at its top.
     pub title: String,
+    /// The lines, drawn in order (later ones on top).
     pub series: Vec<Series<'a>>,
 }
 

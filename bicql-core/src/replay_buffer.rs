@@ -52,8 +52,11 @@ impl Batch {
 /// Where the ring stands: how many transitions it holds and where the next one goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct BufferCursor {
+    /// Transitions held, at most `capacity`.
     pub len: usize,
+    /// The slot the next transition is written to (the oldest one once the ring is full).
     pub next: usize,
+    /// Slots in the ring (at least 1).
     pub capacity: usize,
 }
 

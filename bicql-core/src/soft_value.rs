@@ -36,7 +36,15 @@ pub enum Proposal {
     Uniform,
     /// A share `gaussian_share` of the M actions from a Gaussian of standard deviation `std`
     /// per dimension around the centre action, truncated to the box; the rest uniform.
-    Mixture { gaussian_share: f64, std: f64 },
+    Mixture {
+        /// Fraction of the M actions drawn from the Gaussian, strictly between 0 and 1
+        /// ([`Proposal::gaussian_count`] rounds it); the share actually drawn is the mixture
+        /// density's w.
+        gaussian_share: f64,
+        /// Standard deviation σ of the Gaussian per dimension, in action units (the box is [-1,
+        /// 1]), before truncation.
+        std: f64,
+    },
 }
 
 impl Proposal {
