@@ -8,7 +8,7 @@
 
 use crate::nn::NamedTensor;
 use serde::de::DeserializeOwned;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -186,66 +186,6 @@ pub fn load_tensors(path: &Path) -> Result<(Vec<NamedTensor>, BTreeMap<String, S
     Ok((tensors, metadata))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn scratch(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("bicql-store-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        dir
-    }
-
-    #[test]
-    fn atomic_write_replaces_and_leaves_no_temporary() {
-        let dir = scratch("atomic");
-        let path = dir.join("sub/file.json");
-        write_json(&path, &vec![1, 2, 3]).unwrap();
-        write_json(&path, &vec![4, 5]).unwrap();
-        let back: Vec<i32> = read_json(&path).unwrap();
-        assert_eq!(back, vec![4, 5]);
-        let names: Vec<_> = std::fs::read_dir(dir.join("sub")).unwrap().map(|e| e.unwrap().file_name()).collect();
-        assert_eq!(names, vec![std::ffi::OsString::from("file.json")]);
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn tensors_round_trip_with_metadata() {
-        let dir = scratch("tensors");
-        let path = dir.join("net.safetensors");
-        let tensors = vec![
-            NamedTensor {
-                name: "a.weight".into(),
-                shape: vec![2, 3],
-                data: vec![1.0, -2.0, 3.5, 0.0, 1e-30, f32::MAX],
-            },
-            NamedTensor { name: "a.bias".into(), shape: vec![2], data: vec![0.25, -0.5] },
-        ];
-        let metadata = BTreeMap::from([("task".to_string(), "hopper".to_string())]);
-        save_tensors(&path, &tensors, &metadata).unwrap();
-        let (back, meta) = load_tensors(&path).unwrap();
-        assert_eq!(meta, metadata);
-        assert_eq!(back, vec![tensors[1].clone(), tensors[0].clone()]);
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn bad_files_name_themselves() {
-        let dir = scratch("bad");
-        let path = dir.join("broken.safetensors");
-        write_atomic(&path, b"definitely not safetensors").unwrap();
-        let err = load_tensors(&path).unwrap_err();
-        assert!(err.to_string().contains("broken.safetensors"), "{err}");
-        let err = read_json::<Vec<i32>>(&path).unwrap_err();
-        assert!(err.to_string().contains("broken.safetensors"), "{err}");
-        let err = load_tensors(&dir.join("missing.safetensors")).unwrap_err();
-        assert!(matches!(err, StoreError::Io { action: "read", .. }), "{err}");
-        let wrong = NamedTensor { name: "x".into(), shape: vec![3], data: vec![1.0] };
-        assert!(save_tensors(&path, &[wrong], &BTreeMap::new()).is_err());
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-}
-
 /// A folder of checkpoints, `step_*/{tensors.safetensors, state.json}`, with a `LATEST` pointer
 /// that is replaced atomically once a new checkpoint is complete; older ones are then removed.
 /// A run killed at any moment finds the last complete checkpoint.
@@ -299,5 +239,320 @@ impl Checkpoints {
         let state = read_json(&dir.join("state.json"))?;
         let (tensors, _) = load_tensors(&dir.join("tensors.safetensors"))?;
         Ok((tensors, state))
+    }
+}
+
+/// Appends `line` and a newline to the text file `path` (a CSV or JSON-lines log), writing
+/// `header` as the first line when the file does not exist yet.
+pub fn append_line(path: &Path, header: Option<&str>, line: &str) -> Result<(), StoreError> {
+    let io = |source| StoreError::Io { action: "append to", path: path.to_path_buf(), source };
+    let mut text = String::new();
+    if let Some(header) = header.filter(|_| !path.exists()) {
+        text.push_str(header);
+        text.push('\n');
+    }
+    text.push_str(line);
+    text.push('\n');
+    let mut file = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io)?;
+    file.write_all(text.as_bytes()).map_err(io)
+}
+
+/// Why a run folder could not be opened: a file could not be read or written, or the start
+/// was refused (a resume of another run or layout, or a fresh start over an existing run).
+#[derive(Debug, Error)]
+pub enum OpenError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("cannot resume from {dir}: {why}")]
+    Refused { dir: PathBuf, why: String },
+}
+
+/// What a learner's checkpoints are, for [`RunFolder::open`]: who wrote them, in which layout,
+/// and the one configuration field a resume may change (the length of the run).
+#[derive(Debug)]
+pub struct CheckpointKind<C> {
+    /// The learner's name, as in the tensors' metadata `bicql {learner} checkpoint v{format}`.
+    pub learner: &'static str,
+    /// The version of the learner's checkpoint layout; a checkpoint of another one is refused.
+    pub format: u32,
+    /// The configuration field a resume may change, by name (for the refusal).
+    pub may_change: &'static str,
+    /// Sets that field of the saved configuration (the first) to the requested one's.
+    pub adopt: fn(&mut C, &C),
+}
+
+/// How a run starts: afresh (`config.json` just written) or from its latest checkpoint.
+#[derive(Debug)]
+pub enum Start<L, S> {
+    Fresh,
+    Resume(Saved<L, S>),
+}
+
+/// A checkpoint read back by [`RunFolder::open`].
+#[derive(Debug)]
+pub struct Saved<L, S> {
+    /// The checkpoint's folder (`checkpoints/step_*`), for the learner's own refusals.
+    pub dir: PathBuf,
+    /// Every tensor of the checkpoint.
+    pub tensors: Vec<NamedTensor>,
+    /// The learner's part of `state.json` (optimiser moments, counters).
+    pub learner: L,
+    /// The training loop's part of `state.json` (step, random streams, history).
+    pub state: S,
+}
+
+/// The format number and configuration every `state.json` begins with.
+#[derive(Serialize)]
+struct StateFile<'a, C, L, S> {
+    format: u32,
+    config: &'a C,
+    #[serde(flatten)]
+    learner: &'a L,
+    #[serde(flatten)]
+    state: &'a S,
+}
+
+#[derive(Deserialize)]
+struct SavedFormat {
+    format: u32,
+}
+
+#[derive(Deserialize)]
+struct SavedConfig<C> {
+    config: C,
+}
+
+/// A learner's output folder, held for the run: the lock ([`OutputLock`]), `config.json`, and
+/// the checkpoints, whose `state.json` is one flat object: `format`, `config`, then the fields of
+/// the learner's state and of the loop's state (each part is read back on its own, so neither
+/// may deny the other's fields).
+///
+/// ```
+/// use bicql_core::store::{CheckpointKind, RunFolder, Start};
+/// use serde::{Deserialize, Serialize};
+/// #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// struct Config { steps: u64, lr: f64 }
+/// #[derive(Debug, Serialize, Deserialize)]
+/// struct Learned { updates: u64 } // the learner's part of state.json
+/// #[derive(Debug, Serialize, Deserialize)]
+/// struct Loop { step: u64 } // the loop's part
+/// const KIND: CheckpointKind<Config> =
+///     CheckpointKind { learner: "Toy", format: 1, may_change: "steps", adopt: |saved, now| saved.steps = now.steps };
+/// let out = std::env::temp_dir().join(format!("bicql-run-folder-doc-{}", std::process::id()));
+/// let config = Config { steps: 10, lr: 0.1 };
+/// let open = |resume, config: &Config| RunFolder::open::<Learned, Loop>(&out, resume, KIND, config, &"a toy run");
+/// let (folder, start) = open(false, &config)?;
+/// assert!(matches!(start, Start::Fresh) && out.join("config.json").exists());
+/// folder.save(5, &[], &Learned { updates: 4 }, &Loop { step: 5 })?;
+/// drop(folder); // the run ends (or is killed)
+/// assert!(open(false, &config).unwrap_err().to_string().contains("already holds a run"));
+/// let (_folder, start) = open(true, &Config { steps: 20, ..config.clone() })?; // a longer run may resume
+/// let Start::Resume(saved) = start else { panic!("a checkpoint was saved") };
+/// assert_eq!((saved.learner.updates, saved.state.step), (4, 5));
+/// drop(_folder);
+/// let refused = open(true, &Config { lr: 0.2, ..config }).unwrap_err();
+/// assert!(refused.to_string().contains("the configuration differs"), "{refused}");
+/// # std::fs::remove_dir_all(&out).ok();
+/// # Ok::<(), bicql_core::store::OpenError>(())
+/// ```
+#[derive(Debug)]
+pub struct RunFolder<C> {
+    dir: PathBuf,
+    kind: CheckpointKind<C>,
+    config: C,
+    checkpoints: Checkpoints,
+    _lock: OutputLock,
+}
+
+impl<C: Clone + PartialEq + Serialize + DeserializeOwned> RunFolder<C> {
+    /// Locks `out` and starts the run there: with `resume`, from the latest checkpoint, refused
+    /// when there is none, when its format is not `kind.format`, or when its configuration
+    /// differs from `config` in more than `kind.may_change`; without, afresh, refused when the
+    /// folder already holds a checkpoint, writing `description` (which names the configuration)
+    /// as `config.json`.
+    pub fn open<L: DeserializeOwned, S: DeserializeOwned>(
+        out: &Path,
+        resume: bool,
+        kind: CheckpointKind<C>,
+        config: &C,
+        description: &impl Serialize,
+    ) -> Result<(RunFolder<C>, Start<L, S>), OpenError> {
+        let lock = OutputLock::acquire(out)?;
+        let checkpoints = Checkpoints::new(out.join("checkpoints"));
+        let start = match (resume, checkpoints.latest()?) {
+            (true, Some(dir)) => Start::Resume(read_checkpoint(dir, &kind, config)?),
+            (true, None) => {
+                return Err(OpenError::Refused {
+                    dir: out.into(),
+                    why: "it holds no checkpoint (checkpoints/LATEST)".into(),
+                })
+            }
+            (false, Some(_)) => {
+                return Err(OpenError::Refused {
+                    dir: out.into(),
+                    why: "it already holds a run; resume it (--resume) or choose another --out".into(),
+                })
+            }
+            (false, None) => {
+                write_json(&out.join("config.json"), description)?;
+                Start::Fresh
+            }
+        };
+        let folder = RunFolder { dir: out.into(), kind, config: config.clone(), checkpoints, _lock: lock };
+        Ok((folder, start))
+    }
+
+    /// The output folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The latest complete checkpoint, if any.
+    pub fn latest_checkpoint(&self) -> Result<Option<PathBuf>, StoreError> {
+        self.checkpoints.latest()
+    }
+
+    /// Writes checkpoint `step`: `tensors`, and `state.json` with the format, the configuration
+    /// and the fields of `learner` and `state` (both must serialise as objects, with no field in
+    /// common).
+    pub fn save<L: Serialize, S: Serialize>(
+        &self,
+        step: u64,
+        tensors: &[NamedTensor],
+        learner: &L,
+        state: &S,
+    ) -> Result<PathBuf, StoreError> {
+        let CheckpointKind { learner: name, format, .. } = self.kind;
+        let metadata = BTreeMap::from([("format".to_string(), format!("bicql {name} checkpoint v{format}"))]);
+        let file = StateFile { format, config: &self.config, learner, state };
+        self.checkpoints.save(step, tensors, &metadata, &file)
+    }
+}
+
+/// Reads the checkpoint in `dir` after checking its format and configuration.
+fn read_checkpoint<C: PartialEq + DeserializeOwned, L: DeserializeOwned, S: DeserializeOwned>(
+    dir: PathBuf,
+    kind: &CheckpointKind<C>,
+    config: &C,
+) -> Result<Saved<L, S>, OpenError> {
+    let refuse = |why: String| OpenError::Refused { dir: dir.clone(), why };
+    let path = dir.join("state.json");
+    let text = std::fs::read(&path).map_err(io_error("read", &path))?;
+    let SavedFormat { format } = parse(&path, &text)?;
+    if format != kind.format {
+        return Err(refuse(format!("checkpoint format {format} (this bicql reads {})", kind.format)));
+    }
+    let SavedConfig { config: mut saved } = parse(&path, &text)?;
+    (kind.adopt)(&mut saved, config);
+    if &saved != config {
+        return Err(refuse(format!(
+            "the configuration differs from the run's (only {} may change on resume)",
+            kind.may_change
+        )));
+    }
+    let (learner, state) = (parse(&path, &text)?, parse(&path, &text)?);
+    let (tensors, _) = load_tensors(&dir.join("tensors.safetensors"))?;
+    Ok(Saved { dir, tensors, learner, state })
+}
+
+/// One part of a JSON file's text (the fields of `T`; the others are skipped).
+fn parse<T: DeserializeOwned>(path: &Path, text: &[u8]) -> Result<T, StoreError> {
+    serde_json::from_slice(text).map_err(|source| StoreError::Json { path: path.into(), source })
+}
+
+/// Whether the output folder `out` holds a run: a complete checkpoint.
+pub fn holds_run(out: &Path) -> Result<bool, StoreError> {
+    Ok(Checkpoints::new(out.join("checkpoints")).latest()?.is_some())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("bicql-store-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    #[test]
+    fn atomic_write_replaces_and_leaves_no_temporary() {
+        let dir = scratch("atomic");
+        let path = dir.join("sub/file.json");
+        write_json(&path, &vec![1, 2, 3]).unwrap();
+        write_json(&path, &vec![4, 5]).unwrap();
+        let back: Vec<i32> = read_json(&path).unwrap();
+        assert_eq!(back, vec![4, 5]);
+        let names: Vec<_> = std::fs::read_dir(dir.join("sub")).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("file.json")]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn tensors_round_trip_with_metadata() {
+        let dir = scratch("tensors");
+        let path = dir.join("net.safetensors");
+        let tensors = vec![
+            NamedTensor {
+                name: "a.weight".into(),
+                shape: vec![2, 3],
+                data: vec![1.0, -2.0, 3.5, 0.0, 1e-30, f32::MAX],
+            },
+            NamedTensor { name: "a.bias".into(), shape: vec![2], data: vec![0.25, -0.5] },
+        ];
+        let metadata = BTreeMap::from([("task".to_string(), "hopper".to_string())]);
+        save_tensors(&path, &tensors, &metadata).unwrap();
+        let (back, meta) = load_tensors(&path).unwrap();
+        assert_eq!(meta, metadata);
+        assert_eq!(back, vec![tensors[1].clone(), tensors[0].clone()]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_run_folder_refuses_a_resume_without_a_checkpoint_or_of_another_format() {
+        const KIND: CheckpointKind<u32> =
+            CheckpointKind { learner: "Test", format: 2, may_change: "nothing", adopt: |_, _| {} };
+        let out = scratch("handshake");
+        type Opened = (RunFolder<u32>, Start<serde_json::Value, serde_json::Value>);
+        let open = |resume, format| -> Result<Opened, OpenError> {
+            RunFolder::open(&out, resume, CheckpointKind { format, ..KIND }, &7, &"description")
+        };
+        let err = open(true, 2).unwrap_err();
+        assert!(err.to_string().contains("it holds no checkpoint"), "{err}");
+        assert!(!out.join("config.json").exists(), "a refused start writes nothing");
+        let (folder, start) = open(false, 2).unwrap();
+        assert!(matches!(start, Start::Fresh));
+        let back: String = read_json(&out.join("config.json")).unwrap();
+        assert_eq!(back, "description");
+        let tensors = [NamedTensor { name: "w".into(), shape: vec![1], data: vec![0.5] }];
+        let dir = folder.save(3, &tensors, &serde_json::json!({"a": 1}), &serde_json::json!({"b": 2})).unwrap();
+        let (_, metadata) = load_tensors(&dir.join("tensors.safetensors")).unwrap();
+        assert_eq!(metadata["format"], "bicql Test checkpoint v2");
+        drop(folder);
+        let err = open(true, 3).unwrap_err();
+        assert!(err.to_string().contains("checkpoint format 2 (this bicql reads 3)"), "{err}");
+        let (_, start) = open(true, 2).unwrap();
+        let Start::Resume(saved) = start else { panic!("the checkpoint was saved") };
+        assert_eq!((saved.dir, saved.tensors), (dir, tensors.to_vec()));
+        // Both parts are read from the one flat object.
+        assert_eq!(saved.learner["a"], 1);
+        assert_eq!(saved.state["b"], 2);
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+
+    #[test]
+    fn bad_files_name_themselves() {
+        let dir = scratch("bad");
+        let path = dir.join("broken.safetensors");
+        write_atomic(&path, b"definitely not safetensors").unwrap();
+        let err = load_tensors(&path).unwrap_err();
+        assert!(err.to_string().contains("broken.safetensors"), "{err}");
+        let err = read_json::<Vec<i32>>(&path).unwrap_err();
+        assert!(err.to_string().contains("broken.safetensors"), "{err}");
+        let err = load_tensors(&dir.join("missing.safetensors")).unwrap_err();
+        assert!(matches!(err, StoreError::Io { action: "read", .. }), "{err}");
+        let wrong = NamedTensor { name: "x".into(), shape: vec![3], data: vec![1.0] };
+        assert!(save_tensors(&path, &[wrong], &BTreeMap::new()).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
