@@ -28,13 +28,12 @@ use crate::nn::{
     NamedTensor, NnError, PolicySample,
 };
 use crate::policy::Policy;
-use crate::store::{self, StoreError};
+use crate::store::{self, CheckpointKind, OpenError, RunFolder, Start, StoreError};
 use bicql_envs::{EnvError, Task};
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -126,6 +125,15 @@ pub enum ValueDiceError {
     Resume { dir: PathBuf, why: String },
 }
 
+impl From<OpenError> for ValueDiceError {
+    fn from(e: OpenError) -> Self {
+        match e {
+            OpenError::Store(e) => ValueDiceError::Store(e),
+            OpenError::Refused { dir, why } => ValueDiceError::Resume { dir, why },
+        }
+    }
+}
+
 /// One row of `evals.csv`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ValueDiceEval {
@@ -180,8 +188,7 @@ pub fn orthogonal_regularisation(net: &Mlp, scale: f32, grads: Option<&mut MlpGr
 struct Learner {
     policy: Policy,
     nu: Mlp,
-    policy_adam: Adam,
-    nu_adam: Adam,
+    state: LearnerState,
     policy_grads: MlpGrads,
     nu_grads: MlpGrads,
     policy_tape: MlpTape,
@@ -195,16 +202,52 @@ struct Learner {
     d_head: DMatrix<f32>,
 }
 
+/// What of the learner a checkpoint holds besides its networks: both optimisers' moments.
+#[derive(Clone, Serialize, Deserialize)]
+struct LearnerState {
+    policy_adam: Adam,
+    nu_adam: Adam,
+}
+
 impl Learner {
+    /// Fresh players for `task` from `rng` (the policy first, then ν).
+    fn new(task: Task, config: &ValueDiceConfig, rng: &mut ChaCha8Rng) -> Result<Learner, NnError> {
+        let (o, d) = (task.observation_dim(), task.action_dim());
+        let policy = Policy::new(task.name(), o, d, &config.hidden, rng)?;
+        let sizes: Vec<usize> = std::iter::once(o + d).chain(config.hidden.iter().copied()).chain([1]).collect();
+        let nu = Mlp::new(&sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, rng)?;
+        Ok(Learner {
+            policy_grads: policy.net.zero_grads(),
+            nu_grads: nu.zero_grads(),
+            policy,
+            nu,
+            state: LearnerState {
+                policy_adam: Adam::new(AdamConfig { lr: config.policy_lr, ..AdamConfig::default() }),
+                nu_adam: Adam::new(AdamConfig { lr: config.nu_lr, ..AdamConfig::default() }),
+            },
+            policy_tape: MlpTape::default(),
+            nu_tape: MlpTape::default(),
+            sample: PolicySample::default(),
+            gamma: config.gamma as f32,
+            orthogonal_reg: config.orthogonal_reg as f32,
+            d_action: DMatrix::zeros(0, 0),
+            d_log_prob: DMatrix::zeros(0, 0),
+            d_head: DMatrix::zeros(0, 0),
+        })
+    }
+
     fn named_tensors(&self) -> Vec<NamedTensor> {
         let mut out = with_prefix("policy", self.policy.net.named_tensors());
         out.extend(with_prefix("nu", self.nu.named_tensors()));
         out
     }
 
-    fn load_named_tensors(&mut self, tensors: &[NamedTensor]) -> Result<(), NnError> {
+    /// Takes a checkpoint's networks and optimiser state.
+    fn restore(&mut self, tensors: &[NamedTensor], state: LearnerState) -> Result<(), NnError> {
         self.policy.net.load_named_tensors(&strip_prefix("policy", tensors))?;
-        self.nu.load_named_tensors(&strip_prefix("nu", tensors))
+        self.nu.load_named_tensors(&strip_prefix("nu", tensors))?;
+        self.state = state;
+        Ok(())
     }
 
     /// One simultaneous step of both players on the batch `rows` of `data`; returns J.
@@ -285,8 +328,8 @@ impl Learner {
         if self.orthogonal_reg > 0.0 {
             orthogonal_regularisation(&self.policy.net, self.orthogonal_reg, Some(&mut self.policy_grads));
         }
-        self.nu_adam.step_mlp(&mut self.nu, &self.nu_grads)?;
-        self.policy_adam.step_mlp(&mut self.policy.net, &self.policy_grads)?;
+        self.state.nu_adam.step_mlp(&mut self.nu, &self.nu_grads)?;
+        self.state.policy_adam.step_mlp(&mut self.policy.net, &self.policy_grads)?;
         Ok(objective)
     }
 }
@@ -305,17 +348,20 @@ pub fn action_mse(policy: &Policy, data: &Dataset, rows: &[usize]) -> f64 {
     total / rows.len().max(1) as f64
 }
 
-const CHECKPOINT_FORMAT: u32 = 1;
+/// ValueDICE's checkpoints (a resume may change only the number of steps).
+const CHECKPOINT: CheckpointKind<ValueDiceConfig> = CheckpointKind {
+    learner: "ValueDICE",
+    format: 1,
+    may_change: "steps",
+    adopt: |saved, now| saved.steps = now.steps,
+};
 
-/// Everything besides the networks that a checkpoint holds.
+/// What of the training loop a checkpoint holds.
 #[derive(Serialize, Deserialize)]
-struct CheckpointState {
-    format: u32,
-    config: ValueDiceConfig,
+struct LoopState {
+    /// Steps completed.
     step: usize,
     rng: ChaCha8Rng,
-    policy_adam: Adam,
-    nu_adam: Adam,
     evals: Vec<ValueDiceEval>,
 }
 
@@ -351,78 +397,33 @@ pub fn train(
 ) -> Result<ValueDiceSummary, ValueDiceError> {
     config.validate()?;
     let rows = data.demonstrations_for(task).map_err(ValueDiceError::Data)?;
-    let (o, d) = (task.observation_dim(), task.action_dim());
-    let _lock = store::OutputLock::acquire(out)?;
-    let checkpoints = store::Checkpoints::new(out.join("checkpoints"));
+    let description =
+        serde_json::json!({ "algorithm": "ValueDICE (offline)", "task": task.gym_id(), "config": config });
+    let (folder, start): (_, Start<LearnerState, LoopState>) =
+        RunFolder::open(out, options.resume, CHECKPOINT, config, &description)?;
 
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let policy = Policy::new(task.name(), o, d, &config.hidden, &mut rng)?;
-    let sizes: Vec<usize> = std::iter::once(o + d).chain(config.hidden.iter().copied()).chain([1]).collect();
-    let nu = Mlp::new(&sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng)?;
-    let mut learner = Learner {
-        policy_grads: policy.net.zero_grads(),
-        nu_grads: nu.zero_grads(),
-        policy,
-        nu,
-        policy_adam: Adam::new(AdamConfig { lr: config.policy_lr, ..AdamConfig::default() }),
-        nu_adam: Adam::new(AdamConfig { lr: config.nu_lr, ..AdamConfig::default() }),
-        policy_tape: MlpTape::default(),
-        nu_tape: MlpTape::default(),
-        sample: PolicySample::default(),
-        gamma: config.gamma as f32,
-        orthogonal_reg: config.orthogonal_reg as f32,
-        d_action: DMatrix::zeros(0, 0),
-        d_log_prob: DMatrix::zeros(0, 0),
-        d_head: DMatrix::zeros(0, 0),
+    let mut learner = Learner::new(task, config, &mut rng)?;
+    let mut state = match start {
+        Start::Resume(saved) => {
+            let refuse = |e: NnError| ValueDiceError::Resume { dir: saved.dir.clone(), why: e.to_string() };
+            learner.restore(&saved.tensors, saved.learner).map_err(refuse)?;
+            let state = saved.state;
+            store::write_atomic(&out.join("evals.csv"), evals_csv(&state.evals).as_bytes())?;
+            state
+        }
+        Start::Fresh => LoopState { step: 0, rng, evals: Vec::new() },
     };
-    let mut start = 0;
-    let mut evals = Vec::new();
-    match (options.resume, checkpoints.latest()?) {
-        (true, Some(dir)) => {
-            let (tensors, state): (Vec<NamedTensor>, CheckpointState) = store::Checkpoints::load(&dir)?;
-            let refuse = |why: String| ValueDiceError::Resume { dir: dir.clone(), why };
-            if state.format != CHECKPOINT_FORMAT {
-                return Err(refuse(format!(
-                    "checkpoint format {} (this bicql reads {CHECKPOINT_FORMAT})",
-                    state.format
-                )));
-            }
-            let mut same = state.config.clone();
-            same.steps = config.steps;
-            if &same != config {
-                return Err(refuse("the configuration differs (only steps may change on resume)".into()));
-            }
-            learner.load_named_tensors(&tensors).map_err(|e| refuse(e.to_string()))?;
-            (learner.policy_adam, learner.nu_adam, rng) = (state.policy_adam, state.nu_adam, state.rng);
-            (start, evals) = (state.step, state.evals);
-            store::write_atomic(&out.join("evals.csv"), evals_csv(&evals).as_bytes())?;
-        }
-        (true, None) => {
-            return Err(ValueDiceError::Resume {
-                dir: out.into(),
-                why: "it holds no checkpoint (checkpoints/LATEST)".into(),
-            })
-        }
-        (false, Some(_)) => {
-            return Err(ValueDiceError::Resume {
-                dir: out.into(),
-                why: "it already holds a run; resume it (--resume) or choose another --out".into(),
-            })
-        }
-        (false, None) => {
-            store::write_json(
-                &out.join("config.json"),
-                &serde_json::json!({ "algorithm": "ValueDICE (offline)", "task": task.gym_id(), "config": config }),
-            )?;
-        }
-    }
 
     let n = config.batch_size;
     let mut batch = vec![0usize; n];
     let stop = options.stop_at.unwrap_or(config.steps).min(config.steps);
-    for step in start + 1..=stop {
+    while state.step < stop {
+        state.step += 1;
+        let step = state.step;
+        let rng = &mut state.rng;
         batch.iter_mut().for_each(|b| *b = rows[rng.gen_range(0..rows.len())]);
-        let objective = learner.step(data, &batch, &mut rng)?;
+        let objective = learner.step(data, &batch, rng)?;
         if !objective.is_finite() {
             return Err(ValueDiceError::Diverged { step });
         }
@@ -437,26 +438,15 @@ pub fn train(
                 std_return: s.std_return,
                 mean_length: s.mean_length,
             };
-            evals.push(e.clone());
-            store::write_atomic(&out.join("evals.csv"), evals_csv(&evals).as_bytes())?;
+            state.evals.push(e.clone());
+            store::write_atomic(&out.join("evals.csv"), evals_csv(&state.evals).as_bytes())?;
             progress(&e);
         }
         if step == stop || (config.checkpoint_every > 0 && step % config.checkpoint_every == 0) {
-            let state = CheckpointState {
-                format: CHECKPOINT_FORMAT,
-                config: config.clone(),
-                step,
-                rng: rng.clone(),
-                policy_adam: learner.policy_adam.clone(),
-                nu_adam: learner.nu_adam.clone(),
-                evals: evals.clone(),
-            };
-            let metadata =
-                BTreeMap::from([("format".to_string(), format!("bicql ValueDICE checkpoint v{CHECKPOINT_FORMAT}"))]);
-            checkpoints.save(step as u64, &learner.named_tensors(), &metadata, &state)?;
+            folder.save(step as u64, &learner.named_tensors(), &learner.state, &state)?;
         }
     }
-    let mut policy = learner.policy;
+    let (mut policy, evals) = (learner.policy, state.evals);
     let t = &mut policy.card.training;
     t.insert("algorithm".into(), serde_json::json!("ValueDICE (offline)"));
     t.insert("gradient_steps".into(), serde_json::json!(stop));
