@@ -437,10 +437,33 @@ pub struct BiCqlLearner {
     obs_dim: usize,
     q_steps_done: u64,
     // Scratch.
-    tapes: [MlpTape; 4],
+    tapes: Tapes,
     log_q: Vec<f32>,
     q_grads: MlpGrads,
     reward_grads: MlpGrads,
+}
+
+/// The learner's autodiff tapes, one per kind of pass (a pass overwrites its tape's buffers;
+/// a backward pass reads the forward pass's tape).
+#[derive(Debug, Clone, Default)]
+struct Tapes {
+    /// Q_φ at the data's actions (and, in the reward step, at the alternatives).
+    q_data: MlpTape,
+    /// Q_φ at the proposal's actions: V̂_φ.
+    q_sampled: MlpTape,
+    /// Q_φ̄ at the proposal's actions on s': V̂_φ̄(s') of the critic's target.
+    q_target: MlpTape,
+    /// r_θ.
+    reward: MlpTape,
+}
+
+/// Which critic a soft value V̂ is taken of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Critic {
+    /// Q_φ, the critic being trained.
+    Online,
+    /// Q_φ̄, its target.
+    Target,
 }
 
 /// What one critic step measured.
@@ -476,7 +499,7 @@ impl BiCqlLearner {
             config: config.clone(),
             obs_dim,
             q_steps_done: 0,
-            tapes: Default::default(),
+            tapes: Tapes::default(),
             log_q: Vec::new(),
         })
     }
@@ -506,21 +529,23 @@ impl BiCqlLearner {
         (critic, reward)
     }
 
-    /// V̂ of each column of `states` under `net`, with `m` fresh proposal actions per state
+    /// V̂ of each column of `states` under `critic`, with `m` fresh proposal actions per state
     /// (`centres`: the proposal's centre action per state).
     fn soft_value(
         &mut self,
-        target: bool,
+        critic: Critic,
         states: &DMatrix<f32>,
         centres: &DMatrix<f32>,
         m: usize,
         rng: &mut ChaCha8Rng,
-        tape: usize,
     ) -> DMatrix<f32> {
-        let net = if target { &self.q_target } else { &self.q };
-        let input = net.input_mut(&mut self.tapes[tape], states.ncols() * m);
+        let (net, tape) = match critic {
+            Critic::Online => (&self.q, &mut self.tapes.q_sampled),
+            Critic::Target => (&self.q_target, &mut self.tapes.q_target),
+        };
+        let input = net.input_mut(tape, states.ncols() * m);
         self.config.proposal.fill_inputs(states, centres, m, rng, input, &mut self.log_q);
-        let q = net.forward_tape(&mut self.tapes[tape]);
+        let q = net.forward_tape(tape);
         soft_value::estimate(q, m, &self.log_q, self.config.temperature as f32, None)
     }
 
@@ -531,24 +556,30 @@ impl BiCqlLearner {
         let inv_n = 1.0 / n as f32;
 
         // y = r_θ(s, a) + γ (1 − d) V̂_φ̄(s').
-        let rewards = self.reward.forward(&batch.state_actions, &mut self.tapes[3]).clone();
-        let next_value = self.soft_value(true, &batch.next_obs, &batch.next_actions, m, rng, 2);
+        let rewards = self.reward.forward(&batch.state_actions, &mut self.tapes.reward).clone();
+        let next_value = self.soft_value(Critic::Target, &batch.next_obs, &batch.next_actions, m, rng);
         let targets = DMatrix::from_fn(1, n, |_, j| rewards[j] + gamma * batch.not_done[j] * next_value[j]);
 
         // Q on the data and on M proposal actions per state; V̂_φ(s) and its weights.
         let (states, actions) = (batch.states(o), batch.actions(o));
-        let input = self.q.input_mut(&mut self.tapes[1], n * m);
+        let input = self.q.input_mut(&mut self.tapes.q_sampled, n * m);
         self.config.proposal.fill_inputs(&states, &actions, m, rng, input, &mut self.log_q);
-        let q_sampled = self.q.forward_tape(&mut self.tapes[1]);
+        let q_sampled = self.q.forward_tape(&mut self.tapes.q_sampled);
         let mut weights = DMatrix::zeros(1, n * m);
         let value = soft_value::estimate(q_sampled, m, &self.log_q, tau, Some(&mut weights));
-        let q_data = self.q.forward(&batch.state_actions, &mut self.tapes[0]).clone();
+        let q_data = self.q.forward(&batch.state_actions, &mut self.tapes.q_data).clone();
 
         // dL/dQ(s, a) = (Q − y)/n − α/n;  dL/dQ(s, a_i) = α w_i / n.
         let d_data = DMatrix::from_fn(1, n, |_, j| (q_data[j] - targets[j]) * inv_n - alpha * inv_n);
-        self.q.backward(&mut self.tapes[0], &d_data, &mut self.q_grads, GradMode::Overwrite, InputGrad::Skip);
+        self.q.backward(&mut self.tapes.q_data, &d_data, &mut self.q_grads, GradMode::Overwrite, InputGrad::Skip);
         let d_sampled = weights * (alpha * inv_n);
-        self.q.backward(&mut self.tapes[1], &d_sampled, &mut self.q_grads, GradMode::Accumulate, InputGrad::Skip);
+        self.q.backward(
+            &mut self.tapes.q_sampled,
+            &d_sampled,
+            &mut self.q_grads,
+            GradMode::Accumulate,
+            InputGrad::Skip,
+        );
         self.q_adam.step_mlp(&mut self.q, &self.q_grads)?;
 
         let gap = (0..n).map(|j| (value[j] - q_data[j]) as f64).sum::<f64>() / n as f64;
@@ -583,7 +614,7 @@ impl BiCqlLearner {
         let (m, n, k) = (self.config.num_samples, batch.state_actions.ncols(), self.config.reward_alternatives);
         let (o, d) = (self.obs_dim, batch.state_actions.nrows() - self.obs_dim);
         let gamma = self.config.gamma as f32;
-        let next_value = self.soft_value(false, &batch.next_obs, &batch.next_actions, m, rng, 1);
+        let next_value = self.soft_value(Critic::Online, &batch.next_obs, &batch.next_actions, m, rng);
         // Columns 0..n: the data; then K alternatives per transition, transition-major.
         let mut inputs = DMatrix::zeros(o + d, n * (1 + k));
         inputs.columns_mut(0, n).copy_from(&batch.state_actions);
@@ -596,8 +627,8 @@ impl BiCqlLearner {
                 }
             }
         }
-        let q_values = self.q.forward(&inputs, &mut self.tapes[0]).clone();
-        let r = self.reward.forward(&inputs, &mut self.tapes[3]);
+        let q_values = self.q.forward(&inputs, &mut self.tapes.q_data).clone();
+        let r = self.reward.forward(&inputs, &mut self.tapes.reward);
         let total = n * (1 + k);
         let residual = DMatrix::from_fn(1, total, |_, c| {
             let j = if c < n { c } else { (c - n) / k };
@@ -605,14 +636,20 @@ impl BiCqlLearner {
         });
         let loss = residual.iter().map(|x| (*x as f64).powi(2)).sum::<f64>() / total as f64;
         let d_r = residual * (2.0 / total as f32);
-        self.reward.backward(&mut self.tapes[3], &d_r, &mut self.reward_grads, GradMode::Overwrite, InputGrad::Skip);
+        self.reward.backward(
+            &mut self.tapes.reward,
+            &d_r,
+            &mut self.reward_grads,
+            GradMode::Overwrite,
+            InputGrad::Skip,
+        );
         self.reward_adam.step_mlp(&mut self.reward, &self.reward_grads)?;
         Ok(loss)
     }
 
     /// r_θ on `state_actions` (`(obs + act) × n`).
     pub fn rewards(&mut self, state_actions: &DMatrix<f32>) -> DMatrix<f32> {
-        self.reward.forward(state_actions, &mut self.tapes[3]).clone()
+        self.reward.forward(state_actions, &mut self.tapes.reward).clone()
     }
 
     fn is_finite(&self) -> bool {
@@ -649,21 +686,21 @@ fn diagnostics(
     let expert_rows = sample_rows(&splits.train_expert, 1024.min(splits.train_expert.len()).max(1), rng);
     let expert = batch_of(data, &expert_rows);
     let (states, actions) = (expert.states(o), expert.actions(o));
-    let q = learner.q.forward(&expert.state_actions, &mut learner.tapes[0]).clone();
-    let v = learner.soft_value(false, &states, &actions, learner.config.num_samples, rng, 1);
+    let q = learner.q.forward(&expert.state_actions, &mut learner.tapes.q_data).clone();
+    let v = learner.soft_value(Critic::Online, &states, &actions, learner.config.num_samples, rng);
     let expert_log_likelihood = (0..q.len()).map(|j| (q[j] - v[j]) as f64 / tau).sum::<f64>() / q.len() as f64;
     let few = states.columns(0, states.ncols().min(64)).into_owned();
     let few_actions = actions.columns(0, actions.ncols().min(64)).into_owned();
     let value_at = |l: &mut BiCqlLearner, m: usize, rng: &mut ChaCha8Rng| {
-        let v = l.soft_value(false, &few, &few_actions, m, rng, 1);
+        let v = l.soft_value(Critic::Online, &few, &few_actions, m, rng);
         v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64
     };
     let (m10, m50, m500) = (value_at(learner, 10, rng), value_at(learner, 50, rng), value_at(learner, 500, rng));
     let held_expert: Vec<usize> = splits.held_out.iter().copied().filter(|&i| data.is_expert[i]).take(512).collect();
     let held_out_log_likelihood = (!held_expert.is_empty()).then(|| {
         let held = batch_of(data, &held_expert);
-        let q = learner.q.forward(&held.state_actions, &mut learner.tapes[0]).clone();
-        let v = learner.soft_value(false, &held.states(o), &held.actions(o), 500, rng, 1);
+        let q = learner.q.forward(&held.state_actions, &mut learner.tapes.q_data).clone();
+        let v = learner.soft_value(Critic::Online, &held.states(o), &held.actions(o), 500, rng);
         (0..q.len()).map(|j| (q[j] - v[j]) as f64 / tau).sum::<f64>() / q.len() as f64
     });
 
