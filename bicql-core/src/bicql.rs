@@ -25,7 +25,7 @@ use crate::nn::{
 use crate::reward::RewardModel;
 use crate::soft_value::{self, Proposal};
 use crate::stats::{mean_std, pearson, spearman};
-use crate::store::{self, StoreError};
+use crate::store::{self, CheckpointKind, OpenError, RunFolder, Start, StoreError};
 use crate::support::{Support, SupportFeatures};
 use nalgebra::DMatrix;
 use rand::seq::SliceRandom;
@@ -301,6 +301,15 @@ pub enum BiCqlError {
     Resume { dir: PathBuf, why: String },
 }
 
+impl From<OpenError> for BiCqlError {
+    fn from(e: OpenError) -> Self {
+        match e {
+            OpenError::Store(e) => BiCqlError::Store(e),
+            OpenError::Refused { dir, why } => BiCqlError::Resume { dir, why },
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Data: D, D_E, held-out rows, the probe set
 // ---------------------------------------------------------------------------------------------
@@ -429,18 +438,25 @@ pub struct BiCqlLearner {
     pub q: Mlp,
     pub q_target: Mlp,
     pub reward: Mlp,
-    q_adam: Adam,
-    reward_adam: Adam,
-    log_alpha: f32,
-    alpha_adam: Adam,
+    state: LearnerState,
     config: BiCqlConfig,
     obs_dim: usize,
-    q_steps_done: u64,
     // Scratch.
     tapes: Tapes,
     log_q: Vec<f32>,
     q_grads: MlpGrads,
     reward_grads: MlpGrads,
+}
+
+/// What of the learner a checkpoint holds besides its networks: the optimisers' moments, log α
+/// and the critic steps taken (which time the target's copies).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct LearnerState {
+    q_adam: Adam,
+    reward_adam: Adam,
+    alpha_adam: Adam,
+    log_alpha: f32,
+    q_steps_done: u64,
 }
 
 /// The learner's autodiff tapes, one per kind of pass (a pass overwrites its tape's buffers;
@@ -489,16 +505,18 @@ impl BiCqlLearner {
             reward_grads: reward.zero_grads(),
             q,
             reward,
-            q_adam: Adam::new(AdamConfig { lr: config.q_lr, ..AdamConfig::default() }),
-            reward_adam: Adam::new(AdamConfig { lr: config.reward_lr, ..AdamConfig::default() }),
-            log_alpha: (config.alpha.max(1e-12)).ln() as f32,
-            alpha_adam: Adam::new(AdamConfig {
-                lr: config.adaptive_alpha.map_or(1e-3, |a| a.lr),
-                ..AdamConfig::default()
-            }),
+            state: LearnerState {
+                q_adam: Adam::new(AdamConfig { lr: config.q_lr, ..AdamConfig::default() }),
+                reward_adam: Adam::new(AdamConfig { lr: config.reward_lr, ..AdamConfig::default() }),
+                alpha_adam: Adam::new(AdamConfig {
+                    lr: config.adaptive_alpha.map_or(1e-3, |a| a.lr),
+                    ..AdamConfig::default()
+                }),
+                log_alpha: (config.alpha.max(1e-12)).ln() as f32,
+                q_steps_done: 0,
+            },
             config: config.clone(),
             obs_dim,
-            q_steps_done: 0,
             tapes: Tapes::default(),
             log_q: Vec::new(),
         })
@@ -509,7 +527,7 @@ impl BiCqlLearner {
         if self.config.alpha == 0.0 && self.config.adaptive_alpha.is_none() {
             0.0
         } else {
-            (self.log_alpha as f64).exp()
+            (self.state.log_alpha as f64).exp()
         }
     }
 
@@ -580,18 +598,18 @@ impl BiCqlLearner {
             GradMode::Accumulate,
             InputGrad::Skip,
         );
-        self.q_adam.step_mlp(&mut self.q, &self.q_grads)?;
+        self.state.q_adam.step_mlp(&mut self.q, &self.q_grads)?;
 
         let gap = (0..n).map(|j| (value[j] - q_data[j]) as f64).sum::<f64>() / n as f64;
         if let Some(adaptive) = self.config.adaptive_alpha {
             // max over α ≥ 0 of α (gap − target): log α rises while the gap is above target.
             let grad = [-(gap - adaptive.target_gap) as f32];
-            self.alpha_adam.step([std::slice::from_mut(&mut self.log_alpha)], [grad.as_slice()])?;
+            self.state.alpha_adam.step([std::slice::from_mut(&mut self.state.log_alpha)], [grad.as_slice()])?;
         }
-        self.q_steps_done += 1;
+        self.state.q_steps_done += 1;
         match self.config.target_update {
             TargetUpdate::Periodic { every } => {
-                if self.q_steps_done.is_multiple_of(every as u64) {
+                if self.state.q_steps_done.is_multiple_of(every as u64) {
                     self.q_target = self.q.clone();
                 }
             }
@@ -643,7 +661,7 @@ impl BiCqlLearner {
             GradMode::Overwrite,
             InputGrad::Skip,
         );
-        self.reward_adam.step_mlp(&mut self.reward, &self.reward_grads)?;
+        self.state.reward_adam.step_mlp(&mut self.reward, &self.reward_grads)?;
         Ok(loss)
     }
 
@@ -663,10 +681,13 @@ impl BiCqlLearner {
         out
     }
 
-    fn load_named_tensors(&mut self, tensors: &[NamedTensor]) -> Result<(), NnError> {
+    /// Takes a checkpoint's networks and optimiser state.
+    fn restore(&mut self, tensors: &[NamedTensor], state: LearnerState) -> Result<(), NnError> {
         self.q.load_named_tensors(&strip_prefix("q", tensors))?;
         self.q_target.load_named_tensors(&strip_prefix("q_target", tensors))?;
-        self.reward.load_named_tensors(&strip_prefix("reward", tensors))
+        self.reward.load_named_tensors(&strip_prefix("reward", tensors))?;
+        self.state = state;
+        Ok(())
     }
 }
 
@@ -765,20 +786,20 @@ pub struct LearnOptions {
     pub stop_after: Option<usize>,
 }
 
-const CHECKPOINT_FORMAT: u32 = 1;
+/// BiCQL-ML's checkpoints (a resume may change only the number of outer iterations).
+const CHECKPOINT: CheckpointKind<BiCqlConfig> = CheckpointKind {
+    learner: "BiCQL-ML",
+    format: 1,
+    may_change: "outer_iterations",
+    adopt: |saved, now| saved.outer_iterations = now.outer_iterations,
+};
 
+/// What of the outer loop a checkpoint holds.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-struct LearnState {
-    format: u32,
-    config: BiCqlConfig,
+struct LoopState {
     /// Outer iterations completed.
     iteration: usize,
     rng: ChaCha8Rng,
-    q_adam: Adam,
-    reward_adam: Adam,
-    alpha_adam: Adam,
-    log_alpha: f32,
-    q_steps_done: u64,
     previous_probe: Option<Vec<f64>>,
     history: Vec<IterationStats>,
     /// The iteration [`RewardSelection`] chooses so far, and whether the loop has stopped early.
@@ -847,30 +868,16 @@ pub fn learn(
 ) -> Result<LearnSummary, BiCqlError> {
     config.validate()?;
     let splits = splits(data, config)?;
-    let _lock = store::OutputLock::acquire(out)?;
-    let checkpoints = store::Checkpoints::new(out.join("checkpoints"));
+    let description = serde_json::json!({"algorithm": "BiCQL-ML", "task": task_name, "transitions": data.len(),
+        "expert_transitions": data.is_expert.iter().filter(|&&e| e).count(), "config": config});
+    let (folder, start): (_, Start<LearnerState, LoopState>) =
+        RunFolder::open(out, options.resume, CHECKPOINT, config, &description)?;
     let mut learner = BiCqlLearner::new(data.obs_dim, data.act_dim, config)?;
-    let mut state = match (options.resume, checkpoints.latest()?) {
-        (true, Some(dir)) => {
-            let (tensors, state): (Vec<NamedTensor>, LearnState) = store::Checkpoints::load(&dir)?;
-            let refuse = |why: String| BiCqlError::Resume { dir: dir.clone(), why };
-            if state.format != CHECKPOINT_FORMAT {
-                return Err(refuse(format!(
-                    "checkpoint format {} (this bicql reads {CHECKPOINT_FORMAT})",
-                    state.format
-                )));
-            }
-            let mut same = state.config.clone();
-            same.outer_iterations = config.outer_iterations;
-            if &same != config {
-                return Err(refuse("the configuration differs (only outer_iterations may change on resume)".into()));
-            }
-            learner.load_named_tensors(&tensors).map_err(|e| refuse(e.to_string()))?;
-            learner.q_adam = state.q_adam.clone();
-            learner.reward_adam = state.reward_adam.clone();
-            learner.alpha_adam = state.alpha_adam.clone();
-            learner.log_alpha = state.log_alpha;
-            learner.q_steps_done = state.q_steps_done;
+    let mut state = match start {
+        Start::Resume(saved) => {
+            let refuse = |e: NnError| BiCqlError::Resume { dir: saved.dir.clone(), why: e.to_string() };
+            learner.restore(&saved.tensors, saved.learner).map_err(refuse)?;
+            let state = saved.state;
             // Rewrite the log from the checkpoint's history (rows after it were lost with the kill).
             let mut text = format!("{ITERATION_HEADER}\n");
             for s in &state.history {
@@ -880,35 +887,11 @@ pub fn learn(
             store::write_atomic(&out.join("iterations.csv"), text.as_bytes())?;
             state
         }
-        (true, None) => {
-            return Err(BiCqlError::Resume {
-                dir: out.into(),
-                why: "it holds no checkpoint (checkpoints/LATEST)".into(),
-            })
-        }
-        (false, latest) => {
-            if latest.is_some() {
-                return Err(BiCqlError::Resume {
-                    dir: out.into(),
-                    why: "it already holds a run; resume it (--resume) or choose another --out".into(),
-                });
-            }
-            store::write_json(
-                &out.join("config.json"),
-                &serde_json::json!({"algorithm": "BiCQL-ML", "task": task_name, "transitions": data.len(),
-                    "expert_transitions": data.is_expert.iter().filter(|&&e| e).count(), "config": config}),
-            )?;
+        Start::Fresh => {
             store::write_atomic(&out.join("iterations.csv"), format!("{ITERATION_HEADER}\n").as_bytes())?;
-            LearnState {
-                format: CHECKPOINT_FORMAT,
-                config: config.clone(),
+            LoopState {
                 iteration: 0,
                 rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(1)),
-                q_adam: learner.q_adam.clone(),
-                reward_adam: learner.reward_adam.clone(),
-                alpha_adam: learner.alpha_adam.clone(),
-                log_alpha: learner.log_alpha,
-                q_steps_done: 0,
                 previous_probe: None,
                 history: vec![],
                 selected: 0,
@@ -964,14 +947,12 @@ pub fn learn(
             ("the reward loss", stats.reward_loss.unwrap_or(0.0)),
         ];
         if let Some((what, _)) = checks.iter().find(|(_, v)| !v.is_finite()) {
-            return Err(diverged(&checkpoints, state.iteration, what));
+            return Err(diverged(&folder, state.iteration, what));
         }
         if !learner.is_finite() {
-            return Err(diverged(&checkpoints, state.iteration, "a network weight"));
+            return Err(diverged(&folder, state.iteration, "a network weight"));
         }
-        let mut line = csv_row(&stats);
-        line.push('\n');
-        append(&out.join("iterations.csv"), &line)?;
+        store::append_line(&out.join("iterations.csv"), Some(ITERATION_HEADER), &csv_row(&stats))?;
         state.history.push(stats.clone());
         // Every iteration's reward, for choosing or ablating the outer loop's length afterwards
         // (written before the checkpoint: a kill in between redoes the iteration identically).
@@ -992,14 +973,7 @@ pub fn learn(
                 state.stopped_early = state.iteration - state.selected >= patience;
             }
         }
-        state.q_adam = learner.q_adam.clone();
-        state.reward_adam = learner.reward_adam.clone();
-        state.alpha_adam = learner.alpha_adam.clone();
-        state.log_alpha = learner.log_alpha;
-        state.q_steps_done = learner.q_steps_done;
-        let metadata =
-            BTreeMap::from([("format".to_string(), format!("bicql BiCQL-ML checkpoint v{CHECKPOINT_FORMAT}"))]);
-        checkpoints.save(state.iteration as u64, &learner.named_tensors(), &metadata, &state)?;
+        folder.save(state.iteration as u64, &learner.named_tensors(), &learner.state, &state)?;
         progress(&stats);
     }
 
@@ -1044,17 +1018,10 @@ fn reward_model(
     RewardModel::fitted(learner.reward.clone(), task, json, data).with_support(support.clone())
 }
 
-fn diverged(checkpoints: &store::Checkpoints, iteration: usize, what: &str) -> BiCqlError {
-    let checkpoint = match checkpoints.latest() {
+fn diverged(folder: &RunFolder<BiCqlConfig>, iteration: usize, what: &str) -> BiCqlError {
+    let checkpoint = match folder.latest_checkpoint() {
         Ok(Some(p)) => p.display().to_string(),
         _ => "none (no iteration had finished)".into(),
     };
     BiCqlError::Diverged { iteration, what: what.into(), checkpoint }
-}
-
-fn append(path: &Path, text: &str) -> Result<(), StoreError> {
-    use std::io::Write;
-    let io = |source| StoreError::Io { action: "append to", path: path.into(), source };
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io)?;
-    f.write_all(text.as_bytes()).map_err(io)
 }
