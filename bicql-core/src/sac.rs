@@ -31,14 +31,13 @@ use crate::nn::{
 use crate::policy::Policy;
 use crate::replay_buffer::{Batch, BufferCursor, ReplayBuffer};
 use crate::reward::RewardSource;
-use crate::store::{self, StoreError};
+use crate::store::{self, CheckpointKind, OpenError, RunFolder, Start, StoreError};
+use bicql_envs::rollout::ReturnSummary;
 use bicql_envs::{Env, EnvError, EnvSnapshot, LocomotionEnv, Task};
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use thiserror::Error;
@@ -177,29 +176,36 @@ pub enum SacError {
     Resume { dir: PathBuf, why: String },
 }
 
+impl From<OpenError> for SacError {
+    fn from(e: OpenError) -> Self {
+        match e {
+            OpenError::Store(e) => SacError::Store(e),
+            OpenError::Refused { dir, why } => SacError::Resume { dir, why },
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // The learner
 // ---------------------------------------------------------------------------------------------
 
-/// One critic with its target, optimiser and the buffers of its passes.
+/// One critic with its target and the buffers of its passes.
 #[derive(Debug, Clone)]
 struct Critic {
     net: Mlp,
     target: Mlp,
-    adam: Adam,
     tape: MlpTape,
     target_tape: MlpTape,
     grads: MlpGrads,
 }
 
 impl Critic {
-    fn new(sizes: &[usize], lr: f64, rng: &mut ChaCha8Rng) -> Result<Critic, NnError> {
+    fn new(sizes: &[usize], rng: &mut ChaCha8Rng) -> Result<Critic, NnError> {
         let net = Mlp::new(sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, rng)?;
         Ok(Critic {
             target: net.clone(),
             grads: net.zero_grads(),
             net,
-            adam: Adam::new(AdamConfig { lr, ..AdamConfig::default() }),
             tape: MlpTape::default(),
             target_tape: MlpTape::default(),
         })
@@ -237,10 +243,8 @@ pub struct UpdateStats {
 #[derive(Debug, Clone)]
 pub struct SacLearner {
     pub actor: Policy,
-    actor_adam: Adam,
     critics: [Critic; 2],
-    log_alpha: f32,
-    alpha_adam: Adam,
+    state: LearnerState,
     target_entropy: f64,
     gamma: f32,
     tau: f32,
@@ -257,6 +261,16 @@ pub struct SacLearner {
     d_log_prob: DMatrix<f32>,
 }
 
+/// What of the learner a checkpoint holds besides its networks: every optimiser's moments and
+/// log α.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct LearnerState {
+    actor_adam: Adam,
+    critic_adams: [Adam; 2],
+    alpha_adam: Adam,
+    log_alpha: f32,
+}
+
 impl SacLearner {
     /// Fresh networks for `obs_dim`/`act_dim`, initialised from `seed` (actor first, then the
     /// two critics).
@@ -271,17 +285,18 @@ impl SacLearner {
         let actor = Policy::new(task, obs_dim, act_dim, &config.hidden, &mut rng)?;
         let critic_sizes: Vec<usize> =
             std::iter::once(obs_dim + act_dim).chain(config.hidden.iter().copied()).chain([1]).collect();
-        let critics = [
-            Critic::new(&critic_sizes, config.critic_lr, &mut rng)?,
-            Critic::new(&critic_sizes, config.critic_lr, &mut rng)?,
-        ];
+        let critics = [Critic::new(&critic_sizes, &mut rng)?, Critic::new(&critic_sizes, &mut rng)?];
+        let adam = |lr| Adam::new(AdamConfig { lr, ..AdamConfig::default() });
         Ok(SacLearner {
             actor_grads: actor.net.zero_grads(),
             actor,
-            actor_adam: Adam::new(AdamConfig { lr: config.actor_lr, ..AdamConfig::default() }),
             critics,
-            log_alpha: config.initial_alpha.ln() as f32,
-            alpha_adam: Adam::new(AdamConfig { lr: config.alpha_lr, ..AdamConfig::default() }),
+            state: LearnerState {
+                actor_adam: adam(config.actor_lr),
+                critic_adams: [adam(config.critic_lr), adam(config.critic_lr)],
+                alpha_adam: adam(config.alpha_lr),
+                log_alpha: config.initial_alpha.ln() as f32,
+            },
             target_entropy: config.target_entropy.unwrap_or(-(act_dim as f64)),
             gamma: config.gamma as f32,
             tau: config.tau as f32,
@@ -299,7 +314,7 @@ impl SacLearner {
 
     /// The entropy coefficient α.
     pub fn alpha(&self) -> f64 {
-        (self.log_alpha as f64).exp()
+        (self.state.log_alpha as f64).exp()
     }
 
     /// Multiply-add flops (×2) of one update at `batch`, counting only the GEMMs.
@@ -330,12 +345,12 @@ impl SacLearner {
         // ã ~ π(·|s): used by the α loss and (after the critic step) the actor loss.
         self.actor.head.sample(head, rng, &mut self.sample);
         let mean_log_prob = self.sample.log_prob.iter().map(|&l| l as f64).sum::<f64>() / n as f64;
-        let alpha = self.log_alpha.exp();
+        let alpha = self.state.log_alpha.exp();
 
         // L(log α) = −log α · mean(log π + H_target): d/dlog α = −mean(log π + H_target).
         if self.autotune {
             let grad = [-(mean_log_prob + self.target_entropy) as f32];
-            self.alpha_adam.step([std::slice::from_mut(&mut self.log_alpha)], [grad.as_slice()])?;
+            self.state.alpha_adam.step([std::slice::from_mut(&mut self.state.log_alpha)], [grad.as_slice()])?;
         }
 
         // y = r + γ (1 − d) [min_k Q̄_k(s', ã') − α log π(ã'|s')],  ã' ~ π(·|s').
@@ -350,21 +365,13 @@ impl SacLearner {
             batch.rewards[j] + self.gamma * (1.0 - batch.terminals[j]) * soft_value
         });
 
-        // L(Q_k) = ½ mean (Q_k(s, a) − y)²: dL/dQ_k = (Q_k − y)/n.
+        // L(Q_k) = ½ mean (Q_k(s, a) − y)²: one critic (and its optimiser) per thread.
+        let ([c1, c2], [adam1, adam2]) = (&mut self.critics, &mut self.state.critic_adams);
         let targets = &self.targets;
-        let losses = both(&mut self.critics, |c| -> Result<(f64, f64), NnError> {
-            fill_state_action(c.net.input_mut(&mut c.tape, n), &batch.obs, &batch.actions);
-            let q = c.net.forward_tape(&mut c.tape);
-            let q_mean = q.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
-            let loss =
-                q.iter().zip(targets.iter()).map(|(&q, &y)| 0.5 * ((q - y) as f64).powi(2)).sum::<f64>() / n as f64;
-            let d_q = (q - targets) * inv_n;
-            c.net.output_grad_mut(&mut c.tape).copy_from(&d_q);
-            c.net.backward_tape(&mut c.tape, &mut c.grads, GradMode::Overwrite, InputGrad::Skip);
-            c.adam.step_mlp(&mut c.net, &c.grads)?;
-            Ok((loss, q_mean))
-        });
-        let [first, second] = losses;
+        let (first, second) = rayon::join(
+            || serial(|| critic_step(c1, adam1, batch, targets, inv_n)),
+            || serial(|| critic_step(c2, adam2, batch, targets, inv_n)),
+        );
         let ((loss1, q_mean), (loss2, _)) = (first?, second?);
 
         // L(π) = mean(α log π(ã|s) − min_k Q_k(s, ã)), through the updated critics.
@@ -395,7 +402,7 @@ impl SacLearner {
             GradMode::Overwrite,
             InputGrad::Skip,
         );
-        self.actor_adam.step_mlp(&mut self.actor.net, &self.actor_grads)?;
+        self.state.actor_adam.step_mlp(&mut self.actor.net, &self.actor_grads)?;
 
         // Q̄_k ← τ Q_k + (1 − τ) Q̄_k.
         let tau = self.tau;
@@ -413,7 +420,7 @@ impl SacLearner {
             &self.critics[0].target,
             &self.critics[1].target,
         ];
-        self.log_alpha.is_finite() && nets.iter().all(|net| net.params().all(|p| p.iter().all(|x| x.is_finite())))
+        self.state.log_alpha.is_finite() && nets.iter().all(|net| net.params().all(|p| p.iter().all(|x| x.is_finite())))
     }
 
     /// Every network's tensors under stable names: `actor.`, `q1.`, `q2.`, `q1_target.`, `q2_target.`.
@@ -426,14 +433,37 @@ impl SacLearner {
         out
     }
 
-    fn load_named_tensors(&mut self, tensors: &[crate::nn::NamedTensor]) -> Result<(), NnError> {
+    /// Takes a checkpoint's networks and optimiser state.
+    fn restore(&mut self, tensors: &[crate::nn::NamedTensor], state: LearnerState) -> Result<(), NnError> {
         self.actor.net.load_named_tensors(&strip_prefix("actor", tensors))?;
         for (k, c) in self.critics.iter_mut().enumerate() {
             c.net.load_named_tensors(&strip_prefix(&format!("q{}", k + 1), tensors))?;
             c.target.load_named_tensors(&strip_prefix(&format!("q{}_target", k + 1), tensors))?;
         }
+        self.state = state;
         Ok(())
     }
+}
+
+/// One critic's step on `L(Q) = ½ mean (Q(s, a) − y)²` (`dL/dQ = (Q − y)/n`); returns the loss
+/// and mean Q(s, a).
+fn critic_step(
+    c: &mut Critic,
+    adam: &mut Adam,
+    batch: &Batch,
+    targets: &DMatrix<f32>,
+    inv_n: f32,
+) -> Result<(f64, f64), NnError> {
+    let n = batch.len();
+    fill_state_action(c.net.input_mut(&mut c.tape, n), &batch.obs, &batch.actions);
+    let q = c.net.forward_tape(&mut c.tape);
+    let q_mean = q.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+    let loss = q.iter().zip(targets.iter()).map(|(&q, &y)| 0.5 * ((q - y) as f64).powi(2)).sum::<f64>() / n as f64;
+    let d_q = (q - targets) * inv_n;
+    c.net.output_grad_mut(&mut c.tape).copy_from(&d_q);
+    c.net.backward_tape(&mut c.tape, &mut c.grads, GradMode::Overwrite, InputGrad::Skip);
+    adam.step_mlp(&mut c.net, &c.grads)?;
+    Ok((loss, q_mean))
 }
 
 /// Backward of the actor loss through one critic: its share of `dL/dã` (`act_dim × n`).
@@ -496,15 +526,18 @@ pub struct SacSummary {
     pub finished: bool,
 }
 
-/// Version of the checkpoint layout; a checkpoint of another version is refused.
-const CHECKPOINT_FORMAT: u32 = 1;
+/// SAC's checkpoints (a resume may change only the number of env steps).
+const CHECKPOINT: CheckpointKind<SacConfig> = CheckpointKind {
+    learner: "SAC",
+    format: 1,
+    may_change: "total_steps",
+    adopt: |saved, now| saved.total_steps = now.total_steps,
+};
 
-/// Everything but the tensors that the run's future depends on.
+/// Everything of the training loop that the run's future depends on (the tensors aside).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct LoopState {
-    format: u32,
     task: Task,
-    config: SacConfig,
     reward: String,
     step: u64,
     episodes: u64,
@@ -518,10 +551,6 @@ struct LoopState {
     update_rng: ChaCha8Rng,
     replay_rng: ChaCha8Rng,
     buffer: BufferCursor,
-    actor_adam: Adam,
-    critic_adams: [Adam; 2],
-    alpha_adam: Adam,
-    log_alpha: f32,
     last_eval: Option<(u64, f64, f64)>,
     best_eval: Option<(u64, f64, f64)>,
     wall_s: f64,
@@ -531,38 +560,140 @@ struct LoopState {
     reward_state: Option<serde_json::Value>,
 }
 
-/// The run's output folder.
-struct RunFiles {
-    dir: PathBuf,
+impl LoopState {
+    /// The state of a fresh run whose env was just reset to `obs`.
+    fn fresh(
+        task: Task,
+        config: &SacConfig,
+        reward: String,
+        obs: Vec<f64>,
+        env: &LocomotionEnv,
+        buffer: BufferCursor,
+    ) -> LoopState {
+        let stream = |k: u64| ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(k));
+        LoopState {
+            task,
+            reward,
+            step: 0,
+            episodes: 0,
+            obs,
+            episode_return: 0.0,
+            episode_learned_return: 0.0,
+            episode_length: 0,
+            recent_returns: Vec::new(),
+            env: env.snapshot(),
+            explore_rng: stream(1),
+            update_rng: stream(2),
+            replay_rng: stream(3),
+            buffer,
+            last_eval: None,
+            best_eval: None,
+            wall_s: 0.0,
+            reward_state: None,
+        }
+    }
+
+    /// Closes the episode that just ended; the next one starts at `obs`.
+    fn end_episode(&mut self, obs: Vec<f64>) {
+        self.recent_returns.push(self.episode_return);
+        if self.recent_returns.len() > 10 {
+            self.recent_returns.remove(0);
+        }
+        self.obs = obs;
+        (self.episode_return, self.episode_learned_return, self.episode_length) = (0.0, 0.0, 0);
+    }
 }
 
+/// Updates and env steps per second, measured between two log rows.
+struct Throughput {
+    since: Instant,
+    updates: u64,
+    env_steps: u64,
+    /// Updates per second over the last window.
+    updates_per_s: f64,
+}
+
+impl Throughput {
+    /// Ends the window: the rates over it, updates per second first.
+    fn lap(&mut self) -> (f64, f64) {
+        let seconds = self.since.elapsed().as_secs_f64().max(1e-9);
+        self.updates_per_s = self.updates as f64 / seconds;
+        let env_steps_per_s = self.env_steps as f64 / seconds;
+        (self.since, self.updates, self.env_steps) = (Instant::now(), 0, 0);
+        (self.updates_per_s, env_steps_per_s)
+    }
+}
+
+/// The run's output folder: its checkpoints and its logs.
+struct RunFiles {
+    folder: RunFolder<SacConfig>,
+}
+
+const TRAIN_HEADER: &str =
+    "step,episodes,recent_return,critic_loss,actor_loss,alpha,entropy,q_mean,updates_per_s,env_steps_per_s,wall_s";
+const EVAL_HEADER: &str = "step,mean_return,std_return,mean_length,episodes,wall_s";
+const EPISODE_HEADER: &str = "step,episode,true_return,learned_return,length,terminated";
+
 impl RunFiles {
-    fn checkpoints(&self) -> store::Checkpoints {
-        store::Checkpoints::new(self.dir.join("checkpoints"))
+    fn append(&self, file: &str, header: Option<&str>, line: &str) -> Result<(), StoreError> {
+        store::append_line(&self.folder.dir().join(file), header, line)
     }
 
-    fn latest_checkpoint(&self) -> Result<Option<PathBuf>, SacError> {
-        Ok(self.checkpoints().latest()?)
+    /// A row of `episodes.csv` for the episode that just ended.
+    fn log_episode(&self, state: &LoopState, terminated: bool) -> Result<(), StoreError> {
+        let s = state;
+        let row = format!(
+            "{},{},{},{},{},{terminated}",
+            s.step, s.episodes, s.episode_return, s.episode_learned_return, s.episode_length
+        );
+        self.append("episodes.csv", Some(EPISODE_HEADER), &row)
     }
 
-    /// Appends one line to a log file, creating it with `header` first.
-    fn append(&self, file: &str, header: &str, line: &str) -> Result<(), SacError> {
-        let path = self.dir.join(file);
-        let io = |source| StoreError::Io { action: "append to", path: path.clone(), source };
-        let new = !path.exists();
-        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&path).map_err(io)?;
-        if new && !header.is_empty() {
-            writeln!(f, "{header}").map_err(io)?;
-        }
-        writeln!(f, "{line}").map_err(io)?;
-        Ok(())
+    /// A row of `train.csv` and a `train` line of `log.jsonl`.
+    fn log_train(
+        &self,
+        state: &LoopState,
+        stats: &UpdateStats,
+        reward_stats: &Option<serde_json::Value>,
+        (updates_per_s, env_steps_per_s): (f64, f64),
+        wall_s: f64,
+    ) -> Result<(), StoreError> {
+        let recent = mean(&state.recent_returns);
+        let row = format!(
+            "{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1}",
+            state.step,
+            state.episodes,
+            recent.map_or(String::new(), |r| r.to_string()),
+            stats.critic_loss,
+            stats.actor_loss,
+            stats.alpha,
+            stats.entropy,
+            stats.q_mean,
+            updates_per_s,
+            env_steps_per_s,
+            wall_s
+        );
+        self.append("train.csv", Some(TRAIN_HEADER), &row)?;
+        let line = serde_json::json!({"kind": "train", "step": state.step, "episodes": state.episodes,
+            "recent_return": recent, "stats": stats, "reward_stats": reward_stats, "updates_per_s": updates_per_s,
+            "env_steps_per_s": env_steps_per_s, "wall_s": wall_s});
+        self.append("log.jsonl", None, &line.to_string())
+    }
+
+    /// A row of `evals.csv` and an `eval` line of `log.jsonl`.
+    fn log_eval(&self, step: u64, summary: &ReturnSummary, wall_s: f64) -> Result<(), StoreError> {
+        let s = summary;
+        let row = format!("{step},{},{},{},{},{wall_s:.1}", s.mean_return, s.std_return, s.mean_length, s.episodes);
+        self.append("evals.csv", Some(EVAL_HEADER), &row)?;
+        let line = serde_json::json!({"kind": "eval", "step": step, "summary": summary, "wall_s": wall_s});
+        self.append("log.jsonl", None, &line.to_string())
     }
 
     /// Drops log rows written after `step` (by a run killed after its last checkpoint), and a
     /// torn last line.
-    fn truncate_logs(&self, step: u64) -> Result<(), SacError> {
+    fn truncate_logs(&self, step: u64) -> Result<(), StoreError> {
         for (file, header) in [("train.csv", true), ("evals.csv", true), ("episodes.csv", true), ("log.jsonl", false)] {
-            let path = self.dir.join(file);
+            let path = self.folder.dir().join(file);
             let Ok(text) = std::fs::read_to_string(&path) else { continue };
             let keep: Vec<&str> = text
                 .lines()
@@ -586,12 +717,38 @@ impl RunFiles {
         }
         Ok(())
     }
-}
 
-const TRAIN_HEADER: &str =
-    "step,episodes,recent_return,critic_loss,actor_loss,alpha,entropy,q_mean,updates_per_s,env_steps_per_s,wall_s";
-const EVAL_HEADER: &str = "step,mean_return,std_return,mean_length,episodes,wall_s";
-const EPISODE_HEADER: &str = "step,episode,true_return,learned_return,length,terminated";
+    /// The error of a run that diverged at `step`, naming the last good checkpoint.
+    fn diverged(&self, step: u64, what: String) -> Result<SacError, SacError> {
+        let checkpoint = self
+            .folder
+            .latest_checkpoint()?
+            .map_or("none (no checkpoint was written yet)".to_string(), |p| p.display().to_string());
+        Ok(SacError::Diverged { step, what, checkpoint })
+    }
+
+    /// Writes a checkpoint of everything the run's future depends on.
+    fn save_checkpoint(
+        &self,
+        state: &mut LoopState,
+        learner: &SacLearner,
+        buffer: &ReplayBuffer,
+        env: &LocomotionEnv,
+        reward: &dyn RewardSource,
+    ) -> Result<(), StoreError> {
+        state.env = env.snapshot();
+        let (buffer_tensors, cursor) = buffer.to_tensors();
+        state.buffer = cursor;
+        let mut tensors = learner.named_tensors();
+        tensors.extend(buffer_tensors);
+        state.reward_state = reward.checkpoint().map(|(reward_tensors, reward_state)| {
+            tensors.extend(with_prefix("reward", reward_tensors));
+            reward_state
+        });
+        self.folder.save(state.step, &tensors, &learner.state, state)?;
+        Ok(())
+    }
+}
 
 /// Trains SAC on `task` with the reward from `reward`, writing logs, evaluations, policy
 /// snapshots and checkpoints to `out`:
@@ -609,16 +766,19 @@ pub fn train(
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<SacSummary, SacError> {
     config.validate()?;
-    let _lock = store::OutputLock::acquire(out)?;
-    let files = RunFiles { dir: out.to_path_buf() };
     let mut env = task.make()?;
     let (obs_dim, act_dim) = (env.spec().observation_space.dim(), env.spec().action_space.dim());
     let mut learner = SacLearner::new(task.name(), obs_dim, act_dim, config, config.seed)?;
     let mut buffer = ReplayBuffer::new(obs_dim, act_dim, config.buffer_size);
-
-    let mut state = match (options.resume, files.latest_checkpoint()?) {
-        (true, Some(checkpoint)) => {
-            let state = load_checkpoint(&checkpoint, task, config, &mut learner, &mut buffer, &mut env, reward)?;
+    let description = serde_json::json!({ "algorithm": "SAC", "task": task.gym_id(), "reward": reward.describe(),
+        "config": config });
+    let (folder, start): (_, Start<LearnerState, LoopState>) =
+        RunFolder::open(out, options.resume, CHECKPOINT, config, &description)?;
+    let files = RunFiles { folder };
+    let mut state = match start {
+        Start::Resume(saved) => {
+            let dir = saved.dir.clone();
+            let state = restore(saved, task, &mut learner, &mut buffer, &mut env, reward)?;
             if state.reward != reward.describe() {
                 return Err(SacError::Resume {
                     dir: out.into(),
@@ -630,51 +790,13 @@ pub fn train(
                 });
             }
             files.truncate_logs(state.step)?;
-            log::info!("resumed from {} at env step {}", checkpoint.display(), state.step);
+            log::info!("resumed from {} at env step {}", dir.display(), state.step);
             state
         }
-        (true, None) => {
-            return Err(SacError::Resume { dir: out.into(), why: "it holds no checkpoint (checkpoints/LATEST)".into() })
-        }
-        (false, _) => {
-            if files.latest_checkpoint()?.is_some() {
-                return Err(SacError::Resume {
-                    dir: out.into(),
-                    why: "it already holds a run; resume it (--resume) or choose another --out".into(),
-                });
-            }
+        Start::Fresh => {
             let obs = env.reset(Some(config.seed))?;
             reward.episode_start();
-            store::write_json(
-                &out.join("config.json"),
-                &serde_json::json!({ "algorithm": "SAC", "task": task.gym_id(), "reward": reward.describe(), "config": config }),
-            )?;
-            LoopState {
-                format: CHECKPOINT_FORMAT,
-                task,
-                config: config.clone(),
-                reward: reward.describe(),
-                step: 0,
-                episodes: 0,
-                obs,
-                episode_return: 0.0,
-                episode_learned_return: 0.0,
-                episode_length: 0,
-                recent_returns: Vec::new(),
-                env: env.snapshot(),
-                explore_rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(1)),
-                update_rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(2)),
-                replay_rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(3)),
-                buffer: buffer.to_tensors().1,
-                actor_adam: learner.actor_adam.clone(),
-                critic_adams: [learner.critics[0].adam.clone(), learner.critics[1].adam.clone()],
-                alpha_adam: learner.alpha_adam.clone(),
-                log_alpha: learner.log_alpha,
-                last_eval: None,
-                best_eval: None,
-                wall_s: 0.0,
-                reward_state: None,
-            }
+            LoopState::fresh(task, config, reward.describe(), obs, &env, buffer.to_tensors().1)
         }
     };
 
@@ -685,8 +807,7 @@ pub fn train(
     let mut reward_stats: Option<serde_json::Value> = None;
     let started = Instant::now();
     let wall_before = state.wall_s;
-    let (mut window_start, mut window_updates, mut window_steps) = (Instant::now(), 0u64, 0u64);
-    let mut updates_per_s = 0.0;
+    let mut throughput = Throughput { since: Instant::now(), updates: 0, env_steps: 0, updates_per_s: 0.0 };
     let stop = options.stop_at.unwrap_or(config.total_steps).min(config.total_steps);
 
     while state.step < stop {
@@ -701,35 +822,19 @@ pub fn train(
         };
         let step = env.step(&action)?;
         let r = reward.reward(&state.obs, &action, &step.obs, step.reward);
-        // Time-outs are not terminal: the target bootstraps through them.
+
+        // Store: time-outs are not terminal, the target bootstraps through them.
         buffer.push(&state.obs, &action, r, &step.obs, step.terminated);
         state.episode_return += step.reward;
         state.episode_learned_return += r;
         state.episode_length += 1;
         state.step += 1;
-        window_steps += 1;
+        throughput.env_steps += 1;
         if step.done() {
             state.episodes += 1;
-            files.append(
-                "episodes.csv",
-                EPISODE_HEADER,
-                &format!(
-                    "{},{},{},{},{},{}",
-                    state.step,
-                    state.episodes,
-                    state.episode_return,
-                    state.episode_learned_return,
-                    state.episode_length,
-                    step.terminated
-                ),
-            )?;
-            state.recent_returns.push(state.episode_return);
-            if state.recent_returns.len() > 10 {
-                state.recent_returns.remove(0);
-            }
-            state.obs = env.reset(None)?;
+            files.log_episode(&state, step.terminated)?;
+            state.end_episode(env.reset(None)?);
             reward.episode_start();
-            (state.episode_return, state.episode_learned_return, state.episode_length) = (0.0, 0.0, 0);
         } else {
             state.obs = step.obs;
         }
@@ -739,58 +844,32 @@ pub fn train(
             // An online reward (DAC's discriminator) steps first, then pays the batch anew.
             if let Some(learned) = reward.learn(&buffer)? {
                 if let Some(bad) = non_finite_field(&learned) {
-                    return Err(diverged(&files, state.step, format!("the online reward's {bad}"))?);
+                    return Err(files.diverged(state.step, format!("the online reward's {bad}"))?);
                 }
                 reward_stats = Some(learned);
             }
             buffer.sample_into(&mut state.replay_rng, &mut batch);
             reward.relabel(&mut batch);
             stats = learner.update(&batch, &mut state.update_rng)?;
-            window_updates += 1;
+            throughput.updates += 1;
             let values = [stats.critic_loss, stats.actor_loss, stats.alpha, stats.q_mean];
             if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
                 let what = ["critic loss", "actor loss", "alpha", "Q"][bad].to_string();
-                return Err(diverged(&files, state.step, what)?);
+                return Err(files.diverged(state.step, what)?);
             }
         }
 
+        // Log: training statistics every log_every env steps.
         let now_wall = wall_before + started.elapsed().as_secs_f64();
         if state.step % config.log_every == 0 {
-            let seconds = window_start.elapsed().as_secs_f64().max(1e-9);
-            updates_per_s = window_updates as f64 / seconds;
-            let env_steps_per_s = window_steps as f64 / seconds;
-            (window_start, window_updates, window_steps) = (Instant::now(), 0, 0);
+            let rates = throughput.lap();
             if !learner.is_finite() {
-                return Err(diverged(&files, state.step, "a network weight".into())?);
+                return Err(files.diverged(state.step, "a network weight".into())?);
             }
-            let recent = mean(&state.recent_returns);
-            files.append(
-                "train.csv",
-                TRAIN_HEADER,
-                &format!(
-                    "{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1}",
-                    state.step,
-                    state.episodes,
-                    recent.map_or(String::new(), |r| r.to_string()),
-                    stats.critic_loss,
-                    stats.actor_loss,
-                    stats.alpha,
-                    stats.entropy,
-                    stats.q_mean,
-                    updates_per_s,
-                    env_steps_per_s,
-                    now_wall
-                ),
-            )?;
-            files.append(
-                "log.jsonl",
-                "",
-                &serde_json::json!({"kind": "train", "step": state.step, "episodes": state.episodes, "recent_return": recent,
-                    "stats": stats, "reward_stats": reward_stats, "updates_per_s": updates_per_s,
-                    "env_steps_per_s": env_steps_per_s, "wall_s": now_wall})
-                .to_string(),
-            )?;
+            files.log_train(&state, &stats, &reward_stats, rates, now_wall)?;
         }
+
+        // Eval: the deterministic policy's true return, and a snapshot of it.
         if config.eval_every > 0 && state.step % config.eval_every == 0 {
             let summary = evaluate_summary(&learner.actor, task, config.eval_episodes, EVAL_SEED_BASE)?;
             let entry = (state.step, summary.mean_return, summary.std_return);
@@ -798,25 +877,7 @@ pub fn train(
             if state.best_eval.is_none_or(|b| summary.mean_return > b.1) {
                 state.best_eval = Some(entry);
             }
-            files.append(
-                "evals.csv",
-                EVAL_HEADER,
-                &format!(
-                    "{},{},{},{},{},{:.1}",
-                    state.step,
-                    summary.mean_return,
-                    summary.std_return,
-                    summary.mean_length,
-                    summary.episodes,
-                    now_wall
-                ),
-            )?;
-            files.append(
-                "log.jsonl",
-                "",
-                &serde_json::json!({"kind": "eval", "step": state.step, "summary": summary, "wall_s": now_wall})
-                    .to_string(),
-            )?;
+            files.log_eval(state.step, &summary, now_wall)?;
             let mut snapshot = learner.actor.clone();
             annotate(&mut snapshot, &state, config, Some(&summary));
             snapshot.save(&out.join("policies").join(format!("step_{:010}", state.step)))?;
@@ -828,14 +889,16 @@ pub fn train(
                 episodes: state.episodes,
                 recent_return: mean(&state.recent_returns),
                 last_eval: state.last_eval.map(|e| e.1),
-                updates_per_s,
+                updates_per_s: throughput.updates_per_s,
                 stats,
             });
         }
+
+        // Checkpoint: every checkpoint_every env steps and at the end.
         let checkpoint_due = config.checkpoint_every > 0 && state.step % config.checkpoint_every == 0;
         if checkpoint_due || state.step == config.total_steps {
             state.wall_s = now_wall;
-            save_checkpoint(&files, &mut state, &learner, &buffer, &env, reward)?;
+            files.save_checkpoint(&mut state, &learner, &buffer, &env, reward)?;
         }
     }
 
@@ -854,7 +917,7 @@ pub fn train(
         last_eval: state.last_eval,
         best_eval: state.best_eval,
         wall_s: state.wall_s,
-        updates_per_s,
+        updates_per_s: throughput.updates_per_s,
         finished,
     };
     if finished {
@@ -874,12 +937,7 @@ fn mean(values: &[f64]) -> Option<f64> {
 }
 
 /// Facts of the run written into a saved policy's card.
-fn annotate(
-    policy: &mut Policy,
-    state: &LoopState,
-    config: &SacConfig,
-    eval: Option<&bicql_envs::rollout::ReturnSummary>,
-) {
+fn annotate(policy: &mut Policy, state: &LoopState, config: &SacConfig, eval: Option<&ReturnSummary>) {
     let t = &mut policy.card.training;
     t.insert("algorithm".into(), "SAC".into());
     t.insert("task".into(), state.task.gym_id().into());
@@ -894,67 +952,22 @@ fn annotate(
     }
 }
 
-fn diverged(files: &RunFiles, step: u64, what: String) -> Result<SacError, SacError> {
-    let checkpoint = files
-        .latest_checkpoint()?
-        .map_or("none (no checkpoint was written yet)".to_string(), |p| p.display().to_string());
-    Ok(SacError::Diverged { step, what, checkpoint })
-}
-
-fn save_checkpoint(
-    files: &RunFiles,
-    state: &mut LoopState,
-    learner: &SacLearner,
-    buffer: &ReplayBuffer,
-    env: &LocomotionEnv,
-    reward: &dyn RewardSource,
-) -> Result<(), SacError> {
-    state.env = env.snapshot();
-    let (buffer_tensors, cursor) = buffer.to_tensors();
-    state.buffer = cursor;
-    state.actor_adam = learner.actor_adam.clone();
-    state.critic_adams = [learner.critics[0].adam.clone(), learner.critics[1].adam.clone()];
-    state.alpha_adam = learner.alpha_adam.clone();
-    state.log_alpha = learner.log_alpha;
-    let mut tensors = learner.named_tensors();
-    tensors.extend(buffer_tensors);
-    state.reward_state = reward.checkpoint().map(|(reward_tensors, reward_state)| {
-        tensors.extend(with_prefix("reward", reward_tensors));
-        reward_state
-    });
-    let metadata = BTreeMap::from([("format".to_string(), format!("bicql SAC checkpoint v{CHECKPOINT_FORMAT}"))]);
-    files.checkpoints().save(state.step, &tensors, &metadata, state)?;
-    Ok(())
-}
-
-fn load_checkpoint(
-    dir: &Path,
+/// Takes a checkpoint of a run of `task` into the learner, the replay buffer, the env and an
+/// online reward, refusing one of another run; returns the loop's state.
+fn restore(
+    saved: store::Saved<LearnerState, LoopState>,
     task: Task,
-    config: &SacConfig,
     learner: &mut SacLearner,
     buffer: &mut ReplayBuffer,
     env: &mut LocomotionEnv,
     reward: &mut dyn RewardSource,
 ) -> Result<LoopState, SacError> {
-    let refuse = |why: String| SacError::Resume { dir: dir.into(), why };
-    let (tensors, state): (_, LoopState) = store::Checkpoints::load(dir)?;
-    if state.format != CHECKPOINT_FORMAT {
-        return Err(refuse(format!("checkpoint format {} (this bicql reads {CHECKPOINT_FORMAT})", state.format)));
-    }
+    let store::Saved { dir, tensors, learner: learned, state } = saved;
+    let refuse = |why: String| SacError::Resume { dir: dir.clone(), why };
     if state.task != task {
         return Err(refuse(format!("it is a run of {}, not {}", state.task.gym_id(), task.gym_id())));
     }
-    let mut same = state.config.clone();
-    same.total_steps = config.total_steps;
-    if &same != config {
-        return Err(refuse("the configuration differs from the run's (only total_steps may change on resume)".into()));
-    }
-    learner.load_named_tensors(&tensors).map_err(|e| refuse(e.to_string()))?;
-    learner.actor_adam = state.actor_adam.clone();
-    learner.critics[0].adam = state.critic_adams[0].clone();
-    learner.critics[1].adam = state.critic_adams[1].clone();
-    learner.alpha_adam = state.alpha_adam.clone();
-    learner.log_alpha = state.log_alpha;
+    learner.restore(&tensors, learned).map_err(|e| refuse(e.to_string()))?;
     let (obs_dim, act_dim) = (env.spec().observation_space.dim(), env.spec().action_space.dim());
     *buffer =
         ReplayBuffer::from_tensors(obs_dim, act_dim, &tensors, state.buffer).map_err(|e| refuse(e.to_string()))?;
