@@ -370,7 +370,7 @@ pub fn train(
         // dac.json lets a resume find the configuration; written under the folder's lock, and
         // never over a run that exists (sac::train refuses that start just below).
         let _lock = store::OutputLock::acquire(out)?;
-        if store::Checkpoints::new(out.join("checkpoints")).latest()?.is_none() {
+        if !store::holds_run(out)? {
             store::write_json(&out.join("dac.json"), config)?;
         }
     }

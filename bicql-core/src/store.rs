@@ -233,13 +233,6 @@ impl Checkpoints {
         }
         Ok(dir)
     }
-
-    /// Reads a checkpoint written by [`Checkpoints::save`].
-    pub fn load<T: DeserializeOwned>(dir: &Path) -> Result<(Vec<NamedTensor>, T), StoreError> {
-        let state = read_json(&dir.join("state.json"))?;
-        let (tensors, _) = load_tensors(&dir.join("tensors.safetensors"))?;
-        Ok((tensors, state))
-    }
 }
 
 /// Appends `line` and a newline to the text file `path` (a CSV or JSON-lines log), writing
