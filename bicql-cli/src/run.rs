@@ -185,14 +185,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let history: LearnSummary = {
         let resume = has_checkpoint(&irl_dir)?;
         let bar = crate::progress::bar(irl_cfg.outer_iterations as u64, "BiCQL-ML outer iterations", args.quiet);
-        let s = learn(
-            &data,
-            Some(task.name()),
-            &irl_cfg,
-            &irl_dir,
-            &LearnOptions { resume, stop_after: None },
-            &mut |s| show_iteration(&bar, s),
-        )?;
+        let s =
+            learn(&data, Some(task.name()), &irl_cfg, &irl_dir, &LearnOptions { resume, stop_at: None }, &mut |s| {
+                show_iteration(&bar, s)
+            })?;
         bar.finish_and_clear();
         s
     };

@@ -782,8 +782,8 @@ fn diagnostics(
 pub struct LearnOptions {
     /// Continue from the latest checkpoint in the output folder.
     pub resume: bool,
-    /// Stop (as if killed) after this many outer iterations.
-    pub stop_after: Option<usize>,
+    /// Stop (as if killed) after this outer iteration, having written its checkpoint.
+    pub stop_at: Option<usize>,
 }
 
 /// BiCQL-ML's checkpoints (a resume may change only the number of outer iterations).
@@ -919,7 +919,7 @@ pub fn learn(
         RewardData::Expert => &splits.train_expert,
         RewardData::All => &splits.train,
     };
-    let stop = options.stop_after.unwrap_or(config.outer_iterations).min(config.outer_iterations);
+    let stop = options.stop_at.unwrap_or(config.outer_iterations).min(config.outer_iterations);
     while state.iteration < stop && !state.stopped_early {
         let rng = &mut state.rng;
         let mut q_stats = QStepStats::default();

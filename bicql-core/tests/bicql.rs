@@ -116,10 +116,10 @@ fn the_reward_prefers_demonstrated_actions_and_resumes_exactly() {
 
     // Stopped after two outer iterations, then resumed: the same reward, bit for bit.
     let parted = scratch("parted");
-    let stop = LearnOptions { resume: false, stop_after: Some(5) };
+    let stop = LearnOptions { resume: false, stop_at: Some(5) };
     let partial = learn(&d, Some(task.name()), &config(), &parted, &stop, &mut |_| {}).unwrap();
     assert!(!partial.finished && partial.reward_dir.is_none());
-    let resume = LearnOptions { resume: true, stop_after: None };
+    let resume = LearnOptions { resume: true, stop_at: None };
     learn(&d, Some(task.name()), &config(), &parted, &resume, &mut |_| {}).unwrap();
     for file in ["reward/reward.safetensors", "iterations.csv"] {
         assert_eq!(std::fs::read(out.join(file)).unwrap(), std::fs::read(parted.join(file)).unwrap(), "{file}");
@@ -199,12 +199,12 @@ fn the_reward_of_the_best_held_out_likelihood_is_chosen_and_the_loop_stops_after
     );
     assert!(out.join("q/q.safetensors").exists());
     // Resuming a finished run changes nothing and reports the same choice.
-    let again = learn(&d, None, &c, &out, &LearnOptions { resume: true, stop_after: None }, &mut |_| {}).unwrap();
+    let again = learn(&d, None, &c, &out, &LearnOptions { resume: true, stop_at: None }, &mut |_| {}).unwrap();
     assert_eq!((again.iterations, again.selected_iteration), (s.iterations, s.selected_iteration));
     // Stopped after two iterations and resumed: the same choice and reward.
     let parted = scratch("select-parted");
-    learn(&d, None, &c, &parted, &LearnOptions { resume: false, stop_after: Some(2) }, &mut |_| {}).unwrap();
-    let resumed = learn(&d, None, &c, &parted, &LearnOptions { resume: true, stop_after: None }, &mut |_| {}).unwrap();
+    learn(&d, None, &c, &parted, &LearnOptions { resume: false, stop_at: Some(2) }, &mut |_| {}).unwrap();
+    let resumed = learn(&d, None, &c, &parted, &LearnOptions { resume: true, stop_at: None }, &mut |_| {}).unwrap();
     assert_eq!(resumed.selected_iteration, s.selected_iteration);
     assert_eq!(
         std::fs::read(parted.join("reward/reward.safetensors")).unwrap(),
