@@ -5,6 +5,9 @@
 //! a reader (or a resumed run) sees either the old file or the new one, never half of one.
 //! Tensors are stored as safetensors (readable from Python with `safetensors.numpy.load_file`),
 //! with string metadata in the file's header.
+//!
+//! A learner's output folder (its lock, `config.json`, its checkpoints, and the handshake that
+//! decides whether a run starts afresh or resumes) is a [`RunFolder`].
 
 use crate::nn::NamedTensor;
 use serde::de::DeserializeOwned;
