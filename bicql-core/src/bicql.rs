@@ -25,7 +25,7 @@ use crate::nn::{
 use crate::reward::RewardModel;
 use crate::soft_value::{self, Proposal};
 use crate::stats::{mean_std, pearson, spearman};
-use crate::store::{self, StoreError};
+use crate::store::{self, CheckpointKind, OpenError, RunFolder, Start, StoreError};
 use crate::support::{Support, SupportFeatures};
 use nalgebra::DMatrix;
 use rand::seq::SliceRandom;
@@ -321,6 +321,15 @@ pub enum BiCqlError {
     Resume { dir: PathBuf, why: String },
 }
 
+impl From<OpenError> for BiCqlError {
+    fn from(e: OpenError) -> Self {
+        match e {
+            OpenError::Store(e) => BiCqlError::Store(e),
+            OpenError::Refused { dir, why } => BiCqlError::Resume { dir, why },
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Data: D, D_E, held-out rows, the probe set
 // ---------------------------------------------------------------------------------------------
@@ -449,18 +458,48 @@ pub struct BiCqlLearner {
     pub q: Mlp,
     pub q_target: Mlp,
     pub reward: Mlp,
-    q_adam: Adam,
-    reward_adam: Adam,
-    log_alpha: f32,
-    alpha_adam: Adam,
+    state: LearnerState,
     config: BiCqlConfig,
     obs_dim: usize,
-    q_steps_done: u64,
     // Scratch.
-    tapes: [MlpTape; 4],
+    tapes: Tapes,
     log_q: Vec<f32>,
     q_grads: MlpGrads,
     reward_grads: MlpGrads,
+}
+
+/// What of the learner a checkpoint holds besides its networks: the optimisers' moments, log α
+/// and the critic steps taken (which time the target's copies).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct LearnerState {
+    q_adam: Adam,
+    reward_adam: Adam,
+    alpha_adam: Adam,
+    log_alpha: f32,
+    q_steps_done: u64,
+}
+
+/// The learner's autodiff tapes, one per kind of pass (a pass overwrites its tape's buffers;
+/// a backward pass reads the forward pass's tape).
+#[derive(Debug, Clone, Default)]
+struct Tapes {
+    /// Q_φ at the data's actions (and, in the reward step, at the alternatives).
+    q_data: MlpTape,
+    /// Q_φ at the proposal's actions: V̂_φ.
+    q_sampled: MlpTape,
+    /// Q_φ̄ at the proposal's actions on s': V̂_φ̄(s') of the critic's target.
+    q_target: MlpTape,
+    /// r_θ.
+    reward: MlpTape,
+}
+
+/// Which critic a soft value V̂ is taken of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Critic {
+    /// Q_φ, the critic being trained.
+    Online,
+    /// Q_φ̄, its target.
+    Target,
 }
 
 /// What one critic step measured.
@@ -486,17 +525,19 @@ impl BiCqlLearner {
             reward_grads: reward.zero_grads(),
             q,
             reward,
-            q_adam: Adam::new(AdamConfig { lr: config.q_lr, ..AdamConfig::default() }),
-            reward_adam: Adam::new(AdamConfig { lr: config.reward_lr, ..AdamConfig::default() }),
-            log_alpha: (config.alpha.max(1e-12)).ln() as f32,
-            alpha_adam: Adam::new(AdamConfig {
-                lr: config.adaptive_alpha.map_or(1e-3, |a| a.lr),
-                ..AdamConfig::default()
-            }),
+            state: LearnerState {
+                q_adam: Adam::new(AdamConfig { lr: config.q_lr, ..AdamConfig::default() }),
+                reward_adam: Adam::new(AdamConfig { lr: config.reward_lr, ..AdamConfig::default() }),
+                alpha_adam: Adam::new(AdamConfig {
+                    lr: config.adaptive_alpha.map_or(1e-3, |a| a.lr),
+                    ..AdamConfig::default()
+                }),
+                log_alpha: (config.alpha.max(1e-12)).ln() as f32,
+                q_steps_done: 0,
+            },
             config: config.clone(),
             obs_dim,
-            q_steps_done: 0,
-            tapes: Default::default(),
+            tapes: Tapes::default(),
             log_q: Vec::new(),
         })
     }
@@ -506,7 +547,7 @@ impl BiCqlLearner {
         if self.config.alpha == 0.0 && self.config.adaptive_alpha.is_none() {
             0.0
         } else {
-            (self.log_alpha as f64).exp()
+            (self.state.log_alpha as f64).exp()
         }
     }
 
@@ -526,21 +567,23 @@ impl BiCqlLearner {
         (critic, reward)
     }
 
-    /// V̂ of each column of `states` under `net`, with `m` fresh proposal actions per state
+    /// V̂ of each column of `states` under `critic`, with `m` fresh proposal actions per state
     /// (`centres`: the proposal's centre action per state).
     fn soft_value(
         &mut self,
-        target: bool,
+        critic: Critic,
         states: &DMatrix<f32>,
         centres: &DMatrix<f32>,
         m: usize,
         rng: &mut ChaCha8Rng,
-        tape: usize,
     ) -> DMatrix<f32> {
-        let net = if target { &self.q_target } else { &self.q };
-        let input = net.input_mut(&mut self.tapes[tape], states.ncols() * m);
+        let (net, tape) = match critic {
+            Critic::Online => (&self.q, &mut self.tapes.q_sampled),
+            Critic::Target => (&self.q_target, &mut self.tapes.q_target),
+        };
+        let input = net.input_mut(tape, states.ncols() * m);
         self.config.proposal.fill_inputs(states, centres, m, rng, input, &mut self.log_q);
-        let q = net.forward_tape(&mut self.tapes[tape]);
+        let q = net.forward_tape(tape);
         soft_value::estimate(q, m, &self.log_q, self.config.temperature as f32, None)
     }
 
@@ -551,36 +594,42 @@ impl BiCqlLearner {
         let inv_n = 1.0 / n as f32;
 
         // y = r_θ(s, a) + γ (1 − d) V̂_φ̄(s').
-        let rewards = self.reward.forward(&batch.state_actions, &mut self.tapes[3]).clone();
-        let next_value = self.soft_value(true, &batch.next_obs, &batch.next_actions, m, rng, 2);
+        let rewards = self.reward.forward(&batch.state_actions, &mut self.tapes.reward).clone();
+        let next_value = self.soft_value(Critic::Target, &batch.next_obs, &batch.next_actions, m, rng);
         let targets = DMatrix::from_fn(1, n, |_, j| rewards[j] + gamma * batch.not_done[j] * next_value[j]);
 
         // Q on the data and on M proposal actions per state; V̂_φ(s) and its weights.
         let (states, actions) = (batch.states(o), batch.actions(o));
-        let input = self.q.input_mut(&mut self.tapes[1], n * m);
+        let input = self.q.input_mut(&mut self.tapes.q_sampled, n * m);
         self.config.proposal.fill_inputs(&states, &actions, m, rng, input, &mut self.log_q);
-        let q_sampled = self.q.forward_tape(&mut self.tapes[1]);
+        let q_sampled = self.q.forward_tape(&mut self.tapes.q_sampled);
         let mut weights = DMatrix::zeros(1, n * m);
         let value = soft_value::estimate(q_sampled, m, &self.log_q, tau, Some(&mut weights));
-        let q_data = self.q.forward(&batch.state_actions, &mut self.tapes[0]).clone();
+        let q_data = self.q.forward(&batch.state_actions, &mut self.tapes.q_data).clone();
 
         // dL/dQ(s, a) = (Q − y)/n − α/n;  dL/dQ(s, a_i) = α w_i / n.
         let d_data = DMatrix::from_fn(1, n, |_, j| (q_data[j] - targets[j]) * inv_n - alpha * inv_n);
-        self.q.backward(&mut self.tapes[0], &d_data, &mut self.q_grads, GradMode::Overwrite, InputGrad::Skip);
+        self.q.backward(&mut self.tapes.q_data, &d_data, &mut self.q_grads, GradMode::Overwrite, InputGrad::Skip);
         let d_sampled = weights * (alpha * inv_n);
-        self.q.backward(&mut self.tapes[1], &d_sampled, &mut self.q_grads, GradMode::Accumulate, InputGrad::Skip);
-        self.q_adam.step_mlp(&mut self.q, &self.q_grads)?;
+        self.q.backward(
+            &mut self.tapes.q_sampled,
+            &d_sampled,
+            &mut self.q_grads,
+            GradMode::Accumulate,
+            InputGrad::Skip,
+        );
+        self.state.q_adam.step_mlp(&mut self.q, &self.q_grads)?;
 
         let gap = (0..n).map(|j| (value[j] - q_data[j]) as f64).sum::<f64>() / n as f64;
         if let Some(adaptive) = self.config.adaptive_alpha {
             // max over α ≥ 0 of α (gap − target): log α rises while the gap is above target.
             let grad = [-(gap - adaptive.target_gap) as f32];
-            self.alpha_adam.step([std::slice::from_mut(&mut self.log_alpha)], [grad.as_slice()])?;
+            self.state.alpha_adam.step([std::slice::from_mut(&mut self.state.log_alpha)], [grad.as_slice()])?;
         }
-        self.q_steps_done += 1;
+        self.state.q_steps_done += 1;
         match self.config.target_update {
             TargetUpdate::Periodic { every } => {
-                if self.q_steps_done.is_multiple_of(every as u64) {
+                if self.state.q_steps_done.is_multiple_of(every as u64) {
                     self.q_target = self.q.clone();
                 }
             }
@@ -603,7 +652,7 @@ impl BiCqlLearner {
         let (m, n, k) = (self.config.num_samples, batch.state_actions.ncols(), self.config.reward_alternatives);
         let (o, d) = (self.obs_dim, batch.state_actions.nrows() - self.obs_dim);
         let gamma = self.config.gamma as f32;
-        let next_value = self.soft_value(false, &batch.next_obs, &batch.next_actions, m, rng, 1);
+        let next_value = self.soft_value(Critic::Online, &batch.next_obs, &batch.next_actions, m, rng);
         // Columns 0..n: the data; then K alternatives per transition, transition-major.
         let mut inputs = DMatrix::zeros(o + d, n * (1 + k));
         inputs.columns_mut(0, n).copy_from(&batch.state_actions);
@@ -616,8 +665,8 @@ impl BiCqlLearner {
                 }
             }
         }
-        let q_values = self.q.forward(&inputs, &mut self.tapes[0]).clone();
-        let r = self.reward.forward(&inputs, &mut self.tapes[3]);
+        let q_values = self.q.forward(&inputs, &mut self.tapes.q_data).clone();
+        let r = self.reward.forward(&inputs, &mut self.tapes.reward);
         let total = n * (1 + k);
         let residual = DMatrix::from_fn(1, total, |_, c| {
             let j = if c < n { c } else { (c - n) / k };
@@ -625,14 +674,20 @@ impl BiCqlLearner {
         });
         let loss = residual.iter().map(|x| (*x as f64).powi(2)).sum::<f64>() / total as f64;
         let d_r = residual * (2.0 / total as f32);
-        self.reward.backward(&mut self.tapes[3], &d_r, &mut self.reward_grads, GradMode::Overwrite, InputGrad::Skip);
-        self.reward_adam.step_mlp(&mut self.reward, &self.reward_grads)?;
+        self.reward.backward(
+            &mut self.tapes.reward,
+            &d_r,
+            &mut self.reward_grads,
+            GradMode::Overwrite,
+            InputGrad::Skip,
+        );
+        self.state.reward_adam.step_mlp(&mut self.reward, &self.reward_grads)?;
         Ok(loss)
     }
 
     /// r_θ on `state_actions` (`(obs + act) × n`).
     pub fn rewards(&mut self, state_actions: &DMatrix<f32>) -> DMatrix<f32> {
-        self.reward.forward(state_actions, &mut self.tapes[3]).clone()
+        self.reward.forward(state_actions, &mut self.tapes.reward).clone()
     }
 
     fn is_finite(&self) -> bool {
@@ -646,10 +701,13 @@ impl BiCqlLearner {
         out
     }
 
-    fn load_named_tensors(&mut self, tensors: &[NamedTensor]) -> Result<(), NnError> {
+    /// Takes a checkpoint's networks and optimiser state.
+    fn restore(&mut self, tensors: &[NamedTensor], state: LearnerState) -> Result<(), NnError> {
         self.q.load_named_tensors(&strip_prefix("q", tensors))?;
         self.q_target.load_named_tensors(&strip_prefix("q_target", tensors))?;
-        self.reward.load_named_tensors(&strip_prefix("reward", tensors))
+        self.reward.load_named_tensors(&strip_prefix("reward", tensors))?;
+        self.state = state;
+        Ok(())
     }
 }
 
@@ -669,21 +727,21 @@ fn diagnostics(
     let expert_rows = sample_rows(&splits.train_expert, 1024.min(splits.train_expert.len()).max(1), rng);
     let expert = batch_of(data, &expert_rows);
     let (states, actions) = (expert.states(o), expert.actions(o));
-    let q = learner.q.forward(&expert.state_actions, &mut learner.tapes[0]).clone();
-    let v = learner.soft_value(false, &states, &actions, learner.config.num_samples, rng, 1);
+    let q = learner.q.forward(&expert.state_actions, &mut learner.tapes.q_data).clone();
+    let v = learner.soft_value(Critic::Online, &states, &actions, learner.config.num_samples, rng);
     let expert_log_likelihood = (0..q.len()).map(|j| (q[j] - v[j]) as f64 / tau).sum::<f64>() / q.len() as f64;
     let few = states.columns(0, states.ncols().min(64)).into_owned();
     let few_actions = actions.columns(0, actions.ncols().min(64)).into_owned();
     let value_at = |l: &mut BiCqlLearner, m: usize, rng: &mut ChaCha8Rng| {
-        let v = l.soft_value(false, &few, &few_actions, m, rng, 1);
+        let v = l.soft_value(Critic::Online, &few, &few_actions, m, rng);
         v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64
     };
     let (m10, m50, m500) = (value_at(learner, 10, rng), value_at(learner, 50, rng), value_at(learner, 500, rng));
     let held_expert: Vec<usize> = splits.held_out.iter().copied().filter(|&i| data.is_expert[i]).take(512).collect();
     let held_out_log_likelihood = (!held_expert.is_empty()).then(|| {
         let held = batch_of(data, &held_expert);
-        let q = learner.q.forward(&held.state_actions, &mut learner.tapes[0]).clone();
-        let v = learner.soft_value(false, &held.states(o), &held.actions(o), 500, rng, 1);
+        let q = learner.q.forward(&held.state_actions, &mut learner.tapes.q_data).clone();
+        let v = learner.soft_value(Critic::Online, &held.states(o), &held.actions(o), 500, rng);
         (0..q.len()).map(|j| (q[j] - v[j]) as f64 / tau).sum::<f64>() / q.len() as f64
     });
 
@@ -744,24 +802,24 @@ fn diagnostics(
 pub struct LearnOptions {
     /// Continue from the latest checkpoint in the output folder.
     pub resume: bool,
-    /// Stop (as if killed) after this many outer iterations.
-    pub stop_after: Option<usize>,
+    /// Stop (as if killed) after this outer iteration, having written its checkpoint.
+    pub stop_at: Option<usize>,
 }
 
-const CHECKPOINT_FORMAT: u32 = 1;
+/// BiCQL-ML's checkpoints (a resume may change only the number of outer iterations).
+const CHECKPOINT: CheckpointKind<BiCqlConfig> = CheckpointKind {
+    learner: "BiCQL-ML",
+    format: 1,
+    may_change: "outer_iterations",
+    adopt: |saved, now| saved.outer_iterations = now.outer_iterations,
+};
 
+/// What of the outer loop a checkpoint holds.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-struct LearnState {
-    format: u32,
-    config: BiCqlConfig,
+struct LoopState {
     /// Outer iterations completed.
     iteration: usize,
     rng: ChaCha8Rng,
-    q_adam: Adam,
-    reward_adam: Adam,
-    alpha_adam: Adam,
-    log_alpha: f32,
-    q_steps_done: u64,
     previous_probe: Option<Vec<f64>>,
     history: Vec<IterationStats>,
     /// The iteration [`RewardSelection`] chooses so far, and whether the loop has stopped early.
@@ -830,30 +888,16 @@ pub fn learn(
 ) -> Result<LearnSummary, BiCqlError> {
     config.validate()?;
     let splits = splits(data, config)?;
-    let _lock = store::OutputLock::acquire(out)?;
-    let checkpoints = store::Checkpoints::new(out.join("checkpoints"));
+    let description = serde_json::json!({"algorithm": "BiCQL-ML", "task": task_name, "transitions": data.len(),
+        "expert_transitions": data.is_expert.iter().filter(|&&e| e).count(), "config": config});
+    let (folder, start): (_, Start<LearnerState, LoopState>) =
+        RunFolder::open(out, options.resume, CHECKPOINT, config, &description)?;
     let mut learner = BiCqlLearner::new(data.obs_dim, data.act_dim, config)?;
-    let mut state = match (options.resume, checkpoints.latest()?) {
-        (true, Some(dir)) => {
-            let (tensors, state): (Vec<NamedTensor>, LearnState) = store::Checkpoints::load(&dir)?;
-            let refuse = |why: String| BiCqlError::Resume { dir: dir.clone(), why };
-            if state.format != CHECKPOINT_FORMAT {
-                return Err(refuse(format!(
-                    "checkpoint format {} (this bicql reads {CHECKPOINT_FORMAT})",
-                    state.format
-                )));
-            }
-            let mut same = state.config.clone();
-            same.outer_iterations = config.outer_iterations;
-            if &same != config {
-                return Err(refuse("the configuration differs (only outer_iterations may change on resume)".into()));
-            }
-            learner.load_named_tensors(&tensors).map_err(|e| refuse(e.to_string()))?;
-            learner.q_adam = state.q_adam.clone();
-            learner.reward_adam = state.reward_adam.clone();
-            learner.alpha_adam = state.alpha_adam.clone();
-            learner.log_alpha = state.log_alpha;
-            learner.q_steps_done = state.q_steps_done;
+    let mut state = match start {
+        Start::Resume(saved) => {
+            let refuse = |e: NnError| BiCqlError::Resume { dir: saved.dir.clone(), why: e.to_string() };
+            learner.restore(&saved.tensors, saved.learner).map_err(refuse)?;
+            let state = saved.state;
             // Rewrite the log from the checkpoint's history (rows after it were lost with the kill).
             let mut text = format!("{ITERATION_HEADER}\n");
             for s in &state.history {
@@ -863,35 +907,11 @@ pub fn learn(
             store::write_atomic(&out.join("iterations.csv"), text.as_bytes())?;
             state
         }
-        (true, None) => {
-            return Err(BiCqlError::Resume {
-                dir: out.into(),
-                why: "it holds no checkpoint (checkpoints/LATEST)".into(),
-            })
-        }
-        (false, latest) => {
-            if latest.is_some() {
-                return Err(BiCqlError::Resume {
-                    dir: out.into(),
-                    why: "it already holds a run; resume it (--resume) or choose another --out".into(),
-                });
-            }
-            store::write_json(
-                &out.join("config.json"),
-                &serde_json::json!({"algorithm": "BiCQL-ML", "task": task_name, "transitions": data.len(),
-                    "expert_transitions": data.is_expert.iter().filter(|&&e| e).count(), "config": config}),
-            )?;
+        Start::Fresh => {
             store::write_atomic(&out.join("iterations.csv"), format!("{ITERATION_HEADER}\n").as_bytes())?;
-            LearnState {
-                format: CHECKPOINT_FORMAT,
-                config: config.clone(),
+            LoopState {
                 iteration: 0,
                 rng: ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(1)),
-                q_adam: learner.q_adam.clone(),
-                reward_adam: learner.reward_adam.clone(),
-                alpha_adam: learner.alpha_adam.clone(),
-                log_alpha: learner.log_alpha,
-                q_steps_done: 0,
                 previous_probe: None,
                 history: vec![],
                 selected: 0,
@@ -919,7 +939,7 @@ pub fn learn(
         RewardData::Expert => &splits.train_expert,
         RewardData::All => &splits.train,
     };
-    let stop = options.stop_after.unwrap_or(config.outer_iterations).min(config.outer_iterations);
+    let stop = options.stop_at.unwrap_or(config.outer_iterations).min(config.outer_iterations);
     while state.iteration < stop && !state.stopped_early {
         let rng = &mut state.rng;
         let mut q_stats = QStepStats::default();
@@ -947,14 +967,12 @@ pub fn learn(
             ("the reward loss", stats.reward_loss.unwrap_or(0.0)),
         ];
         if let Some((what, _)) = checks.iter().find(|(_, v)| !v.is_finite()) {
-            return Err(diverged(&checkpoints, state.iteration, what));
+            return Err(diverged(&folder, state.iteration, what));
         }
         if !learner.is_finite() {
-            return Err(diverged(&checkpoints, state.iteration, "a network weight"));
+            return Err(diverged(&folder, state.iteration, "a network weight"));
         }
-        let mut line = csv_row(&stats);
-        line.push('\n');
-        append(&out.join("iterations.csv"), &line)?;
+        store::append_line(&out.join("iterations.csv"), Some(ITERATION_HEADER), &csv_row(&stats))?;
         state.history.push(stats.clone());
         // Every iteration's reward, for choosing or ablating the outer loop's length afterwards
         // (written before the checkpoint: a kill in between redoes the iteration identically).
@@ -975,14 +993,7 @@ pub fn learn(
                 state.stopped_early = state.iteration - state.selected >= patience;
             }
         }
-        state.q_adam = learner.q_adam.clone();
-        state.reward_adam = learner.reward_adam.clone();
-        state.alpha_adam = learner.alpha_adam.clone();
-        state.log_alpha = learner.log_alpha;
-        state.q_steps_done = learner.q_steps_done;
-        let metadata =
-            BTreeMap::from([("format".to_string(), format!("bicql BiCQL-ML checkpoint v{CHECKPOINT_FORMAT}"))]);
-        checkpoints.save(state.iteration as u64, &learner.named_tensors(), &metadata, &state)?;
+        folder.save(state.iteration as u64, &learner.named_tensors(), &learner.state, &state)?;
         progress(&stats);
     }
 
@@ -1027,17 +1038,10 @@ fn reward_model(
     RewardModel::fitted(learner.reward.clone(), task, json, data).with_support(support.clone())
 }
 
-fn diverged(checkpoints: &store::Checkpoints, iteration: usize, what: &str) -> BiCqlError {
-    let checkpoint = match checkpoints.latest() {
+fn diverged(folder: &RunFolder<BiCqlConfig>, iteration: usize, what: &str) -> BiCqlError {
+    let checkpoint = match folder.latest_checkpoint() {
         Ok(Some(p)) => p.display().to_string(),
         _ => "none (no iteration had finished)".into(),
     };
     BiCqlError::Diverged { iteration, what: what.into(), checkpoint }
-}
-
-fn append(path: &Path, text: &str) -> Result<(), StoreError> {
-    use std::io::Write;
-    let io = |source| StoreError::Io { action: "append to", path: path.into(), source };
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io)?;
-    f.write_all(text.as_bytes()).map_err(io)
 }

@@ -377,7 +377,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         Some(task.name()),
         &plan.irl,
         &irl_dir,
-        &LearnOptions { resume: has_checkpoint(&irl_dir)?, stop_after: None },
+        &LearnOptions { resume: has_checkpoint(&irl_dir)?, stop_at: None },
         &mut |s| on_event(RunEvent::Iteration(s)),
     )?;
     let chosen = history.history.get(history.selected_iteration.wrapping_sub(1));
