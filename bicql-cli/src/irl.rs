@@ -105,30 +105,22 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `bicql irl --audit`: one audit row per outer iteration's reward, printed and written to
-/// `OUT/iteration_audit.csv`.
+/// `bicql irl --audit`: one audit row per outer iteration's reward, printed as it is done
+/// (the library writes `OUT/iteration_audit.csv`).
 fn audit_iterations(task: Task, out: &std::path::Path, iterations: usize) -> anyhow::Result<()> {
-    use bicql_core::audit::{audit, AuditOptions};
-    use bicql_core::reward::{RewardModel, RewardScaling};
     let bank = bicql_core::audit::shipped_bank(task, true, Vec::new())?;
-    let mut csv =
-        String::from("iteration,expert_learned_per_step,min_margin,worst_set,expert_paid_most,spearman_learned_true\n");
     println!("iteration | expert learned/step | smallest margin (set) | expert paid most | Spearman");
-    for k in 1..=iterations {
-        let dir = out.join("rewards").join(format!("iteration_{k:03}"));
-        let reward = RewardModel::load_for(&dir, task)?.scaled(RewardScaling::NonNegative);
-        let report = audit(task, &reward, &bank, &AuditOptions::default())?;
-        let expert = report.sets.iter().find(|s| s.expert).map_or(f64::NAN, |s| s.learned_per_step);
+    bicql_core::audit::audit_iterations(task, out, iterations, &bank, &mut |r| {
         println!(
-            "{k:>9} | {expert:>19.3} | {:>8.2} ({}) | {} | {:.3}",
-            report.min_margin, report.worst_set, report.expert_paid_most, report.spearman_learned_true
-        );
-        csv.push_str(&format!(
-            "{k},{expert},{},{},{},{}\n",
-            report.min_margin, report.worst_set, report.expert_paid_most, report.spearman_learned_true
-        ));
-    }
-    store::write_atomic(&out.join("iteration_audit.csv"), csv.as_bytes())?;
+            "{:>9} | {:>19.3} | {:>8.2} ({}) | {} | {:.3}",
+            r.iteration,
+            r.expert_learned_per_step,
+            r.min_margin,
+            r.worst_set,
+            r.expert_paid_most,
+            r.spearman_learned_true
+        )
+    })?;
     Ok(())
 }
 

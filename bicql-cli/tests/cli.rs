@@ -521,3 +521,34 @@ fn an_installed_binary_finds_the_shipped_policies_without_the_checkout() {
     assert!(stdout(&out).contains("sac-on-paper-reward-10traj"), "{}", stdout(&out));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn irl_audit_writes_one_row_per_outer_iteration() {
+    let dir = scratch("irl-audit");
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    let data = dir.join("demos.hdf5");
+    let out = bicql(&["dataset", "--task", "hopper", "--episodes", "1", "--out", &p(&data)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let tiny = dir.join("irl.json");
+    std::fs::write(
+        &tiny,
+        r#"{"outer_iterations": 2, "q_steps": 30, "reward_steps": 10, "hidden": [16, 16], "batch_size": 32,
+            "reward_selection": {"kind": "last"}}"#,
+    )
+    .unwrap();
+    let run = dir.join("irl");
+    let out = bicql(&["irl", "--data", &p(&data), "--out", &p(&run), "--config", &p(&tiny), "--audit", "--quiet"]);
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    let csv = std::fs::read_to_string(run.join("iteration_audit.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().collect();
+    assert_eq!(rows.len(), 3, "{csv}");
+    assert!(rows[0].starts_with("iteration,expert_learned_per_step,min_margin"));
+    for (k, row) in rows[1..].iter().enumerate() {
+        let fields: Vec<&str> = row.split(',').collect();
+        assert_eq!(fields[0], (k + 1).to_string());
+        assert!(fields[1].parse::<f64>().unwrap().is_finite() && ["true", "false"].contains(&fields[4]), "{row}");
+    }
+    // The table on the terminal has the same rows.
+    assert_eq!(stdout(&out).lines().filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit())).count(), 2);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -124,6 +124,12 @@ pub enum AuditError {
     /// The shipped assets could not be written to the cache folder ([`crate::assets`]).
     #[error(transparent)]
     Assets(#[from] crate::assets::AssetsError),
+    /// A saved reward of the learner could not be loaded ([`audit_iterations`]).
+    #[error(transparent)]
+    Reward(#[from] crate::reward::RewardError),
+    /// The per-iteration table could not be written ([`audit_iterations`]).
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
 }
 
 /// The standard bank of `task`: the shipped expert (sampled, as the demonstrations; and with
@@ -249,6 +255,66 @@ pub fn shipped_bank(
     }
     policies.extend(extra);
     standard_bank(task, &crate::assets::policies_dir(task)?, &policies)
+}
+
+/// One outer iteration's reward, audited ([`audit_iterations`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationAudit {
+    /// The outer iteration (1-based), as in `rewards/iteration_NNN/`.
+    pub iteration: usize,
+    /// The sampled expert's mean learned reward per step.
+    pub expert_learned_per_step: f64,
+    /// The smallest margin over the counted sets, and the set it belongs to.
+    pub min_margin: f64,
+    /// Name of the set with the smallest margin.
+    pub worst_set: String,
+    /// Every counted set is paid less than the expert.
+    pub expert_paid_most: bool,
+    /// Spearman correlation of learned with true return over every episode of the bank.
+    pub spearman_learned_true: f64,
+}
+
+/// Audits the reward of every outer iteration of a BiCQL-ML run folder (`irl_out/rewards/
+/// iteration_NNN/`, non-negatively scaled as SAC sees it) against `bank`, calling `each` with
+/// every row as it is done, and writes the rows to `irl_out/iteration_audit.csv`: how the
+/// exploits' margins move over the outer loop (`bicql irl --audit`).
+pub fn audit_iterations(
+    task: Task,
+    irl_out: &Path,
+    iterations: usize,
+    bank: &[BehaviourSet],
+    each: &mut dyn FnMut(&IterationAudit),
+) -> Result<Vec<IterationAudit>, AuditError> {
+    use crate::reward::{RewardModel, RewardScaling};
+    let mut rows = Vec::new();
+    let mut csv =
+        String::from("iteration,expert_learned_per_step,min_margin,worst_set,expert_paid_most,spearman_learned_true\n");
+    for iteration in 1..=iterations {
+        let dir = irl_out.join("rewards").join(format!("iteration_{iteration:03}"));
+        let reward = RewardModel::load_for(&dir, task)?.scaled(RewardScaling::NonNegative);
+        let report = audit(task, &reward, bank, &AuditOptions::default())?;
+        let row = IterationAudit {
+            iteration,
+            expert_learned_per_step: report.sets.iter().find(|s| s.expert).map_or(f64::NAN, |s| s.learned_per_step),
+            min_margin: report.min_margin,
+            worst_set: report.worst_set,
+            expert_paid_most: report.expert_paid_most,
+            spearman_learned_true: report.spearman_learned_true,
+        };
+        csv.push_str(&format!(
+            "{},{},{},{},{},{}\n",
+            row.iteration,
+            row.expert_learned_per_step,
+            row.min_margin,
+            row.worst_set,
+            row.expert_paid_most,
+            row.spearman_learned_true
+        ));
+        each(&row);
+        rows.push(row);
+    }
+    crate::store::write_atomic(&irl_out.join("iteration_audit.csv"), csv.as_bytes())?;
+    Ok(rows)
 }
 
 /// How the audit runs.
