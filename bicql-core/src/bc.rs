@@ -42,6 +42,7 @@ pub struct BcConfig {
     pub eval_every: usize,
     /// Deterministic episodes per measurement.
     pub eval_episodes: usize,
+    /// Seed of the initial weights and of the batch sampling.
     pub seed: u64,
 }
 
@@ -72,37 +73,55 @@ impl BcConfig {
 /// Why behavioural cloning stopped.
 #[derive(Debug, Error)]
 pub enum BcError {
+    /// A value of the [`BcConfig`] is out of range (the message names the field).
     #[error("invalid BC configuration: {0}")]
     Config(String),
+    /// The dataset does not fit the task (other observation or action sizes) or holds no
+    /// transitions.
     #[error("{0}")]
     Data(String),
+    /// The policy network could not be built, or the optimiser's state does not fit it.
     #[error(transparent)]
     Nn(#[from] NnError),
+    /// The simulator failed while the true return was measured.
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// The output folder is locked by another process, or a file of it could not be written.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The loss of a batch is not finite (NaN or infinite).
     #[error("BC diverged at step {step}: the loss is not finite")]
-    Diverged { step: usize },
+    Diverged {
+        /// The gradient step (from 1) whose loss was not finite; no weight was updated in it.
+        step: usize,
+    },
 }
 
 /// One row of `evals.csv`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BcEval {
+    /// Gradient steps taken when the return was measured.
     pub step: usize,
     /// Mean squared action error on the last batch.
     pub loss: f64,
+    /// Mean true (undiscounted) return of the deterministic episodes.
     pub mean_return: f64,
+    /// Population standard deviation (÷ n) of those returns.
     pub std_return: f64,
+    /// Mean episode length, in steps.
     pub mean_length: f64,
 }
 
 /// What a finished run reports (also `summary.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BcSummary {
+    /// The task's Gymnasium id, e.g. `Hopper-v4`.
     pub task: String,
+    /// Demonstration transitions the policy was fitted on.
     pub expert_transitions: usize,
+    /// Every measurement of the true return, in step order (the last one at the end of training).
     pub evals: Vec<BcEval>,
+    /// The trained policy's folder (`out/policy`), loadable with [`Policy::load`].
     pub policy_dir: PathBuf,
 }
 

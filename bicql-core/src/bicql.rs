@@ -45,9 +45,15 @@ use thiserror::Error;
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum TargetUpdate {
     /// Copy the critic every `every` Q steps (the paper).
-    Periodic { every: usize },
+    Periodic {
+        /// Critic steps between copies (at least 1).
+        every: usize,
+    },
     /// φ̄ ← τ φ + (1 − τ) φ̄ after every Q step.
-    Polyak { tau: f64 },
+    Polyak {
+        /// The critic's weight τ in each average, in (0, 1] (not the temperature τ).
+        tau: f64,
+    },
 }
 
 /// Which transitions the reward regresses on.
@@ -75,12 +81,18 @@ pub enum RewardSelection {
     Last,
     /// The iteration with the highest held-out expert log-likelihood (M = 500); the loop stops
     /// once `patience` iterations in a row have not improved on it (or at `outer_iterations`).
-    BestHeldOutLikelihood { patience: usize },
+    BestHeldOutLikelihood {
+        /// Outer iterations in a row without a better held-out likelihood after which the loop
+        /// stops (at least 1).
+        patience: usize,
+    },
 }
 
 /// α tuned toward a target conservative gap `mean(V̂(s) − Q(s, a))` (Lagrangian CQL).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AdaptiveAlpha {
+    /// The conservative gap α is tuned toward: log α rises while the batch's gap is above it
+    /// and falls while it is below.
     pub target_gap: f64,
     /// Adam learning rate of log α.
     pub lr: f64,
@@ -91,6 +103,7 @@ pub struct AdaptiveAlpha {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SupportGate {
+    /// What the distance to the demonstrations is measured on (s, or [s; a]).
     pub features: SupportFeatures,
     /// d₀ as a multiple of the median distance between demonstrations.
     pub width: f64,
@@ -176,17 +189,24 @@ pub struct BiCqlConfig {
     pub temperature: f64,
     /// Weight α of the conservative penalty (the start value when adaptive).
     pub alpha: f64,
+    /// Tune α toward a target conservative gap (Lagrangian CQL); none: α stays `alpha`.
     pub adaptive_alpha: Option<AdaptiveAlpha>,
     /// Actions sampled per state for V̂, M.
     pub num_samples: usize,
+    /// The proposal q the M actions of V̂ are drawn from.
     pub proposal: Proposal,
+    /// How the target critic φ̄ follows the critic φ.
     pub target_update: TargetUpdate,
+    /// The transitions the upper level regresses r_θ on.
     pub reward_data: RewardData,
     /// Alternative actions per transition in the reward regression (0: the paper's regression
     /// at the data's actions only); see the reward step.
     pub reward_alternatives: usize,
+    /// Which outer iteration's reward is the result.
     pub reward_selection: RewardSelection,
+    /// Adam learning rate of the critic.
     pub q_lr: f64,
+    /// Adam learning rate of the reward net.
     pub reward_lr: f64,
     /// Hidden widths of the critic and the reward nets.
     pub hidden: Vec<usize>,
@@ -194,6 +214,8 @@ pub struct BiCqlConfig {
     pub held_out_fraction: f64,
     /// Transitions of the fixed probe set on which the reward change is measured.
     pub probe_size: usize,
+    /// Seed of the initial weights, of the held-out and probe split, and of every batch and
+    /// proposal sample.
     pub seed: u64,
     /// The support gate of every saved reward (none: the paper's reward as learned; the
     /// learner itself is the same either way).
@@ -307,18 +329,42 @@ impl BiCqlConfig {
 /// Why BiCQL-ML stopped.
 #[derive(Debug, Error)]
 pub enum BiCqlError {
+    /// A value of the [`BiCqlConfig`] is out of range ([`BiCqlConfig::validate`]; the message
+    /// names the field).
     #[error("invalid BiCQL-ML configuration: {0}")]
     Config(String),
+    /// The dataset cannot be learned from as configured: no expert transition is left for
+    /// training, fewer than two distinct ones for the support gate, or the selected iteration's
+    /// saved reward cannot be read back.
     #[error("{0}")]
     Data(String),
+    /// The networks could not be built, or the optimisers' state does not fit them.
     #[error(transparent)]
     Nn(#[from] NnError),
+    /// The output folder is locked by another process, or a file of it could not be read or written.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// A statistic of an outer iteration, or a weight after it, is not finite; the iteration's
+    /// checkpoint is not written.
     #[error("BiCQL-ML diverged in outer iteration {iteration}: {what} is not finite; the last good checkpoint is {checkpoint}")]
-    Diverged { iteration: usize, what: String, checkpoint: String },
+    Diverged {
+        /// The outer iteration (from 1) that diverged.
+        iteration: usize,
+        /// What was not finite, e.g. `the Bellman error` or `a network weight`.
+        what: String,
+        /// The latest complete checkpoint's folder, or `none (no iteration had finished)`.
+        checkpoint: String,
+    },
+    /// A start was refused ([`OpenError::Refused`]: a resume without a checkpoint or of another
+    /// format or configuration, a fresh start over a run), or the checkpoint's tensors do not fit
+    /// the networks.
     #[error("cannot resume from {dir}: {why}")]
-    Resume { dir: PathBuf, why: String },
+    Resume {
+        /// The output folder, or the checkpoint's folder.
+        dir: PathBuf,
+        /// Why.
+        why: String,
+    },
 }
 
 impl From<OpenError> for BiCqlError {
@@ -419,20 +465,27 @@ fn sample_rows(rows: &[usize], n: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
 /// What one outer iteration measured (one row of `iterations.csv`).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct IterationStats {
+    /// The outer iteration, from 1.
     pub iteration: usize,
     /// mean over D_E of (Q(s, a) − V̂(s))/τ: the demonstrations' log-likelihood under π_Q.
     pub expert_log_likelihood: f64,
     /// mean |r_k − r_{k−1}| on the probe set (the fixed point of Theorem 1 makes it 0); none
     /// at the first iteration.
     pub reward_change: Option<f64>,
+    /// Mean of r_θ over the probe set's expert transitions.
     pub reward_mean_expert: f64,
+    /// Population standard deviation (÷ n) of r_θ over the probe set's expert transitions.
     pub reward_std_expert: f64,
-    /// Over non-expert transitions of D (none when D = D_E).
+    /// Mean of r_θ over the probe set's non-expert transitions of D (none when there are none,
+    /// as when D = D_E).
     pub reward_mean_other: Option<f64>,
+    /// Their population standard deviation (none likewise).
     pub reward_std_other: Option<f64>,
     /// Pearson and Spearman correlation of r_θ with the true reward on held-out transitions
     /// (none without held-out transitions).
     pub pearson_true_reward: Option<f64>,
+    /// Spearman's rank correlation of r_θ with the true reward on the same transitions (none
+    /// likewise, or when undefined).
     pub spearman_true_reward: Option<f64>,
     /// ½ mean (Q − y)² of the last critic batch.
     pub bellman_error: f64,
@@ -440,11 +493,16 @@ pub struct IterationStats {
     pub cql_gap: f64,
     /// mean |Q(s, a)| of the last critic batch.
     pub q_scale: f64,
+    /// The conservative weight α at the iteration's end.
     pub alpha: f64,
-    /// mean V̂ on expert states with M = 10, 50 and 500 samples.
+    /// mean V̂ on expert states (up to 64 of them) with M = 10 samples.
     pub soft_value_m10: f64,
+    /// The same with M = 50.
     pub soft_value_m50: f64,
+    /// The same with M = 500.
     pub soft_value_m500: f64,
+    /// mean (r_θ − t)² of the last reward batch (alternatives included); none when
+    /// `reward_steps` is 0.
     pub reward_loss: Option<f64>,
     /// mean over held-out expert transitions of (Q(s, a) − V̂(s))/τ with M = 500: the
     /// demonstrations' likelihood on data the learner never trained on (none without any).
@@ -455,8 +513,11 @@ pub struct IterationStats {
 /// The critic, its target, the reward net and their optimisers.
 #[derive(Debug, Clone)]
 pub struct BiCqlLearner {
+    /// The critic Q_φ(s, a): `[s; a]` → one value.
     pub q: Mlp,
+    /// The target critic Q_φ̄, whose V̂_φ̄(s') enters the lower level's target y.
     pub q_target: Mlp,
+    /// The reward r_θ(s, a): `[s; a]` → one value, the critic's shape.
     pub reward: Mlp,
     state: LearnerState,
     config: BiCqlConfig,
@@ -832,8 +893,12 @@ struct LoopState {
 /// What a finished (or stopped) run reports.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LearnSummary {
+    /// Outer iterations completed, those before a resume included.
     pub iterations: usize,
+    /// Whether the run reached `outer_iterations` or stopped early by its
+    /// [`RewardSelection`] (false: stopped at [`LearnOptions::stop_at`], with no `reward/`).
     pub finished: bool,
+    /// Every completed outer iteration's statistics, in order.
     pub history: Vec<IterationStats>,
     /// The outer iteration whose reward is the result ([`BiCqlConfig::reward_selection`]).
     #[serde(default)]

@@ -188,18 +188,43 @@ impl SacConfig {
 /// Why a SAC run stopped.
 #[derive(Debug, Error)]
 pub enum SacError {
+    /// A value of the [`SacConfig`] is out of range ([`SacConfig::validate`]; the message names
+    /// the field).
     #[error("invalid SAC configuration: {0}")]
     Config(String),
+    /// The env could not be made, stepped, reset or restored from the checkpoint's snapshot, or
+    /// an evaluation episode failed (a MuJoCo error or blow-up).
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// The output folder is locked by another process, or a log, policy, checkpoint or summary
+    /// could not be read or written.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The networks could not be built, or an optimiser's state does not fit them (also from an
+    /// online reward's learning step).
     #[error(transparent)]
     Nn(#[from] NnError),
+    /// A loss, α, the mean Q, an online reward's statistic, or (at a log row) a network weight is
+    /// not finite.
     #[error("training diverged at env step {step}: {what} is not finite; the last good checkpoint is {checkpoint}")]
-    Diverged { step: u64, what: String, checkpoint: String },
+    Diverged {
+        /// The env step (from 1) at which it was found.
+        step: u64,
+        /// What was not finite, e.g. `critic loss` or `a network weight`.
+        what: String,
+        /// The latest complete checkpoint's folder, or `none (no checkpoint was written yet)`.
+        checkpoint: String,
+    },
+    /// A start was refused ([`OpenError::Refused`]: a resume without a checkpoint or of another
+    /// format or configuration, a fresh start over a run), or the checkpoint is of another task
+    /// or reward, or its tensors or state do not fit the learner, the buffer or the online reward.
     #[error("cannot resume from {dir}: {why}")]
-    Resume { dir: PathBuf, why: String },
+    Resume {
+        /// The output folder, or the checkpoint's folder.
+        dir: PathBuf,
+        /// Why.
+        why: String,
+    },
 }
 
 impl From<OpenError> for SacError {
@@ -257,7 +282,9 @@ fn fill_state_action(input: &mut DMatrix<f32>, obs: &DMatrix<f32>, actions: &DMa
 pub struct UpdateStats {
     /// ½ mean (Q_k − y)², summed over the two critics.
     pub critic_loss: f64,
+    /// mean (α log π(ã|s) − min_k Q_k(s, ã)), through the critics just updated.
     pub actor_loss: f64,
+    /// The entropy coefficient α the update used (before its own step on log α).
     pub alpha: f64,
     /// −mean log π(ã|s).
     pub entropy: f64,
@@ -268,6 +295,7 @@ pub struct UpdateStats {
 /// SAC's networks, optimisers and scratch buffers.
 #[derive(Debug, Clone)]
 pub struct SacLearner {
+    /// The actor π, a tanh-squashed Gaussian policy (what `policy/` saves).
     pub actor: Policy,
     critics: [Critic; 2],
     state: LearnerState,
@@ -525,30 +553,44 @@ pub struct TrainOptions {
 /// A snapshot of the run, passed to the progress callback every 100 env steps.
 #[derive(Debug, Clone, Serialize)]
 pub struct Progress {
+    /// Env steps taken, those before a resume included.
     pub step: u64,
+    /// Env steps the run is configured for ([`SacConfig::total_steps`]).
     pub total_steps: u64,
+    /// Training episodes finished.
     pub episodes: u64,
     /// Mean true return of the last 10 training episodes.
     pub recent_return: Option<f64>,
     /// The latest evaluation's mean true return.
     pub last_eval: Option<f64>,
+    /// Gradient updates per second over the last `log_every` env steps (0 before the first log
+    /// row after learning starts).
     pub updates_per_s: f64,
+    /// The latest update's statistics (all 0 before learning starts).
     pub stats: UpdateStats,
 }
 
 /// What a finished (or stopped) run reports.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SacSummary {
+    /// The task's Gymnasium id, e.g. `Hopper-v4`.
     pub task: String,
+    /// What the agent was trained on ([`RewardSource::describe`]).
     pub reward: String,
+    /// Env steps taken, those before a resume included.
     pub env_steps: u64,
+    /// Training episodes finished.
     pub episodes: u64,
     /// (env step, mean, std) of the last evaluation.
     pub last_eval: Option<(u64, f64, f64)>,
     /// (env step, mean, std) of the best evaluation.
     pub best_eval: Option<(u64, f64, f64)>,
+    /// Wall-clock seconds of the run, those before a resume included.
     pub wall_s: f64,
+    /// Gradient updates per second over the last `log_every` env steps.
     pub updates_per_s: f64,
+    /// Whether the run reached `total_steps` (false: stopped at [`TrainOptions::stop_at`], with
+    /// no `policy/` or `summary.json`).
     pub finished: bool,
 }
 

@@ -20,26 +20,48 @@ use thiserror::Error;
 /// Why a file could not be written or read.
 #[derive(Debug, Error)]
 pub enum StoreError {
+    /// The operating system refused a file operation (a missing file, no permission, a full disk).
     #[error("cannot {action} {path}")]
     Io {
+        /// What was being done, as a verb phrase for the message: `read`, `write`, `create the
+        /// folder`, `rename a temporary file onto`, ...
         action: &'static str,
+        /// The file or folder acted on.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
+    /// A file read as JSON is not JSON of the expected type (a missing or mistyped field, an
+    /// unknown field where the type denies them), or a value could not be serialised as JSON.
     #[error("{path} is not valid JSON of the expected shape")]
     Json {
+        /// The file read or to be written.
         path: PathBuf,
+        /// serde's error, which names the field and the line.
         #[source]
         source: serde_json::Error,
     },
+    /// A tensor file cannot be parsed or holds a tensor that is not f32, or a tensor to be saved
+    /// has another number of values than its shape says.
     #[error("{path} is not a readable safetensors file: {message}")]
-    Tensors { path: PathBuf, message: String },
+    Tensors {
+        /// The safetensors file.
+        path: PathBuf,
+        /// What is wrong, naming the tensor where there is one.
+        message: String,
+    },
+    /// Another process holds the output folder's lock ([`OutputLock`]).
     #[error(
         "{dir} is in use by another bicql process{}; wait for it to finish, stop it, or choose another output folder",
         if holder.is_empty() { String::new() } else { format!(" (pid {holder})") }
     )]
-    Busy { dir: PathBuf, holder: String },
+    Busy {
+        /// The locked output folder.
+        dir: PathBuf,
+        /// The holder's process id as written in the lock file (empty when it cannot be read).
+        holder: String,
+    },
 }
 
 fn io_error<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> StoreError + 'a {
@@ -257,10 +279,18 @@ pub fn append_line(path: &Path, header: Option<&str>, line: &str) -> Result<(), 
 /// was refused (a resume of another run or layout, or a fresh start over an existing run).
 #[derive(Debug, Error)]
 pub enum OpenError {
+    /// The lock, `config.json` or the checkpoint could not be taken, read or written.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The start was refused: a resume with no checkpoint, of another checkpoint format or of
+    /// another configuration, or a fresh start in a folder that already holds a run.
     #[error("cannot resume from {dir}: {why}")]
-    Refused { dir: PathBuf, why: String },
+    Refused {
+        /// The output folder, or the checkpoint's folder (`checkpoints/step_*`).
+        dir: PathBuf,
+        /// Why, and what to do instead.
+        why: String,
+    },
 }
 
 /// What a learner's checkpoints are, for [`RunFolder::open`]: who wrote them, in which layout,
@@ -280,7 +310,9 @@ pub struct CheckpointKind<C> {
 /// How a run starts: afresh (`config.json` just written) or from its latest checkpoint.
 #[derive(Debug)]
 pub enum Start<L, S> {
+    /// No checkpoint was read: the learner and the loop start from their initial state.
     Fresh,
+    /// The latest checkpoint, checked against the run's format and configuration.
     Resume(Saved<L, S>),
 }
 

@@ -61,6 +61,7 @@ pub struct ValueDiceConfig {
     pub eval_episodes: usize,
     /// Write a checkpoint every this many steps (0: none).
     pub checkpoint_every: usize,
+    /// Seed of the initial weights and of the batch and policy sampling.
     pub seed: u64,
 }
 
@@ -121,20 +122,38 @@ impl ValueDiceConfig {
 /// Why ValueDICE stopped.
 #[derive(Debug, Error)]
 pub enum ValueDiceError {
+    /// A value of the [`ValueDiceConfig`] is out of range (the message names the field).
     #[error("invalid ValueDICE configuration: {0}")]
     Config(String),
+    /// The dataset does not fit the task (other observation or action sizes) or holds no
+    /// transitions.
     #[error("{0}")]
     Data(String),
+    /// The networks could not be built, or an optimiser's state does not fit them.
     #[error(transparent)]
     Nn(#[from] NnError),
+    /// The simulator failed while the true return was measured.
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// The output folder is locked by another process, or a file of it could not be read or written.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The objective J of a batch is not finite (NaN or infinite).
     #[error("ValueDICE diverged at step {step}: the objective is not finite")]
-    Diverged { step: usize },
+    Diverged {
+        /// The gradient step (from 1) whose objective was not finite.
+        step: usize,
+    },
+    /// A start was refused ([`OpenError::Refused`]: a resume without a checkpoint or of another
+    /// format or configuration, a fresh start over a run), or the checkpoint's tensors do not fit
+    /// the networks.
     #[error("cannot resume from {dir}: {why}")]
-    Resume { dir: PathBuf, why: String },
+    Resume {
+        /// The output folder, or the checkpoint's folder.
+        dir: PathBuf,
+        /// Why.
+        why: String,
+    },
 }
 
 impl From<OpenError> for ValueDiceError {
@@ -149,23 +168,32 @@ impl From<OpenError> for ValueDiceError {
 /// One row of `evals.csv`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ValueDiceEval {
+    /// Gradient steps taken when the return was measured.
     pub step: usize,
     /// J(ν, π) on the last batch (ν descends it, π ascends it).
     pub objective: f64,
     /// Mean over D_E of ‖a_π(s) − a_E‖², the deterministic policy's squared distance from the
     /// demonstrated action (ValueDICE never minimises it directly; it is the diagnostic).
     pub action_mse: f64,
+    /// Mean true (undiscounted) return of the deterministic episodes.
     pub mean_return: f64,
+    /// Population standard deviation (÷ n) of those returns.
     pub std_return: f64,
+    /// Mean episode length, in steps.
     pub mean_length: f64,
 }
 
 /// What a finished run reports (also `summary.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ValueDiceSummary {
+    /// The task's Gymnasium id, e.g. `Hopper-v4`.
     pub task: String,
+    /// Demonstration transitions the players were trained on.
     pub expert_transitions: usize,
+    /// Every measurement of the true return, in step order, those before a resume included.
     pub evals: Vec<ValueDiceEval>,
+    /// The trained policy's folder (`out/policy`), loadable with [`Policy::load`]; written only
+    /// when the run reached `steps` (not when stopped at [`ValueDiceOptions::stop_at`]).
     pub policy_dir: PathBuf,
 }
 

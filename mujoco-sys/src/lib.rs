@@ -23,15 +23,24 @@
 //! let version = unsafe { mujoco_sys::mj_version() };
 //! assert_eq!(version, mujoco_sys::mjVERSION_HEADER as i32);
 //! ```
-#![allow(non_upper_case_globals, non_camel_case_types, non_snake_case)]
-#![allow(clippy::all)]
-#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags, rustdoc::bare_urls)]
+#![warn(missing_docs)]
 
-#[cfg(not(feature = "bindgen"))]
-include!("bindings.rs");
+pub use bindings::*;
 
-#[cfg(feature = "bindgen")]
-include!(concat!(env!("OUT_DIR"), "/bindings.rs"));
+/// The generated bindings, re-exported at the crate root. bindgen copies MuJoCo's header
+/// comments as they are, so the lints about names, documentation and doc markup are off here
+/// (and only here).
+#[allow(non_upper_case_globals, non_camel_case_types, non_snake_case)]
+#[allow(clippy::all)]
+#[allow(missing_docs)]
+#[allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags, rustdoc::bare_urls)]
+mod bindings {
+    #[cfg(not(feature = "bindgen"))]
+    include!("bindings.rs");
+
+    #[cfg(feature = "bindgen")]
+    include!(concat!(env!("OUT_DIR"), "/bindings.rs"));
+}
 
 #[cfg(all(test, feature = "bindgen"))]
 mod freshness {
