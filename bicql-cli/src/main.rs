@@ -4,6 +4,9 @@
 //! each subcommand has its own file.
 
 #![forbid(unsafe_code)]
+// The doc comments of the argument structs are clap's `--help` text, written for a terminal:
+// placeholders such as `runs/<task>-seed<seed>` are meant literally, not as HTML.
+#![allow(rustdoc::invalid_html_tags)]
 
 mod args;
 mod audit;

@@ -9,7 +9,7 @@
 //! * [`Env`]: the interface in Gymnasium's shape; envs are `Send`, so many step in
 //!   parallel (e.g. with rayon).
 //! * [`replay`]: replays recorded Gymnasium transitions (JSON) and reports deviations.
-//! * [`rollout`]: whole episodes and their returns; [`bench`]: env speed against bare `mj_step`.
+//! * [`rollout`]: whole episodes and their returns; [`mod@bench`]: env speed against bare `mj_step`.
 //!
 //! ```
 //! use bicql_envs::{Env, Task};

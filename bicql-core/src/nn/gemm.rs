@@ -1,6 +1,6 @@
 //! The project's one GEMM wrapper: `C = alpha * op(A) * op(B) + beta * C` in f32 over nalgebra matrices.
 //!
-//! Every matrix product of the networks goes through [`gemm`]. It is a safe shell around the `gemm` crate's
+//! Every matrix product of the networks goes through [`gemm()`]. It is a safe shell around the `gemm` crate's
 //! kernels (the only `unsafe` of the nn module is here): shapes are checked against each other, strides are read
 //! from the nalgebra storage, and `op(X) = Xᵀ` is expressed by swapping the row and column strides, so a transpose
 //! never copies.
@@ -103,7 +103,7 @@ pub fn gemm<R1, C1, SA, R2, C2, SB, R3, C3, SC>(
     gemm_with(alpha, a, op_a, b, op_b, beta, c, Parallelism::Auto)
 }
 
-/// [`gemm`] with an explicit [`Parallelism`].
+/// [`gemm()`] with an explicit [`Parallelism`].
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_with<R1, C1, SA, R2, C2, SB, R3, C3, SC>(
     alpha: f32,

@@ -16,7 +16,7 @@
 //! fork-join per pass instead of one per GEMM. Measured with 2 threads, interleaving both strategies in one
 //! process on the 23-256-256-1 critic (forward + backward, min / median of 500): batch 256, 434 / 623 us split vs
 //! 599 / 801 us with parallel GEMMs; 2560 rows, 4.25 / 5.06 ms vs 5.37 / 6.69 ms. Runs are at least
-//! [`MIN_COLUMNS_PER_THREAD`] samples; smaller batches run as one run with [`Parallelism::Auto`] GEMMs.
+//! `MIN_COLUMNS_PER_THREAD` (32) samples; smaller batches run as one run with [`Parallelism::Auto`] GEMMs.
 
 use super::activation::Activation;
 use super::dense::{Dense, DenseGrads, GradMode};

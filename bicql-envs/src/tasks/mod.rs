@@ -1,7 +1,7 @@
 //! The four Gymnasium v4 locomotion tasks on the project's own MJCF models.
 //!
 //! One file per task holds what docs/gymnasium-v4-spec.md tabulates for it: the model, frame skip, reset
-//! noise, observation, reward terms and health rules, as a [`Rules`] value. The stepping
+//! noise, observation, reward terms and health rules, as a `Rules` value. The stepping
 //! itself, the same for all four, is [`LocomotionEnv`]: set `ctrl` to the action (unclipped,
 //! as Gymnasium does), `frame_skip` × `mj_step`, then observe and score the new state.
 //! Every floating-point operation is in Gymnasium's order, so rewards and observations match
