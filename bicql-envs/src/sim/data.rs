@@ -137,10 +137,17 @@ impl Data {
 
     fn step_impl(&mut self, nstep: usize, rne_post: bool) -> Result<(), SimError> {
         let nstep = i32::try_from(nstep).map_err(|_| SimError::InvalidInput(format!("nstep {nstep} is too large")))?;
-        let mut failed_substep = -1;
-        // SAFETY: model and data are valid and belong together; the shim writes an int.
+        let (mut failed_substep, mut failed_time) = (-1, 0.0);
+        // SAFETY: model and data are valid and belong together; the shim writes an int and a double.
         let status = unsafe {
-            ffi::bicql_step(self.model.as_ptr(), self.ptr.as_ptr(), nstep, rne_post as i32, &mut failed_substep)
+            ffi::bicql_step(
+                self.model.as_ptr(),
+                self.ptr.as_ptr(),
+                nstep,
+                rne_post as i32,
+                &mut failed_substep,
+                &mut failed_time,
+            )
         };
         ffi::check(status, "mj_step")?;
         if status & ffi::UNSTABLE != 0 {
@@ -155,7 +162,7 @@ impl Data {
             .find(|(_, w)| w.number > 0)
             .unwrap_or(("qacc", self.raw().warning[sys::mjtWarning::mjWARN_BADQACC.0 as usize]));
             return Err(SimError::Unstable {
-                time: self.time(),
+                time: failed_time,
                 substep: failed_substep.max(0) as usize,
                 quantity,
                 dof: info.lastinfo,
@@ -306,9 +313,40 @@ mod tests {
         data.qvel_mut()[0] = f64::NAN;
         let err = data.step(5).unwrap_err();
         assert!(matches!(err, SimError::Unstable { substep: 0, quantity: "qvel", dof: 0, .. }), "{err:?}");
+        assert!(err.to_string().contains("in qvel at DOF 0"), "{err}");
         assert_eq!(data.warning_count(mujoco_sys::mjtWarning::mjWARN_BADQVEL), 1);
         // MuJoCo reset the state (and then finished that one mj_step from it).
         assert!((data.qpos()[2] - 1.0).abs() < 1e-3 && data.qvel()[0] == 0.0, "{data:?}");
+    }
+
+    #[test]
+    fn unstable_step_reports_the_time_of_the_bad_state() {
+        // Gravity along x of 5e9 m/s² adds 1e7 m/s to qvel[0] per 2 ms step: from just under
+        // MuJoCo's bound of 1e10 the first substep is fine and the second starts from a bad state.
+        let xml = BALL.replace("<worldbody>", r#"<option timestep="0.002" gravity="5e9 0 0"/><worldbody>"#);
+        let model = Arc::new(Model::from_xml_str(&xml).unwrap());
+        let dt = model.timestep();
+        let mut data = Data::new(model).unwrap();
+        data.step(3).unwrap();
+        data.qvel_mut()[0] = 9.995e9;
+        let err = data.step(5).unwrap_err();
+        let SimError::Unstable { time, substep, quantity, dof } = err.clone() else { panic!("{err:?}") };
+        assert_eq!((substep, quantity, dof), (1, "qvel", 0), "{err:?}");
+        // The bad state is the one the second substep started from: after 3 + 1 steps, not the
+        // clock after MuJoCo's reset (which then finished that mj_step: one timestep).
+        assert!((time - 4.0 * dt).abs() < 1e-12, "{err:?}");
+        assert!((data.time() - dt).abs() < 1e-12, "the reset set the clock back: {}", data.time());
+        assert!(err.to_string().contains("t = 0.008000 s"), "{err}");
+    }
+
+    #[test]
+    fn unstable_qpos_names_a_qpos_index() {
+        let model = Arc::new(Model::from_xml_str(BALL).unwrap());
+        let mut data = Data::new(model).unwrap();
+        data.qpos_mut()[3] = f64::NAN; // the free joint's quaternion: qpos index 3, not a DOF
+        let err = data.step(1).unwrap_err();
+        assert!(matches!(err, SimError::Unstable { substep: 0, quantity: "qpos", dof: 3, .. }), "{err:?}");
+        assert!(err.to_string().contains("in qpos at qpos index 3"), "{err}");
     }
 
     #[test]

@@ -37,12 +37,12 @@ pub enum SimError {
     /// model's defaults. The caller must reset before using the state again.
     #[error(
         "simulation unstable at t = {time:.6} s (substep {substep} of the step): NaN, Inf or huge \
-         value in {quantity} at DOF {dof}; MuJoCo reset the state"
+         value in {quantity} at {} {dof}; MuJoCo reset the state",
+        if *quantity == "qpos" { "qpos index" } else { "DOF" }
     )]
     Unstable {
-        /// Simulated time in seconds when the step returned. MuJoCo's reset has already set the
-        /// clock back to 0 (and the `mj_step` then went on), so this is not the moment of the
-        /// blow-up.
+        /// Simulated time in seconds of the bad state: the time the failing `mj_step` started
+        /// at (MuJoCo's reset has since set the clock back to 0).
         time: f64,
         /// Index, from 0, of the `mj_step` call (of the `nstep` asked for) that found the bad
         /// state.

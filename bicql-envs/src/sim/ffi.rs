@@ -29,6 +29,7 @@ extern "C" {
         nstep: c_int,
         rne_post: c_int,
         failed_substep: *mut c_int,
+        failed_time: *mut f64,
     ) -> c_int;
     #[cfg(test)]
     pub(crate) fn bicql_raise_error_for_test(msg: *const c_char) -> c_int;

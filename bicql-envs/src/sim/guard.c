@@ -162,17 +162,22 @@ static int bad_state_count(const mjData* d) {
  * nstep calls of mj_step, then (if rne_post) mj_rnePostConstraint, which fills cacc,
  * cfrc_int and cfrc_ext. Stops at the first substep that found a bad state (mj_step counts
  * mjWARN_BADQPOS, mjWARN_BADQVEL or mjWARN_BADQACC and resets the state): returns
- * BICQL_UNSTABLE and the substep's index in *failed_substep.
+ * BICQL_UNSTABLE, the substep's index in *failed_substep and in *failed_time the simulation
+ * time the substep started at, the time of the bad state (MuJoCo's reset sets d->time to 0).
  */
-int bicql_step(const mjModel* m, mjData* d, int nstep, int rne_post, int* failed_substep) {
+int bicql_step(const mjModel* m, mjData* d, int nstep, int rne_post, int* failed_substep,
+               double* failed_time) {
   *failed_substep = -1;
+  *failed_time = d->time;
   GUARD_BEGIN
   int status = BICQL_OK;
   for (int i = 0; i < nstep; i++) {
     int bad_before = bad_state_count(d);
+    double time_before = d->time;
     mj_step(m, d);
     if (bad_state_count(d) != bad_before) {
       *failed_substep = i;
+      *failed_time = time_before;
       status = BICQL_UNSTABLE;
       break;
     }
