@@ -5,7 +5,7 @@
 //!   row-major, as PyTorch stores it) and `actor.layers.{i}.bias`; readable from Python with
 //!   `safetensors.numpy.load_file`;
 //! * `policy.json`: a [`PolicyCard`] — task, sizes, activation, head constants, observation
-//!   normalisation (none for SAC), and how it was trained.
+//!   normalisation (always none: bicql's policies take raw observations), and how it was trained.
 
 use crate::nn::{strip_prefix, with_prefix, Activation, Init, Mlp, MlpTape, NnError, SquashedGaussian};
 use crate::store::{self, StoreError};
@@ -40,7 +40,9 @@ pub struct PolicyCard {
     pub log_std_min: f32,
     /// Upper end of that range (CleanRL's 2).
     pub log_std_max: f32,
-    /// Mean and std per observation entry, applied before the network; `None`: raw observations.
+    /// Mean and std per observation entry of a policy that takes normalised observations.
+    /// Always `None` (raw observations): nothing in bicql normalises, so [`Policy::load`] refuses
+    /// a card that has one rather than run the network on inputs it was not trained on.
     pub obs_normalization: Option<(Vec<f32>, Vec<f32>)>,
     /// Free-form facts of the training run (algorithm, env steps, seed, command, ...).
     #[serde(default)]
@@ -55,7 +57,8 @@ pub enum PolicyError {
     #[error(transparent)]
     Store(#[from] StoreError),
     /// The path does not exist, or the card contradicts itself (an unknown `kind`, `sizes` that
-    /// do not fit `obs_dim` and `act_dim`).
+    /// do not fit `obs_dim` and `act_dim`) or asks for what bicql does not do (an
+    /// `obs_normalization`).
     #[error("{path}: {message}")]
     Invalid {
         /// The path given, or the card's path.
@@ -135,7 +138,8 @@ impl Policy {
         store::write_json(&dir.join(CARD_FILE), &self.card)
     }
 
-    /// Loads a policy folder (or the path of its `policy.safetensors` or `policy.json`).
+    /// Loads a policy folder (or the path of its `policy.safetensors` or `policy.json`). A card
+    /// with an `obs_normalization` is refused ([`PolicyCard::obs_normalization`]).
     pub fn load(path: &Path) -> Result<Policy, PolicyError> {
         if !path.exists() {
             return Err(PolicyError::Invalid {
@@ -156,6 +160,14 @@ impl Policy {
                 "field `sizes` {:?} does not fit obs_dim {} and act_dim {} (expected [obs_dim, ..., 2 act_dim])",
                 card.sizes, card.obs_dim, card.act_dim
             )));
+        }
+        if card.obs_normalization.is_some() {
+            return Err(invalid(
+                "field `obs_normalization` is set, but bicql's policies act on raw observations and nothing \
+                 would apply it; save the policy with `obs_normalization: null` (fold the normalisation into \
+                 the first layer's weights and bias)"
+                    .into(),
+            ));
         }
         let weights_path = dir.join(WEIGHTS_FILE);
         let (tensors, _) = store::load_tensors(&weights_path)?;
@@ -196,6 +208,14 @@ mod tests {
         store::write_json(&dir.join(CARD_FILE), &card).unwrap();
         let err = Policy::load(&dir).unwrap_err().to_string();
         assert!(err.contains("policy.json") && err.contains("sizes"), "{err}");
+        // So is one whose observation normalisation nothing would apply.
+        let mut card = policy.card.clone();
+        card.obs_normalization = Some((vec![0.0; 11], vec![1.0; 11]));
+        store::write_json(&dir.join(CARD_FILE), &card).unwrap();
+        let err = Policy::load(&dir).unwrap_err();
+        assert!(matches!(err, PolicyError::Invalid { .. }), "{err:?}");
+        let err = err.to_string();
+        assert!(err.contains("policy.json") && err.contains("obs_normalization"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
