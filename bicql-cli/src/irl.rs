@@ -62,7 +62,7 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     };
     let bar = crate::progress::bar(config.outer_iterations as u64, "outer iterations", args.quiet);
     let options = LearnOptions { resume: args.resume, stop_at: None };
-    let summary = learn(&data, task.map(|t| t.name()), &config, &args.out, &options, &mut |s| show_iteration(&bar, s))?;
+    let summary = learn(&data, task, &config, &args.out, &options, &mut |s| show_iteration(&bar, s))?;
     bar.finish_and_clear();
     let last = summary.history.last().expect("at least one iteration");
     let chosen = &summary.history[summary.selected_iteration.max(1) - 1];

@@ -33,7 +33,7 @@ fn main() {
     let _ = std::fs::remove_dir_all(&out);
     let expert: Vec<usize> = (0..d.len()).filter(|&i| d.is_expert[i]).collect();
     let random: Vec<usize> = (0..d.len()).filter(|&i| !d.is_expert[i]).collect();
-    let summary = learn(&d, Some(task.name()), &config, &out, &LearnOptions::default(), &mut |s| {
+    let summary = learn(&d, Some(task), &config, &out, &LearnOptions::default(), &mut |s| {
         println!(
             "it {:>2} ll {:>8.3} r_exp {:>7.3}±{:<6.3} r_oth {:>7.3}±{:<6.3} dr {:>7.4} gap {:>7.3} |Q| {:>7.3} be {:>7.4} V10 {:>7.3} V500 {:>7.3} rl {:.4} rho {:.3}",
             s.iteration, s.expert_log_likelihood, s.reward_mean_expert, s.reward_std_expert, s.reward_mean_other.unwrap_or(f64::NAN),

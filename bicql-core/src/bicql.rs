@@ -27,6 +27,7 @@ use crate::soft_value::{self, Proposal};
 use crate::stats::{mean_std, pearson, spearman};
 use crate::store::{self, CheckpointKind, OpenError, RunFolder, Start, StoreError};
 use crate::support::{Support, SupportFeatures};
+use bicql_envs::Task;
 use nalgebra::DMatrix;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -942,16 +943,18 @@ fn csv_row(s: &IterationStats) -> String {
 /// `config.json`, `iterations.csv` (one [`IterationStats`] row per outer iteration),
 /// `rewards/iteration_NNN/` (each iteration's reward, loadable as a [`RewardModel`]),
 /// `checkpoints/` (one per outer iteration; `--resume` continues from it), and at the end
-/// `reward/` (the [`RewardModel`]) and `q/` (the critic).
+/// `reward/` (the [`RewardModel`]) and `q/` (the critic). `task` (when known) is named in
+/// `config.json` and the reward's card, and checked against the data's sizes by the loaders.
 pub fn learn(
     data: &Dataset,
-    task_name: Option<&str>,
+    task: Option<Task>,
     config: &BiCqlConfig,
     out: &Path,
     options: &LearnOptions,
     progress: &mut dyn FnMut(&IterationStats),
 ) -> Result<LearnSummary, BiCqlError> {
     config.validate()?;
+    let task_name = task.map(|t| t.name());
     let splits = splits(data, config)?;
     let description = serde_json::json!({"algorithm": "BiCQL-ML", "task": task_name, "transitions": data.len(),
         "expert_transitions": data.is_expert.iter().filter(|&&e| e).count(), "config": config});

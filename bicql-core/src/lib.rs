@@ -43,7 +43,7 @@
 //!
 //! let data = Dataset::read_hdf5(Path::new("demos.hdf5"))?; // ours or a D4RL file
 //! let config = bicql::Preset::Gated.apply(bicql::BiCqlConfig::default());
-//! let learned = bicql::learn(&data, Some("hopper"), &config, Path::new("out/irl"), &Default::default(), &mut |_| {})?;
+//! let learned = bicql::learn(&data, Some(Task::Hopper), &config, Path::new("out/irl"), &Default::default(), &mut |_| {})?;
 //! let mut reward =
 //!     reward::RewardModel::load(&learned.reward_dir.unwrap())?.scaled(reward::RewardScaling::NonNegative);
 //! // Before training an agent on it: does it pay the expert more than everything else?

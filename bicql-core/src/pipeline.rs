@@ -374,7 +374,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     on_event(RunEvent::Training { stage: Stage::Reward, total: plan.irl.outer_iterations as u64 });
     let history: LearnSummary = bicql::learn(
         &data,
-        Some(task.name()),
+        Some(task),
         &plan.irl,
         &irl_dir,
         &LearnOptions { resume: has_checkpoint(&irl_dir)?, stop_at: None },

@@ -51,7 +51,7 @@ fn the_reward_prefers_demonstrated_actions_and_resumes_exactly() {
     let d = data(task);
     let out = scratch("whole");
     let config = || BiCqlConfig { proposal: bicql_core::soft_value::Proposal::Uniform, ..config() };
-    let summary = learn(&d, Some(task.name()), &config(), &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    let summary = learn(&d, Some(task), &config(), &out, &LearnOptions::default(), &mut |_| {}).unwrap();
     assert!(summary.finished && summary.iterations == 8);
     let h = &summary.history;
     assert!(h[7].expert_log_likelihood > h[0].expert_log_likelihood + 1.0, "likelihood did not rise: {h:#?}");
@@ -117,10 +117,10 @@ fn the_reward_prefers_demonstrated_actions_and_resumes_exactly() {
     // Stopped after two outer iterations, then resumed: the same reward, bit for bit.
     let parted = scratch("parted");
     let stop = LearnOptions { resume: false, stop_at: Some(5) };
-    let partial = learn(&d, Some(task.name()), &config(), &parted, &stop, &mut |_| {}).unwrap();
+    let partial = learn(&d, Some(task), &config(), &parted, &stop, &mut |_| {}).unwrap();
     assert!(!partial.finished && partial.reward_dir.is_none());
     let resume = LearnOptions { resume: true, stop_at: None };
-    learn(&d, Some(task.name()), &config(), &parted, &resume, &mut |_| {}).unwrap();
+    learn(&d, Some(task), &config(), &parted, &resume, &mut |_| {}).unwrap();
     for file in ["reward/reward.safetensors", "iterations.csv"] {
         assert_eq!(std::fs::read(out.join(file)).unwrap(), std::fs::read(parted.join(file)).unwrap(), "{file}");
     }
@@ -156,7 +156,7 @@ fn the_mixture_proposal_learns_a_reward_that_ranks_the_demonstrator_first() {
     c.reward_steps = 100;
     assert!(matches!(c.proposal, bicql_core::soft_value::Proposal::Mixture { .. }), "the default proposal");
     let out = scratch("mixture");
-    let summary = learn(&d, Some(task.name()), &c, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    let summary = learn(&d, Some(task), &c, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
     let h = &summary.history;
     assert!(h[3].expert_log_likelihood > h[0].expert_log_likelihood, "{h:#?}");
     let mut model = RewardModel::load(&out.join("reward")).unwrap();
@@ -259,7 +259,7 @@ fn the_gated_preset_saves_a_reward_that_pays_in_full_on_the_demonstrations_and_l
     let out = scratch("gated");
     let config = Preset::Gated.apply(BiCqlConfig { outer_iterations: 2, q_steps: 200, reward_steps: 50, ..config() });
     assert_eq!(Preset::Paper.apply(config.clone()).support_gate, None);
-    learn(&d, Some(task.name()), &config, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    learn(&d, Some(task), &config, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
     let gated = RewardModel::load(&out.join("reward")).unwrap().scaled(RewardScaling::NonNegative);
     let support = gated.support.clone().expect("the gated preset saves the support");
     assert_eq!(support.len(), d.expert_indices().len());

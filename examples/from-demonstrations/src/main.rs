@@ -41,7 +41,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ..irl
         };
     }
-    let learned = learn(&data, Some(task.name()), &irl, &out.join("irl"), &LearnOptions::default(), &mut |_| {})?;
+    let learned = learn(&data, Some(task), &irl, &out.join("irl"), &LearnOptions::default(), &mut |_| {})?;
     let reward_dir = learned.reward_dir.ok_or("the reward learner did not finish")?;
     let mut reward = RewardModel::load_for(&reward_dir, task)?.scaled(RewardScaling::NonNegative);
 
