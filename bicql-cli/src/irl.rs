@@ -24,7 +24,8 @@ pub struct IrlArgs {
     #[arg(long)]
     budget: Option<Budget>,
     /// The variant of the method: `gated` (the default: the reward gated by the occupancy of the
-    /// demonstrations' states) or `paper` (the paper's reward as learned).
+    /// demonstrations' states; on Ant of their state-action pairs) or `paper` (the paper's reward
+    /// as learned).
     #[arg(long)]
     preset: Option<Preset>,
     /// A JSON file of BiCqlConfig fields replacing the budget's and the preset's (fields left
@@ -57,7 +58,9 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     } else {
         match &args.config {
             Some(path) => store::read_json::<BiCqlConfig>(path)?,
-            None => args.preset.unwrap_or_default().apply(BiCqlConfig::for_budget(args.budget.unwrap_or_default())),
+            None => {
+                args.preset.unwrap_or_default().apply(task, BiCqlConfig::for_budget(args.budget.unwrap_or_default()))
+            }
         }
     };
     let bar = crate::progress::bar(config.outer_iterations as u64, "outer iterations", args.quiet);

@@ -32,7 +32,8 @@ pub struct RunArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// The variant of the reward learner: `gated` (the default: the reward gated by the
-    /// occupancy of the demonstrations' states) or `paper` (the paper's reward as learned).
+    /// occupancy of the demonstrations' states; on Ant of their state-action pairs) or `paper`
+    /// (the paper's reward as learned).
     #[arg(long)]
     preset: Option<Preset>,
     /// A JSON file of BiCqlConfig fields replacing the budget's and the preset's reward-learning

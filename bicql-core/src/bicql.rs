@@ -126,8 +126,11 @@ pub const EPISODE_STEPS: usize = 1000;
 pub enum Preset {
     /// The paper's Algorithm 1 as it stands: the reward as learned, no gate.
     Paper,
-    /// The paper's learner, its saved reward gated by the occupancy of the demonstrations'
-    /// states (width 3 × the median neighbour distance): docs/results.md, "The support gate".
+    /// The paper's learner, its saved reward gated by the occupancy of the demonstrations
+    /// (docs/results.md, "The support gate"): of their states at width 3 × the median neighbour
+    /// distance, except on Ant, where that width let a different gait through (its SAC policy
+    /// was paid more than the expert) and the gate is on state-action pairs at width 1
+    /// ([`Preset::gate_for`]; docs/results.md, "Ant's gate").
     #[default]
     Gated,
 }
@@ -144,14 +147,36 @@ impl Preset {
         }
     }
 
-    /// `config` with this variant's fields set.
-    pub fn apply(self, config: BiCqlConfig) -> BiCqlConfig {
+    /// `config` with this variant's fields set, for `task` (None: a dataset of no known task,
+    /// which gets the gate of the locomotion tasks other than Ant).
+    ///
+    /// ```
+    /// use bicql_core::bicql::{BiCqlConfig, Preset};
+    /// use bicql_core::support::SupportFeatures;
+    /// use bicql_envs::Task;
+    /// let hopper = Preset::Gated.apply(Some(Task::Hopper), BiCqlConfig::default()).support_gate.unwrap();
+    /// let ant = Preset::Gated.apply(Some(Task::Ant), BiCqlConfig::default()).support_gate.unwrap();
+    /// assert_eq!((hopper.features, hopper.width), (SupportFeatures::States, 3.0));
+    /// assert_eq!((ant.features, ant.width), (SupportFeatures::StateActions, 1.0));
+    /// assert_eq!(Preset::Paper.apply(Some(Task::Ant), BiCqlConfig::default()), BiCqlConfig::default());
+    /// ```
+    pub fn apply(self, task: Option<Task>, config: BiCqlConfig) -> BiCqlConfig {
         match self {
             Preset::Paper => BiCqlConfig { support_gate: None, ..config },
-            Preset::Gated => BiCqlConfig {
-                support_gate: Some(SupportGate { features: SupportFeatures::States, width: 3.0, occupancy: true }),
-                ..config
-            },
+            Preset::Gated => BiCqlConfig { support_gate: Some(Preset::gate_for(task)), ..config },
+        }
+    }
+
+    /// The gated preset's gate on `task`. Ant's 27-dimensional states at width 3 let SAC's own
+    /// gait (71 % of the expert's true return) be paid 4.3 per step against the expert's 3.8;
+    /// on state-action pairs at width 1 the same reward pays it 1.1 against 1.9, and SAC
+    /// screened on such a reward (seed-0 demonstrations, SAC seed 100, 250k env steps) walked
+    /// (1019) where the width-3 gate left it at −967. Width 1 made SAC stand still on Walker2d,
+    /// so the other tasks keep width 3 on states.
+    pub fn gate_for(task: Option<Task>) -> SupportGate {
+        match task {
+            Some(Task::Ant) => SupportGate { features: SupportFeatures::StateActions, width: 1.0, occupancy: true },
+            _ => SupportGate { features: SupportFeatures::States, width: 3.0, occupancy: true },
         }
     }
 }

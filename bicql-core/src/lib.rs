@@ -42,7 +42,7 @@
 //! use std::path::Path;
 //!
 //! let data = Dataset::read_hdf5(Path::new("demos.hdf5"))?; // ours or a D4RL file
-//! let config = bicql::Preset::Gated.apply(bicql::BiCqlConfig::default());
+//! let config = bicql::Preset::Gated.apply(Some(Task::Hopper), bicql::BiCqlConfig::default());
 //! let learned = bicql::learn(&data, Some(Task::Hopper), &config, Path::new("out/irl"), &Default::default(), &mut |_| {})?;
 //! let mut reward =
 //!     reward::RewardModel::load(&learned.reward_dir.unwrap())?.scaled(reward::RewardScaling::NonNegative);

@@ -96,7 +96,7 @@ impl RunPlan {
             trajectories,
             budget,
             seed,
-            irl: preset.apply(BiCqlConfig { seed, ..BiCqlConfig::for_budget(budget) }),
+            irl: preset.apply(Some(task), BiCqlConfig { seed, ..BiCqlConfig::for_budget(budget) }),
             sac: SacConfig { seed, ..SacConfig::for_budget(budget, task) },
             reward_scaling: RewardScaling::NonNegative,
             bc: Some(BcConfig { seed, ..BcConfig::for_budget(budget) }),
@@ -119,7 +119,7 @@ impl RunPlan {
         let at_budget = BiCqlConfig { seed: self.seed, ..BiCqlConfig::for_budget(self.budget) };
         Preset::ALL
             .into_iter()
-            .find(|p| p.apply(at_budget.clone()) == self.irl)
+            .find(|p| p.apply(Some(self.task), at_budget.clone()) == self.irl)
             .map_or("custom".into(), |p| p.name().into())
     }
 
@@ -510,7 +510,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         seed: plan.seed,
         threads,
         reward_scaling: plan.reward_scaling.to_string(),
-        preset: preset_of(&plan.irl),
+        preset: preset_of(task, &plan.irl),
         audit_min_margin: Some(audit_report.min_margin),
         audit_expert_paid_most: Some(audit_report.expert_paid_most),
         proposal: serde_json::to_value(plan.irl.proposal).map_err(|e| PipelineError::Plan(e.to_string()))?,
@@ -555,8 +555,11 @@ pub fn trajectories_text(n: usize) -> String {
 
 /// The preset whose gate `config` has (`paper`, `gated`), or `custom` (as in `result.json`:
 /// the preset says which variant of the learner ran, whatever the budget).
-pub fn preset_of(config: &BiCqlConfig) -> String {
-    Preset::ALL.into_iter().find(|p| p.apply(config.clone()) == *config).map_or("custom".into(), |p| p.name().into())
+pub fn preset_of(task: Task, config: &BiCqlConfig) -> String {
+    Preset::ALL
+        .into_iter()
+        .find(|p| p.apply(Some(task), config.clone()) == *config)
+        .map_or("custom".into(), |p| p.name().into())
 }
 
 /// A stage's summary: its `summary.json` once it has finished (a run started again skips it),
@@ -801,8 +804,10 @@ mod tests {
     #[test]
     fn the_preset_of_a_configuration_ignores_the_budget() {
         let quick = BiCqlConfig::for_budget(Budget::Quick);
-        assert_eq!(preset_of(&Preset::Gated.apply(quick.clone())), "gated");
-        assert_eq!(preset_of(&quick), "paper");
+        assert_eq!(preset_of(Task::Ant, &Preset::Gated.apply(Some(Task::Ant), quick.clone())), "gated");
+        // Hopper's gate on Ant is not Ant's preset.
+        assert_eq!(preset_of(Task::Ant, &Preset::Gated.apply(Some(Task::Hopper), quick.clone())), "custom");
+        assert_eq!(preset_of(Task::Hopper, &quick), "paper");
     }
 
     #[test]

@@ -257,8 +257,9 @@ fn the_gated_preset_saves_a_reward_that_pays_in_full_on_the_demonstrations_and_l
     let task = Task::Hopper;
     let d = data(task);
     let out = scratch("gated");
-    let config = Preset::Gated.apply(BiCqlConfig { outer_iterations: 2, q_steps: 200, reward_steps: 50, ..config() });
-    assert_eq!(Preset::Paper.apply(config.clone()).support_gate, None);
+    let config = Preset::Gated
+        .apply(Some(task), BiCqlConfig { outer_iterations: 2, q_steps: 200, reward_steps: 50, ..config() });
+    assert_eq!(Preset::Paper.apply(Some(task), config.clone()).support_gate, None);
     learn(&d, Some(task), &config, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
     let gated = RewardModel::load(&out.join("reward")).unwrap().scaled(RewardScaling::NonNegative);
     let support = gated.support.clone().expect("the gated preset saves the support");

@@ -30,7 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("demonstrations: {} transitions", data.len());
 
     // 2. The reward, learned offline from them alone.
-    let mut irl = Preset::Gated.apply(BiCqlConfig::for_budget(Budget::Default));
+    let mut irl = Preset::Gated.apply(Some(task), BiCqlConfig::for_budget(Budget::Default));
     if smoke {
         irl = BiCqlConfig {
             outer_iterations: 2,
