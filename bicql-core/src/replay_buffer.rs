@@ -147,10 +147,24 @@ impl ReplayBuffer {
     /// # Panics
     /// If the buffer is empty or the batch has other sizes (caller bugs).
     pub fn sample_into(&self, rng: &mut impl Rng, batch: &mut Batch) {
+        let n = batch.len();
+        self.sample_into_columns(rng, batch, 0..n);
+    }
+
+    /// Fills the columns `columns` of `batch` with transitions drawn uniformly with replacement
+    /// (one draw per column, in order), leaving the other columns as they are: how SAC fills a
+    /// batch partly from its replay buffer and partly from the demonstrations. Over all
+    /// columns it is [`ReplayBuffer::sample_into`], draw for draw.
+    ///
+    /// # Panics
+    /// If the buffer is empty, the batch has other sizes or `columns` reaches past the batch
+    /// (caller bugs).
+    pub fn sample_into_columns(&self, rng: &mut impl Rng, batch: &mut Batch, columns: std::ops::Range<usize>) {
         assert!(!self.is_empty(), "sampling from an empty replay buffer");
         assert_eq!((batch.obs.nrows(), batch.actions.nrows()), (self.obs_dim, self.act_dim), "batch sizes");
+        assert!(columns.end <= batch.len(), "columns {columns:?} of a batch of {}", batch.len());
         let (o, a) = (self.obs_dim, self.act_dim);
-        for j in 0..batch.len() {
+        for j in columns {
             let i = rng.gen_range(0..self.cursor.len);
             batch.obs.column_mut(j).copy_from_slice(&self.obs[i * o..(i + 1) * o]);
             batch.actions.column_mut(j).copy_from_slice(&self.actions[i * a..(i + 1) * a]);
@@ -269,6 +283,20 @@ mod tests {
         assert_ne!(draw(1), draw(2));
         let seen: std::collections::BTreeSet<i32> = draw(3).obs.row(0).iter().map(|&x| x as i32).collect();
         assert!(seen.len() > 40 && seen.iter().all(|&x| (0..50).contains(&x)));
+    }
+
+    #[test]
+    fn sampling_columns_fills_only_those_and_draws_as_the_whole_batch_does() {
+        let b = filled(100, 50);
+        let mut whole = Batch::zeros(2, 1, 16);
+        b.sample_into(&mut ChaCha8Rng::seed_from_u64(4), &mut whole);
+        let mut parts = Batch::zeros(2, 1, 16);
+        parts.rewards.fill(-1.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        b.sample_into_columns(&mut rng, &mut parts, 0..10);
+        assert!(parts.rewards.iter().skip(10).all(|&r| r == -1.0), "columns past the range are left alone");
+        b.sample_into_columns(&mut rng, &mut parts, 10..16);
+        assert_eq!(parts, whole);
     }
 
     #[test]
