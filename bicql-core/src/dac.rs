@@ -355,7 +355,9 @@ impl RewardSource for Discriminator {
 /// `data` as its reward; `out` is a SAC run folder ([`sac::train`]: logs, evaluations of the true
 /// return, policies, checkpoints) with the discriminator's statistics in `log.jsonl`
 /// (`reward_stats`) and its configuration in `dac.json` (also part of the reward's description
-/// in `config.json`, so a resume with another discriminator is refused).
+/// in `config.json`, so a resume with another discriminator is refused). With a
+/// [`SacConfig::demonstration_share`], the agent's batches mix in the expert transitions of
+/// `data` ([`sac::train_with_demonstrations`]).
 pub fn train(
     data: &Dataset,
     task: Task,
@@ -374,7 +376,10 @@ pub fn train(
             store::write_json(&out.join("dac.json"), config)?;
         }
     }
-    sac::train(task, sac_config, &mut discriminator, out, options, progress)
+    // With a demonstration_share, the agent's batches mix in the same demonstrations (their rows
+    // relabelled by the discriminator as every other row is); without, they are not read.
+    let demonstrations = sac::Demonstrations { data, name: "given to DAC" };
+    sac::train_with_demonstrations(task, sac_config, &mut discriminator, Some(demonstrations), out, options, progress)
 }
 
 #[cfg(test)]

@@ -23,6 +23,7 @@
 //! uninterrupted run would (same thread count). They are written as a new folder, then a
 //! pointer file is replaced atomically; the previous checkpoint is deleted only after.
 
+use crate::dataset::Dataset;
 use crate::eval::{evaluate_summary, EVAL_SEED_BASE};
 use crate::nn::{
     serial, soft_update, strip_prefix, with_prefix, Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp,
@@ -87,6 +88,19 @@ pub struct SacConfig {
     pub log_every: u64,
     /// Seed of every random stream of the run.
     pub seed: u64,
+    /// The fraction of every update batch drawn uniformly from the demonstrations' expert
+    /// transitions (`round(share × batch_size)` rows; the rest from the replay buffer), paid the
+    /// run's own reward, never the true one: RLPD/SQIL-style symmetric sampling. An evaluator
+    /// option, never the default (0): it puts the expert's actions into the agent's learning, so
+    /// a run with it measures the reward *and* the demonstrations, not the reward alone. Needs
+    /// demonstrations ([`train_with_demonstrations`]). Left out of `config.json` when 0, so
+    /// the files of runs without it are unchanged.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub demonstration_share: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for SacConfig {
@@ -110,6 +124,7 @@ impl Default for SacConfig {
             checkpoint_every: 50_000,
             log_every: 1_000,
             seed: 0,
+            demonstration_share: 0.0,
         }
     }
 }
@@ -181,7 +196,40 @@ impl SacConfig {
         if self.log_every == 0 {
             return bad("log_every", "must be at least 1");
         }
+        let share = self.demonstration_share;
+        if !(share.is_finite() && (0.0..1.0).contains(&share)) {
+            return bad("demonstration_share", "must lie in [0, 1) (0: no demonstrations in the batches)");
+        }
+        let rows = self.demonstration_rows();
+        if share > 0.0 && rows == 0 {
+            return bad(
+                "demonstration_share",
+                &format!(
+                    "{share} of a batch of {} rounds to no row; use at least {}",
+                    self.batch_size,
+                    0.5 / self.batch_size as f64
+                ),
+            );
+        }
+        if share > 0.0 && rows >= self.batch_size {
+            return bad(
+                "demonstration_share",
+                &format!("{share} of a batch of {} leaves no row for the replay buffer", self.batch_size),
+            );
+        }
         Ok(())
+    }
+
+    /// Rows of every update batch drawn from the demonstrations:
+    /// `round(demonstration_share × batch_size)` (0 by default).
+    ///
+    /// ```
+    /// use bicql_core::sac::SacConfig;
+    /// assert_eq!(SacConfig::default().demonstration_rows(), 0);
+    /// assert_eq!(SacConfig { demonstration_share: 0.25, ..SacConfig::default() }.demonstration_rows(), 64);
+    /// ```
+    pub fn demonstration_rows(&self) -> usize {
+        (self.demonstration_share * self.batch_size as f64).round() as usize
     }
 }
 
@@ -223,6 +271,15 @@ pub enum SacError {
         /// The output folder, or the checkpoint's folder.
         dir: PathBuf,
         /// Why.
+        why: String,
+    },
+    /// The demonstrations given for [`SacConfig::demonstration_share`] cannot serve: another
+    /// task's sizes, no expert transition, non-finite numbers.
+    #[error("the demonstrations {name}: {why}")]
+    Demonstrations {
+        /// The dataset, as [`Demonstrations::name`] calls it (its file).
+        name: String,
+        /// What is wrong.
         why: String,
     },
 }
@@ -550,6 +607,108 @@ pub struct TrainOptions {
     pub stop_at: Option<u64>,
 }
 
+/// The demonstrations whose expert transitions fill [`SacConfig::demonstration_share`] of every
+/// update batch ([`train_with_demonstrations`]).
+///
+/// Only `observations`, `actions`, `next_observations`, `terminals` (time-outs are not terminal)
+/// and the expert mask are read: the rows are paid the run's own [`RewardSource`], computed once
+/// at the start of training, never the file's true `rewards`.
+#[derive(Debug, Clone, Copy)]
+pub struct Demonstrations<'a> {
+    /// The dataset; its expert transitions (`is_expert`) are the ones sampled.
+    pub data: &'a Dataset,
+    /// What errors call it: its file, typically.
+    pub name: &'a str,
+}
+
+/// The demonstrations as SAC samples them: their expert transitions with the run's rewards, in
+/// a replay buffer of their own (never overwritten, never checkpointed: rebuilt at every start).
+struct DemonstrationRows {
+    buffer: ReplayBuffer,
+    /// Rows of every batch they fill: its last ones.
+    rows: usize,
+    /// What the loop state records, so a resume with other demonstrations is refused.
+    fingerprint: String,
+}
+
+impl DemonstrationRows {
+    /// The demonstrations' expert transitions paid by `reward`, when `config` mixes them in
+    /// (`None` with a share of 0: then nothing is read and `reward` is not called). Each expert
+    /// episode is paid as an episode ([`RewardSource::episode_start`], then
+    /// [`RewardSource::reward`] per transition in order, with a true reward of 0 the learner
+    /// never sees), and the reward is left at an episode start, so a reward with a per-episode
+    /// state (the occupancy gate) pays the agent's first episode as if they had not been paid.
+    fn prepare(
+        task: Task,
+        config: &SacConfig,
+        demonstrations: Option<Demonstrations<'_>>,
+        reward: &mut dyn RewardSource,
+    ) -> Result<Option<DemonstrationRows>, SacError> {
+        let rows = config.demonstration_rows();
+        if rows == 0 {
+            return Ok(None);
+        }
+        let Some(Demonstrations { data, name }) = demonstrations else {
+            return Err(SacError::Config(format!(
+                "demonstration_share: {} needs demonstrations to draw from; pass them (`bicql sac \
+                 --demonstrations FILE.hdf5`), or set demonstration_share to 0",
+                config.demonstration_share
+            )));
+        };
+        let refuse = |why: String| SacError::Demonstrations { name: name.into(), why };
+        let (o, a) = (data.obs_dim, data.act_dim);
+        if (o, a) != (task.observation_dim(), task.action_dim()) {
+            return Err(refuse(format!(
+                "observations have {o} entries and actions {a}, but {} has {} and {}",
+                task.gym_id(),
+                task.observation_dim(),
+                task.action_dim()
+            )));
+        }
+        let expert = data.is_expert.iter().filter(|&&e| e).count();
+        if expert == 0 {
+            return Err(refuse("no transition is marked as expert (infos/is_expert)".into()));
+        }
+        let finite = |i: usize| data.obs(i).iter().chain(data.action(i)).chain(data.next_obs(i)).all(|x| x.is_finite());
+        if let Some(i) = (0..data.len()).find(|&i| data.is_expert[i] && !finite(i)) {
+            return Err(refuse(format!("expert transition {i} holds a number that is not finite")));
+        }
+        let mut buffer = ReplayBuffer::new(o, a, expert);
+        let mut hash = 0xcbf2_9ce4_8422_2325u64;
+        let mut mix = |bits: u32| {
+            for byte in bits.to_le_bytes() {
+                hash = (hash ^ byte as u64).wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        let widen = |xs: &[f32]| xs.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+        for episode in data.episodes() {
+            let mut started = false;
+            for i in episode.filter(|&i| data.is_expert[i]) {
+                if !started {
+                    reward.episode_start();
+                    started = true;
+                }
+                let (obs, action, next) = (widen(data.obs(i)), widen(data.action(i)), widen(data.next_obs(i)));
+                let r = reward.reward(&obs, &action, &next, 0.0);
+                buffer.push(&obs, &action, r, &next, data.terminals[i]);
+                data.obs(i).iter().chain(data.action(i)).chain(data.next_obs(i)).for_each(|x| mix(x.to_bits()));
+                mix(data.terminals[i] as u32);
+            }
+        }
+        reward.episode_start();
+        let fingerprint = format!("{expert} expert transitions, fingerprint {hash:016x}");
+        Ok(Some(DemonstrationRows { buffer, rows, fingerprint }))
+    }
+
+    /// Fills `batch`: its first columns from the replay buffer (with `replay_rng`), its last
+    /// `self.rows` from the demonstrations (with their own stream).
+    fn sample_into(&self, replay: &ReplayBuffer, replay_rng: &mut ChaCha8Rng, rng: &mut ChaCha8Rng, batch: &mut Batch) {
+        let n = batch.len();
+        replay.sample_into_columns(replay_rng, batch, 0..n - self.rows);
+        self.buffer.sample_into_columns(rng, batch, n - self.rows..n);
+    }
+}
+
 /// A snapshot of the run, passed to the progress callback every 100 env steps.
 #[derive(Debug, Clone, Serialize)]
 pub struct Progress {
@@ -626,6 +785,13 @@ struct LoopState {
     /// (and in checkpoints written before online rewards existed, which stay readable).
     #[serde(default)]
     reward_state: Option<serde_json::Value>,
+    /// The demonstrations mixed into the batches ([`DemonstrationRows::fingerprint`]) and the
+    /// stream their rows are drawn with; both absent without them, so those checkpoints are
+    /// written as before.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    demonstrations: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    demonstration_rng: Option<ChaCha8Rng>,
 }
 
 impl LoopState {
@@ -637,6 +803,7 @@ impl LoopState {
         obs: Vec<f64>,
         env: &LocomotionEnv,
         buffer: BufferCursor,
+        demonstrations: Option<String>,
     ) -> LoopState {
         let stream = |k: u64| ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(k));
         LoopState {
@@ -658,6 +825,8 @@ impl LoopState {
             best_eval: None,
             wall_s: 0.0,
             reward_state: None,
+            demonstration_rng: demonstrations.is_some().then(|| stream(4)),
+            demonstrations,
         }
     }
 
@@ -825,6 +994,9 @@ impl RunFiles {
 /// * `policies/step_NNNNNNNNNN/` — the policy at every evaluation; `policy/` — the final one;
 /// * `checkpoints/` — the latest checkpoint (`--resume` continues from it);
 /// * `summary.json` — what [`SacSummary`] says, at the end.
+///
+/// A configuration with a [`SacConfig::demonstration_share`] needs demonstrations: see
+/// [`train_with_demonstrations`].
 pub fn train(
     task: Task,
     config: &SacConfig,
@@ -833,13 +1005,42 @@ pub fn train(
     options: &TrainOptions,
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<SacSummary, SacError> {
+    train_with_demonstrations(task, config, reward, None, out, options, progress)
+}
+
+/// [`train`], with the expert transitions of `demonstrations` filling
+/// [`SacConfig::demonstration_share`] of every update batch (the evaluator option of
+/// RLPD/SQIL-style symmetric sampling; with a share of 0 they are not read and the run is
+/// [`train`]'s, bit for bit).
+///
+/// Their rewards are computed once, before anything else happens to `reward` (before a
+/// checkpoint's reward state is restored, before the first episode starts), with `reward`
+/// itself: see [`Demonstrations`]. An online reward that relabels the batch (DAC's
+/// discriminator) relabels their rows too. Their rows are drawn with a random stream of their
+/// own, held in the checkpoints, so a resume is exact; it must be given the same
+/// demonstrations.
+pub fn train_with_demonstrations(
+    task: Task,
+    config: &SacConfig,
+    reward: &mut dyn RewardSource,
+    demonstrations: Option<Demonstrations<'_>>,
+    out: &Path,
+    options: &TrainOptions,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<SacSummary, SacError> {
     config.validate()?;
+    // Before the folder is opened (a refusal writes nothing) and before anything else uses the
+    // reward (its per-episode state is then reset to an episode start).
+    let demonstrations = DemonstrationRows::prepare(task, config, demonstrations, reward)?;
     let mut env = task.make()?;
     let (obs_dim, act_dim) = (env.spec().observation_space.dim(), env.spec().action_space.dim());
     let mut learner = SacLearner::new(task.name(), obs_dim, act_dim, config, config.seed)?;
     let mut buffer = ReplayBuffer::new(obs_dim, act_dim, config.buffer_size);
-    let description = serde_json::json!({ "algorithm": "SAC", "task": task.gym_id(), "reward": reward.describe(),
+    let mut description = serde_json::json!({ "algorithm": "SAC", "task": task.gym_id(), "reward": reward.describe(),
         "config": config });
+    if let Some(d) = &demonstrations {
+        description["demonstrations"] = d.fingerprint.clone().into();
+    }
     let (folder, start): (_, Start<LearnerState, LoopState>) =
         RunFolder::open(out, options.resume, CHECKPOINT, config, &description)?;
     let files = RunFiles { folder };
@@ -857,6 +1058,18 @@ pub fn train(
                     ),
                 });
             }
+            let given = demonstrations.as_ref().map(|d| d.fingerprint.clone());
+            if state.demonstrations != given || state.demonstration_rng.is_some() != given.is_some() {
+                let name = |d: &Option<String>| d.clone().unwrap_or_else(|| "no demonstrations".into());
+                return Err(SacError::Resume {
+                    dir: out.into(),
+                    why: format!(
+                        "the run mixes {} into its batches, not {}; pass the same demonstrations",
+                        name(&state.demonstrations),
+                        name(&given)
+                    ),
+                });
+            }
             files.truncate_logs(state.step)?;
             log::info!("resumed from {} at env step {}", dir.display(), state.step);
             state
@@ -864,7 +1077,8 @@ pub fn train(
         Start::Fresh => {
             let obs = env.reset(Some(config.seed))?;
             reward.episode_start();
-            LoopState::fresh(task, config, reward.describe(), obs, &env, buffer.to_tensors().1)
+            let fingerprint = demonstrations.as_ref().map(|d| d.fingerprint.clone());
+            LoopState::fresh(task, config, reward.describe(), obs, &env, buffer.to_tensors().1, fingerprint)
         }
     };
 
@@ -916,7 +1130,12 @@ pub fn train(
                 }
                 reward_stats = Some(learned);
             }
-            buffer.sample_into(&mut state.replay_rng, &mut batch);
+            // Sample: from the replay buffer, and the last rows from the demonstrations when they
+            // are mixed in; an online reward then pays every row anew, theirs included.
+            match (&demonstrations, &mut state.demonstration_rng) {
+                (Some(d), Some(rng)) => d.sample_into(&buffer, &mut state.replay_rng, rng, &mut batch),
+                _ => buffer.sample_into(&mut state.replay_rng, &mut batch),
+            }
             reward.relabel(&mut batch);
             stats = learner.update(&batch, &mut state.update_rng)?;
             throughput.updates += 1;
