@@ -113,14 +113,29 @@ impl RunPlan {
         self
     }
 
-    /// The reward learner's setting as the folder names it: the preset whose configuration at
-    /// this budget and seed `irl` is, or `custom`.
+    /// The setting as the folder names it: the preset whose configuration at this budget and
+    /// seed `irl` is, or `custom`; then `-demos<share>` when SAC mixes the demonstrations into
+    /// its batches ([`SacConfig::demonstration_share`], an evaluator option), so such runs never
+    /// share a folder with the default ones.
+    ///
+    /// ```
+    /// use bicql_core::{bicql::Preset, budget::Budget, pipeline::RunPlan};
+    /// use bicql_envs::Task;
+    /// let mut plan = RunPlan::new(Task::Hopper, 1, Budget::Quick, Preset::Gated, 0);
+    /// plan.sac.demonstration_share = 0.25;
+    /// assert_eq!(plan.setting(), "gated-demos0.25");
+    /// ```
     pub fn setting(&self) -> String {
+        self.preset_name() + &demonstrations_suffix(self.sac.demonstration_share)
+    }
+
+    /// The preset whose configuration at this budget and seed `irl` is, or `custom`.
+    fn preset_name(&self) -> String {
         let at_budget = BiCqlConfig { seed: self.seed, ..BiCqlConfig::for_budget(self.budget) };
         Preset::ALL
             .into_iter()
             .find(|p| p.apply(at_budget.clone()) == self.irl)
-            .map_or("custom".into(), |p| p.name().into())
+            .map_or("custom".into(), |p| p.name().to_string())
     }
 
     /// `runs/<task>-<N>traj-<budget>-<setting>-seed<seed>`.
@@ -154,7 +169,7 @@ impl RunPlan {
             self.budget,
             self.seed
         );
-        match self.setting().as_str() {
+        match self.preset_name().as_str() {
             "custom" => c.push_str(" --irl-config IRL.json"),
             s => {
                 let _ = write!(c, " --preset {s}");
@@ -388,13 +403,25 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         held_out_log_likelihood: chosen.and_then(|l| l.held_out_log_likelihood),
     }));
 
-    // 3. SAC on the learned reward (scaled with its statistics on the data), measured by the true return.
+    // 3. SAC on the learned reward (scaled with its statistics on the data), measured by the true
+    // return; with a demonstration_share, the demonstrations (paid the learned reward) fill that
+    // much of its batches: an evaluator option, reported as such.
     let sac_dir = out.join("sac");
     let summary: SacSummary = finished_or(&sac_dir, || {
         let mut reward = RewardModel::load(&reward_dir)?.scaled(plan.reward_scaling);
         on_event(RunEvent::Training { stage: Stage::Sac, total: plan.sac.total_steps });
         let options = TrainOptions { resume: has_checkpoint(&sac_dir)?, stop_at: None };
-        Ok(sac::train(task, &plan.sac, &mut reward, &sac_dir, &options, &mut |p| on_event(RunEvent::Agent(p)))?)
+        let name = data_path.display().to_string();
+        let demonstrations = sac::Demonstrations { data: &data, name: &name };
+        Ok(sac::train_with_demonstrations(
+            task,
+            &plan.sac,
+            &mut reward,
+            Some(demonstrations),
+            &sac_dir,
+            &options,
+            &mut |p| on_event(RunEvent::Agent(p)),
+        )?)
     })?;
     let curve = eval_curve(&sac_dir);
     let final_return = summary.last_eval.map_or(f64::NAN, |e| e.1);
@@ -488,10 +515,20 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     };
 
     // The report.
-    let title = format!("{}: SAC on the BiCQL-ML reward ({})", task.gym_id(), trajectories_text(plan.trajectories));
+    let with_demos = plan.sac.demonstration_share > 0.0;
+    let title = format!(
+        "{}: SAC on the BiCQL-ML reward{} ({})",
+        task.gym_id(),
+        if with_demos { " + demonstrations in its batches" } else { "" },
+        trajectories_text(plan.trajectories)
+    );
     let as_points = |c: &[(u64, f64)]| c.iter().map(|&(s, r)| (s as f64, r)).collect::<Vec<_>>();
     let mut series = vec![
-        Series::curve("SAC on learned r", "#1f77b4", as_points(&curve)),
+        Series::curve(
+            if with_demos { "SAC on learned r + demos" } else { "SAC on learned r" },
+            "#1f77b4",
+            as_points(&curve),
+        ),
         Series::level("expert", "#2ca02c", expert),
         Series::level("random", "#d62728", random),
     ];
@@ -510,6 +547,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         seed: plan.seed,
         threads,
         reward_scaling: plan.reward_scaling.to_string(),
+        sac_demonstration_share: plan.sac.demonstration_share,
         preset: preset_of(&plan.irl),
         audit_min_margin: Some(audit_report.min_margin),
         audit_expert_paid_most: Some(audit_report.expert_paid_most),
@@ -546,6 +584,23 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     store::write_atomic(&report, markdown.as_bytes())?;
     store::write_json(&out.join("result.json"), &result)?;
     Ok(RunOutcome { result, audit: audit_report, report, plot })
+}
+
+/// How a setting names SAC's [`SacConfig::demonstration_share`]: `-demos<share>` (e.g.
+/// `-demos0.25`) when it is above 0, nothing for the default runs (as [`RunPlan::setting`] and
+/// `bicql figures` name them).
+///
+/// ```
+/// use bicql_core::pipeline::demonstrations_suffix;
+/// assert_eq!(demonstrations_suffix(0.0), "");
+/// assert_eq!(demonstrations_suffix(0.5), "-demos0.5");
+/// ```
+pub fn demonstrations_suffix(share: f64) -> String {
+    if share > 0.0 {
+        format!("-demos{share}")
+    } else {
+        String::new()
+    }
 }
 
 /// "1 expert trajectory", "10 expert trajectories".
@@ -621,6 +676,12 @@ pub struct RunResult {
     pub threads: usize,
     /// How SAC saw the learned reward (`raw`, `standardised`, `non-negative`).
     pub reward_scaling: String,
+    /// The fraction of SAC's batches drawn from the demonstrations
+    /// ([`SacConfig::demonstration_share`]): 0 (the default, and in runs from before the
+    /// option existed) measures the learned reward alone; above 0 it measures the reward and the
+    /// demonstrations together, and is never grouped with the default runs.
+    #[serde(default)]
+    pub sac_demonstration_share: f64,
     /// The reward learner's preset (`paper`, `gated`), or `custom` for a configuration that is
     /// neither; runs from before presets existed are the paper's.
     #[serde(default = "paper_preset")]
@@ -717,6 +778,15 @@ fn report_markdown(
     );
     let _ = writeln!(m, "| env steps used (SAC; reward learning uses none) | {} |", sac.env_steps);
     let _ = writeln!(m, "| learned reward as SAC sees it | {} |", plan.reward_scaling);
+    let demos = match plan.sac.demonstration_rows() {
+        0 => "none (the default: the return measures the learned reward alone)".to_string(),
+        k => format!(
+            "{k} of every {} rows (demonstration_share {}), paid the learned reward: an evaluator option, \
+             the return measures the reward and the demonstrations together",
+            plan.sac.batch_size, plan.sac.demonstration_share
+        ),
+    };
+    let _ = writeln!(m, "| demonstrations mixed into SAC's batches | {demos} |");
     let _ = writeln!(m, "| reward learner | {} |", result.preset);
     let _ = writeln!(
         m,
@@ -796,6 +866,13 @@ mod tests {
             "scripts/bicql --threads 2 run --task hopper --trajectories 1 --budget quick --seed 7 --preset gated \
              --valuedice --dac"
         );
+        // Demonstrations in SAC's batches: another folder, and the command says the SAC config.
+        let mut demos = plan.clone();
+        demos.sac.demonstration_share = 0.5;
+        assert_eq!(demos.setting(), "paper-demos0.5");
+        assert_eq!(demos.default_out(), Path::new("runs/hopper-10traj-quick-paper-demos0.5-seed0"));
+        assert_ne!(demos.default_out(), plan.default_out());
+        assert!(demos.command(1).contains("--preset paper --sac-config SAC.json"), "{}", demos.command(1));
     }
 
     #[test]
