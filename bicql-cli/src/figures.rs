@@ -4,7 +4,7 @@
 //! a band; DAC (online, on the same env steps) is a curve too; BC and ValueDICE (learned offline
 //! from the same demonstrations) and the shipped expert and random policy are dashed levels.
 
-use bicql_core::pipeline::{eval_curve, parse_eval_curve, RunResult};
+use bicql_core::pipeline::{demonstrations_suffix, eval_curve, parse_eval_curve, RunResult};
 use bicql_core::plot::{svg_figure, Panel, Series};
 use bicql_core::stats::mean_sd_sample;
 use bicql_core::store;
@@ -74,7 +74,14 @@ fn run_curve(dir: &Path, stage: &str) -> Vec<(u64, f64)> {
     curve
 }
 
-/// Mean, standard deviation (n − 1) of `xs`.
+/// The cell a run is drawn in besides its task and regime: the budget, then the preset when it is
+/// not the paper's, then `-demos<share>` when SAC mixed the demonstrations into its batches (an
+/// evaluator option, never averaged with the runs on the reward alone).
+fn setting(r: &RunResult) -> String {
+    let base = if r.preset == "paper" { r.budget.clone() } else { format!("{}-{}", r.budget, r.preset) };
+    base + &demonstrations_suffix(r.sac_demonstration_share)
+}
+
 /// The seeds' learning curves on the env steps every one of them evaluated at: `(step, mean, min, max)`.
 fn seed_band(curves: &[Vec<(u64, f64)>]) -> Vec<(f64, f64, f64, f64)> {
     let Some(first) = curves.first() else { return Vec::new() };
@@ -98,12 +105,12 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("no finished `bicql run` among the folders given (none holds a result.json yet)");
     }
     // (setting, trajectories) → task → runs (seeds); the setting is the budget, and the preset
-    // too when it is not the paper's (`default-gated`), so variants are never averaged together.
+    // too when it is not the paper's (`default-gated`), and SAC's demonstration share when it
+    // has one (`default-gated-demos0.25`), so variants are never averaged together.
     let mut cells: BTreeMap<(String, usize), BTreeMap<String, Seeds<'_>>> = BTreeMap::new();
     for run in &runs {
         let r = &run.1;
-        let setting = if r.preset == "paper" { r.budget.clone() } else { format!("{}-{}", r.budget, r.preset) };
-        cells.entry((setting, r.trajectories)).or_default().entry(r.task.clone()).or_default().push(run);
+        cells.entry((setting(r), r.trajectories)).or_default().entry(r.task.clone()).or_default().push(run);
     }
     let mut md = String::from("# Figures\n\nMade by `bicql figures`; every number is the last evaluation of each run ");
     md.push_str("(10 deterministic episodes), mean ± std over the seeds of its cell (for the baselines: over the\n");
@@ -191,7 +198,11 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
             "{trajectories} expert {} (budget {budget})",
             if *trajectories == 1 { "trajectory" } else { "trajectories" }
         );
-        let subtitle = "true return of SAC trained on the BiCQL-ML reward: mean over seeds, band: their range";
+        let subtitle = if budget.contains("-demos") {
+            "true return of SAC trained on the BiCQL-ML reward with demonstrations in its batches: mean over seeds, band: their range"
+        } else {
+            "true return of SAC trained on the BiCQL-ML reward: mean over seeds, band: their range"
+        };
         let name = format!("figure-{budget}-{trajectories}traj.svg");
         store::write_atomic(&args.out.join(&name), svg_figure(&title, subtitle, &panels, 4).as_bytes())?;
         figures.push(name);
@@ -225,5 +236,21 @@ mod tests {
         assert_eq!(seed_band(&[a, b]), vec![(10.0, 2.0, 1.0, 3.0), (20.0, 5.0, 3.0, 7.0)]);
         assert_eq!(mean_sd_sample(&[1.0, 3.0]), (2.0, 2f64.sqrt()));
         assert_eq!(mean_sd_sample(&[4.0]), (4.0, 0.0));
+    }
+
+    #[test]
+    fn runs_with_demonstrations_in_the_batches_are_a_cell_of_their_own() {
+        let text = r#"{"task":"hopper","trajectories":1,"budget":"quick","seed":0,"reward_scaling":"non-negative",
+            "preset":"gated","proposal":null,"demonstrations":1000,"demonstration_return":3000,"final_return":1,
+            "final_return_std":0,"normalised_score":0,"best_return":1,"steps_to_90":null,"env_steps":10,
+            "expert_return":3000,"random_return":10,"outer_iterations":1,"selected_iteration":1,
+            "chosen_reward_change":null,"chosen_spearman":null}"#;
+        let default: RunResult = serde_json::from_str(text).unwrap();
+        assert_eq!(default.sac_demonstration_share, 0.0, "results from before the option read as without it");
+        assert_eq!(setting(&default), "quick-gated");
+        let demos = RunResult { sac_demonstration_share: 0.25, ..default.clone() };
+        assert_eq!(setting(&demos), "quick-gated-demos0.25");
+        let paper = RunResult { preset: "paper".into(), ..demos };
+        assert_eq!(setting(&paper), "quick-demos0.25");
     }
 }

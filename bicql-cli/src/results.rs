@@ -27,7 +27,9 @@ pub fn run(args: ResultsArgs) -> anyhow::Result<ExitCode> {
             Err(e) => return Err(e.into()),
         }
     }
-    rows.sort_by(|a, b| (&a.1.task, a.1.trajectories, a.1.seed).cmp(&(&b.1.task, b.1.trajectories, b.1.seed)));
+    // Runs with demonstrations in SAC's batches (an evaluator option) after those without.
+    let key = |r: &RunResult| (r.task.clone(), r.trajectories, r.sac_demonstration_share.to_bits(), r.seed);
+    rows.sort_by_key(|(_, r)| key(r));
     if args.json {
         for (_, r) in &rows {
             println!("{}", serde_json::to_string(r)?);
@@ -41,16 +43,17 @@ pub fn run(args: ResultsArgs) -> anyhow::Result<ExitCode> {
 /// The markdown table of `rows` (folder, result).
 pub fn table(rows: &[(String, &RunResult)]) -> String {
     let mut m = String::new();
-    let _ = writeln!(m, "| task | trajectories | seed | budget | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | run |");
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(m, "| task | trajectories | seed | budget | demos in SAC's batches | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | run |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (dir, r) in rows {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | `{}` |",
+            "| {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | `{}` |",
             r.task,
             r.trajectories,
             r.seed,
             r.budget,
+            if r.sac_demonstration_share > 0.0 { r.sac_demonstration_share.to_string() } else { "-".into() },
             r.final_return,
             r.final_return_std,
             r.normalised_score,

@@ -1,11 +1,13 @@
-//! `bicql sac`: train SAC on a task's true reward, with evaluations, logs and checkpoints.
+//! `bicql sac`: train SAC on a task's true reward, with evaluations, logs and checkpoints (or on
+//! learned rewards, and with demonstrations mixed into its batches as an evaluator option).
 
 use anyhow::Context;
+use bicql_core::dataset::Dataset;
 use bicql_core::eval::{normalized_score, steps_to_reach};
 use bicql_core::experts::load_returns;
 use bicql_core::reward::{EnvReward, LowestReward, RewardSource};
 use bicql_core::reward::{RewardModel, RewardScaling};
-use bicql_core::sac::{train, SacConfig, TrainOptions};
+use bicql_core::sac::{train_with_demonstrations, Demonstrations, SacConfig, TrainOptions};
 use bicql_core::store;
 use bicql_envs::Task;
 use clap::Args;
@@ -46,6 +48,16 @@ pub struct SacArgs {
     /// covers is worth less than ending the episode). Needs --reward.
     #[arg(long)]
     reward_scaling: Option<RewardScaling>,
+    /// Mix the expert transitions of this dataset (D4RL layout, e.g. a run's
+    /// demonstrations.hdf5) into every update batch, paid the run's reward, never the file's true
+    /// one. An evaluator option: it measures the reward and the demonstrations together. Needs
+    /// --demonstration-share (or demonstration_share in --config); pass it again with --resume.
+    #[arg(long)]
+    demonstrations: Option<PathBuf>,
+    /// The fraction of every update batch drawn from --demonstrations, in [0, 1)
+    /// (round(F × batch_size) rows; the rest from the replay buffer). Default 0: none.
+    #[arg(long)]
+    demonstration_share: Option<f64>,
     #[command(flatten)]
     control: crate::args::RunControl,
 }
@@ -75,12 +87,16 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
         if let Some(n) = args.checkpoint_every {
             config.checkpoint_every = n;
         }
+        if let Some(share) = args.demonstration_share {
+            config.demonstration_share = share;
+        }
     } else {
         // Repeating the run's own values is fine; changing them is not.
         let differs = |given: Option<u64>, saved: u64| given.is_some_and(|g| g != saved);
         if differs(args.seed, config.seed)
             || differs(args.eval_every, config.eval_every)
             || differs(args.checkpoint_every, config.checkpoint_every)
+            || args.demonstration_share.is_some_and(|s| s != config.demonstration_share)
             || args.config.is_some()
         {
             anyhow::bail!(
@@ -110,7 +126,28 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
         1 => Box::new(models.pop().expect("one model")),
         _ => Box::new(LowestReward::new(models).expect("models of the task's sizes")),
     };
-    let summary = train(args.task, &config, reward.as_mut(), &args.out, &options, &mut |p| show_progress(&bar, p))?;
+    let data = match &args.demonstrations {
+        None => None,
+        Some(path) => {
+            anyhow::ensure!(
+                config.demonstration_share > 0.0,
+                "--demonstrations {} is used only with a demonstration share above 0: pass \
+                 --demonstration-share F (or set demonstration_share in --config)",
+                path.display()
+            );
+            Some((path.display().to_string(), Dataset::read_hdf5(path)?))
+        }
+    };
+    let demonstrations = data.as_ref().map(|(name, data)| Demonstrations { data, name });
+    let summary = train_with_demonstrations(
+        args.task,
+        &config,
+        reward.as_mut(),
+        demonstrations,
+        &args.out,
+        &options,
+        &mut |p| show_progress(&bar, p),
+    )?;
     bar.finish_and_clear();
     let eval =
         |e: Option<(u64, f64, f64)>| e.map_or("none".into(), |(s, m, sd)| format!("{m:.1} ± {sd:.1} at step {s}"));

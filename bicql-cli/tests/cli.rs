@@ -552,3 +552,103 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
     assert_eq!(stdout(&out).lines().filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit())).count(), 2);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn sac_mixes_demonstrations_into_its_batches_only_when_asked() {
+    let dir = scratch("sac-demos");
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    let data = dir.join("demos.hdf5");
+    let out = bicql(&["dataset", "--task", "hopper", "--kind", "expert", "--episodes", "1", "--out", &p(&data)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let tiny = dir.join("sac.json");
+    std::fs::write(
+        &tiny,
+        r#"{"total_steps": 400, "learning_starts": 200, "batch_size": 32, "hidden": [16, 16],
+            "eval_every": 0, "checkpoint_every": 200, "log_every": 100}"#,
+    )
+    .unwrap();
+    let sac = |extra: &[&str], out: &str| {
+        let run = dir.join(out);
+        let mut args = vec!["sac", "--task", "hopper", "--quiet", "--config", tiny.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let run = p(&run);
+        args.extend_from_slice(&["--out", &run]);
+        bicql(&args)
+    };
+    // A share without demonstrations, demonstrations without a share, a share out of range.
+    let out = sac(&["--demonstration-share", "0.25"], "no-data");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains("demonstration_share") && stderr(&out).contains("--demonstrations"),
+        "{}",
+        stderr(&out)
+    );
+    let out = sac(&["--demonstrations", &p(&data)], "no-share");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("--demonstration-share"), "{}", stderr(&out));
+    let out = sac(&["--demonstrations", &p(&data), "--demonstration-share", "1"], "too-much");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("demonstration_share: must lie in [0, 1)"), "{}", stderr(&out));
+    // Stopped and resumed with the same demonstrations; config.json records the share.
+    let args = ["--demonstrations", &p(&data), "--demonstration-share", "0.25"];
+    let out = sac(&[&args[..], &["--stop-at", "300"]].concat(), "mixed");
+    assert!(out.status.success(), "{}", stderr(&out));
+    let config = std::fs::read_to_string(dir.join("mixed/config.json")).unwrap();
+    assert!(config.contains("\"demonstration_share\": 0.25") && config.contains("1000 expert transitions"), "{config}");
+    let resume = |extra: &[&str]| {
+        let run = p(&dir.join("mixed"));
+        bicql(&[&["sac", "--task", "hopper", "--quiet", "--resume", "--out", &run][..], extra].concat())
+    };
+    let out = resume(&[]);
+    assert_eq!(out.status.code(), Some(1), "a resume without the demonstrations is refused");
+    assert!(stderr(&out).contains("--demonstrations"), "{}", stderr(&out));
+    let out = resume(&["--demonstrations", &p(&data)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("finished SAC"), "{}", stdout(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn run_with_a_demonstration_share_passes_its_demonstrations_to_sac_and_reports_it_separately() {
+    let dir = scratch("run-demos");
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    let tiny_sac = dir.join("sac.json");
+    std::fs::write(
+        &tiny_sac,
+        r#"{"total_steps": 600, "learning_starts": 300, "batch_size": 32, "hidden": [16, 16],
+            "eval_every": 300, "eval_episodes": 1, "checkpoint_every": 300, "log_every": 100,
+            "demonstration_share": 0.25}"#,
+    )
+    .unwrap();
+    let tiny_irl = dir.join("irl.json");
+    std::fs::write(
+        &tiny_irl,
+        r#"{"outer_iterations": 1, "q_steps": 20, "reward_steps": 10, "hidden": [16, 16], "batch_size": 32}"#,
+    )
+    .unwrap();
+    let run = dir.join("run");
+    let out = bicql(&[
+        "run",
+        "--quiet",
+        "--trajectories",
+        "1",
+        "--no-bc",
+        "--irl-config",
+        &p(&tiny_irl),
+        "--sac-config",
+        &p(&tiny_sac),
+        "--out",
+        &p(&run),
+    ]);
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    let description = std::fs::read_to_string(run.join("sac/config.json")).unwrap();
+    assert!(description.contains("\"demonstration_share\": 0.25"), "{description}");
+    assert!(description.contains("expert transitions, fingerprint"), "the run's demonstrations: {description}");
+    let report = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(report.contains("| demonstrations mixed into SAC's batches | 8 of every 32 rows"), "{report}");
+    let result: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("result.json")).unwrap()).unwrap();
+    assert_eq!(result["sac_demonstration_share"], 0.25);
+    let out = bicql(&["results", &p(&run)]);
+    assert!(stdout(&out).contains("| hopper | 1 | 0 | default | 0.25 |"), "{}", stdout(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
