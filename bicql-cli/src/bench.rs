@@ -1,6 +1,6 @@
 //! `bicql bench ...`: speed measurements, each printed as a table or one JSON object.
 
-use bicql_core::bench::{bench_dac, bench_irl, bench_sac, SacBench, SacBenchReport};
+use bicql_core::bench::{bench_dac, bench_gate, bench_irl, bench_sac, SacBench, SacBenchReport};
 use bicql_core::nn::bench::{run as bench_nn, NnBenchConfig};
 use bicql_envs::bench::{bench_envs, EnvBenchConfig, TaskBench};
 use bicql_envs::Task;
@@ -42,6 +42,26 @@ enum BenchWhat {
     /// transitions with its gradient penalty, the SAC batch relabelled, the SAC update) per
     /// second, in the settings of `bench sac`.
     Dac(UpdateBenchArgs),
+    /// The gated preset's reward in SAC's collection: occupancy-gate (and nearest-neighbour
+    /// gate) evaluations per second against env steps per second in the same run, and the
+    /// gate's share of a collection step.
+    Gate {
+        /// Tasks to measure (default: all four).
+        #[arg(long = "task")]
+        tasks: Vec<Task>,
+        /// Demonstration points (10 trajectories: 10,000).
+        #[arg(long, default_value_t = 10_000)]
+        demonstrations: usize,
+        /// Steps per timed window.
+        #[arg(long, default_value_t = 2_000)]
+        steps: usize,
+        /// Timed windows; the best is kept.
+        #[arg(long, default_value_t = 3)]
+        windows: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// BiCQL-ML's critic step (Q on the batch and on M = 10 uniform actions per state, target
     /// on s') and reward step, per second, GFLOP/s and fraction of the GEMM peak measured in
     /// the same run, on 1 thread and on all threads.
@@ -124,6 +144,35 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         }
         BenchWhat::Sac(args) => update_bench(args, false),
         BenchWhat::Dac(args) => update_bench(args, true),
+        BenchWhat::Gate { tasks, demonstrations, steps, windows, json } => {
+            anyhow::ensure!(steps > 0 && windows > 0, "--steps and --windows must be at least 1");
+            anyhow::ensure!(demonstrations >= 2, "--demonstrations must be at least 2");
+            let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
+            if !json {
+                println!(
+                    "{:<15} {:>7} {:>8} {:>11} {:>14} {:>13} {:>17}",
+                    "task", "points", "features", "env steps/s", "occupancy/s", "nearest/s", "gate's share"
+                );
+            }
+            let rows = bench_gate(&tasks, demonstrations, steps, windows, |r| {
+                if !json {
+                    println!(
+                        "{:<15} {:>7} {:>8} {:>11.0} {:>14.0} {:>13.0} {:>16.0}%",
+                        r.task,
+                        r.demonstrations,
+                        r.features,
+                        r.env_steps_per_s,
+                        r.occupancy_gates_per_s,
+                        r.nearest_gates_per_s,
+                        100.0 * r.occupancy_share_of_collection
+                    );
+                }
+            })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "results": rows }))?);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         BenchWhat::Irl { tasks, steps, windows, json } => {
             anyhow::ensure!(steps > 0 && windows > 0, "--steps and --windows must be at least 1");
             let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };

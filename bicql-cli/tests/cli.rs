@@ -125,6 +125,34 @@ fn bench_env_prints_one_json_object() {
     assert_eq!(task["parallel"][0]["envs"], 2);
 }
 
+#[test]
+fn bench_gate_measures_the_gate_against_the_env_step() {
+    let out = bicql(&[
+        "bench",
+        "gate",
+        "--task",
+        "ant",
+        "--demonstrations",
+        "3000",
+        "--steps",
+        "100",
+        "--windows",
+        "1",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
+    let row = &json["results"][0];
+    assert_eq!(row["task"], "Ant-v4");
+    // Ant's gate is on state-action pairs: 27 + 8 features.
+    assert_eq!((row["demonstrations"].as_u64(), row["features"].as_u64()), (Some(3000), Some(35)));
+    for key in ["env_steps_per_s", "occupancy_gates_per_s", "nearest_gates_per_s"] {
+        assert!(row[key].as_f64().unwrap() > 0.0, "{key}: {row}");
+    }
+    let share = row["occupancy_share_of_collection"].as_f64().unwrap();
+    assert!(share > 0.0 && share < 1.0, "{row}");
+}
+
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("bicql-cli-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

@@ -292,3 +292,106 @@ pub fn irl_steps(
     let (q_flops, reward_flops) = learner.step_flops();
     (q, reward, q_flops, reward_flops)
 }
+
+// ---------------------------------------------------------------------------------------------
+// The support gate in SAC's collection
+// ---------------------------------------------------------------------------------------------
+
+/// What the gated preset's reward adds to each env step SAC collects, for one task.
+#[derive(Debug, Clone, Serialize)]
+pub struct GateBench {
+    /// Gymnasium's id of the task, e.g. `Hopper-v4`.
+    pub task: String,
+    /// Demonstration points the gate couples to (10 trajectories: 10,000).
+    pub demonstrations: usize,
+    /// Features per point: the state (or, on Ant, the state-action pair; [`crate::bicql::Preset::gate_for`]).
+    pub features: usize,
+    /// Env steps per second (uniform random actions, resets on termination), best window.
+    pub env_steps_per_s: f64,
+    /// Occupancy-gate evaluations per second (capacities reset every 1000 steps), best window.
+    pub occupancy_gates_per_s: f64,
+    /// Nearest-neighbour gate evaluations per second, best window.
+    pub nearest_gates_per_s: f64,
+    /// The occupancy gate's share of a collection step's time: t_gate / (t_env + t_gate).
+    pub occupancy_share_of_collection: f64,
+}
+
+/// Measures the gated preset's per-step cost against the env step of each task, on the current
+/// rayon pool (the gate is one pass over the points; it runs on the collecting thread). The
+/// points are Gaussian, `demonstrations` of them in episodes of 1000 (the cost depends on their
+/// number and size only); best of `windows` windows of `steps` steps each.
+pub fn bench_gate(
+    tasks: &[Task],
+    demonstrations: usize,
+    steps: usize,
+    windows: usize,
+    mut progress: impl FnMut(&GateBench),
+) -> Result<Vec<GateBench>, bicql_envs::EnvError> {
+    use crate::support::{Support, SupportFeatures};
+    use bicql_envs::Env;
+    let mut rows = Vec::new();
+    for &task in tasks {
+        let gate = crate::bicql::Preset::gate_for(Some(task));
+        let dim = match gate.features {
+            SupportFeatures::States => task.observation_dim(),
+            SupportFeatures::StateActions => task.observation_dim() + task.action_dim(),
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let gaussian =
+            |rng: &mut ChaCha8Rng| -> Vec<f32> { (0..dim).map(|_| rng.sample(rand_distr::StandardNormal)).collect() };
+        let points: Vec<Vec<f32>> = (0..demonstrations.max(2)).map(|_| gaussian(&mut rng)).collect();
+        let episodes: Vec<_> = (0..points.len()).step_by(1000).map(|s| s..(s + 1000).min(points.len())).collect();
+        let support =
+            Support::fit_with(&points, &episodes, gate.features, gate.width, Some(crate::bicql::EPISODE_STEPS))
+                .expect("Gaussian points have a positive width");
+        let queries: Vec<Vec<f32>> = (0..steps).map(|_| gaussian(&mut rng)).collect();
+
+        let mut env = task.make()?;
+        let act_dim = task.action_dim();
+        let mut best_env = f64::INFINITY;
+        for w in 0..windows {
+            env.reset(Some(w as u64))?;
+            let start = Instant::now();
+            for _ in 0..steps {
+                let action: Vec<f64> = (0..act_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+                let step = env.step(&action)?;
+                if step.terminated || step.truncated {
+                    env.reset(Some(rng.gen()))?;
+                }
+            }
+            best_env = best_env.min(start.elapsed().as_secs_f64());
+        }
+        let (mut best_occupancy, mut best_nearest) = (f64::INFINITY, f64::INFINITY);
+        let mut scratch = Vec::new();
+        let mut sink = 0.0;
+        for _ in 0..windows {
+            let start = Instant::now();
+            let mut remaining = support.fresh_capacity();
+            for (i, q) in queries.iter().enumerate() {
+                if i % crate::bicql::EPISODE_STEPS == 0 {
+                    remaining = support.fresh_capacity();
+                }
+                sink += support.coupled_gate(q, &mut remaining, &mut scratch);
+            }
+            best_occupancy = best_occupancy.min(start.elapsed().as_secs_f64());
+            let start = Instant::now();
+            for q in &queries {
+                sink += support.gate(q);
+            }
+            best_nearest = best_nearest.min(start.elapsed().as_secs_f64());
+        }
+        std::hint::black_box(sink);
+        let row = GateBench {
+            task: task.gym_id().into(),
+            demonstrations: points.len(),
+            features: dim,
+            env_steps_per_s: steps as f64 / best_env,
+            occupancy_gates_per_s: steps as f64 / best_occupancy,
+            nearest_gates_per_s: steps as f64 / best_nearest,
+            occupancy_share_of_collection: best_occupancy / (best_env + best_occupancy),
+        };
+        progress(&row);
+        rows.push(row);
+    }
+    Ok(rows)
+}
