@@ -43,17 +43,23 @@ pub fn run(args: ResultsArgs) -> anyhow::Result<ExitCode> {
 /// The markdown table of `rows` (folder, result).
 pub fn table(rows: &[(String, &RunResult)]) -> String {
     let mut m = String::new();
-    let _ = writeln!(m, "| task | trajectories | seed | budget | demos in SAC's batches | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | run |");
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(m, "| task | trajectories | seed | budget | demos in SAC's batches | reward learner | reward audit (smallest margin) | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | run |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (dir, r) in rows {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | `{}` |",
+            "| {} | {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | `{}` |",
             r.task,
             r.trajectories,
             r.seed,
             r.budget,
             if r.sac_demonstration_share > 0.0 { r.sac_demonstration_share.to_string() } else { "-".into() },
+            r.preset,
+            match (r.audit_expert_paid_most, r.audit_min_margin) {
+                (Some(true), Some(m)) => format!("pass, {m:.2}"),
+                (Some(false), Some(m)) => format!("fail, {m:.2}"),
+                _ => "-".into(),
+            },
             r.final_return,
             r.final_return_std,
             r.normalised_score,
