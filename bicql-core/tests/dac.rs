@@ -10,7 +10,7 @@ use bicql_core::replay_buffer::ReplayBuffer;
 use bicql_core::reward::RewardSource;
 use bicql_core::sac::{SacConfig, TrainOptions};
 use bicql_envs::Task;
-use common::{demonstrations, TARGET};
+use common::{demonstrations, read, TARGET};
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
@@ -50,10 +50,6 @@ fn random_replay(data: &Dataset, rng: &mut impl Rng) -> ReplayBuffer {
         replay.push(&s, &a, 0.0, &s, false);
     }
     replay
-}
-
-fn read(path: &Path) -> String {
-    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// Mean squared distance of the policy's deterministic action from `TARGET` on D_E's states.

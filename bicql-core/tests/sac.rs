@@ -1,12 +1,15 @@
 //! SAC: the update learns, α tunes itself, and a run stopped at any step resumes exactly.
 
+mod common;
+use common::{read, without_timing};
+
 use bicql_core::replay_buffer::{Batch, ReplayBuffer};
 use bicql_core::reward::EnvReward;
 use bicql_core::sac::{train, SacConfig, SacLearner, TrainOptions};
 use bicql_envs::Task;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 fn tiny_config() -> SacConfig {
     SacConfig {
@@ -92,20 +95,6 @@ fn the_actor_climbs_the_critic() {
         .sum::<f64>()
         / 20.0;
     assert!(mean_a0 > 0.8, "the actor did not learn to maximise Q: mean a₀ = {mean_a0}");
-}
-
-fn read(path: &Path) -> String {
-    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-/// A CSV without its timing columns (the last `timing` ones), which differ between runs.
-fn without_timing(text: &str, timing: usize) -> Vec<String> {
-    text.lines()
-        .map(|l| {
-            let fields: Vec<&str> = l.split(',').collect();
-            fields[..fields.len() - timing].join(",")
-        })
-        .collect()
 }
 
 #[test]

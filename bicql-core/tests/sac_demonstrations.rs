@@ -1,6 +1,9 @@
 //! SAC with demonstrations mixed into its batches (`SacConfig::demonstration_share`): which rows,
 //! paid what, a stateful reward left undisturbed, exact resume, and the refusals.
 
+mod common;
+use common::{read, without_timing};
+
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::nn::{Activation, Init, Mlp, NamedTensor};
 use bicql_core::policy::Policy;
@@ -11,7 +14,7 @@ use bicql_core::support::SupportFeatures;
 use bicql_envs::Task;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 const TASK: Task = Task::Hopper;
 
@@ -273,20 +276,6 @@ fn an_occupancy_gated_reward_pays_the_first_episode_as_without_demonstrations() 
     let stale: Vec<f64> = without[..20].iter().map(|(o, a, _)| used.reward(o, a, o, 0.0)).collect();
     let fresh: Vec<f64> = without[..20].iter().map(|p| p.2).collect();
     assert_ne!(stale, fresh, "the demonstrations use the gate's capacity up");
-}
-
-fn read(path: &Path) -> String {
-    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-/// A CSV without its timing columns (the last `timing` ones), which differ between runs.
-fn without_timing(text: &str, timing: usize) -> Vec<String> {
-    text.lines()
-        .map(|l| {
-            let fields: Vec<&str> = l.split(',').collect();
-            fields[..fields.len() - timing].join(",")
-        })
-        .collect()
 }
 
 #[test]

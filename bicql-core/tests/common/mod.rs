@@ -1,4 +1,6 @@
-//! What the baselines' tests share: a demonstrator with a distinctive, nearly constant action.
+//! What the learners' tests share: a demonstrator with a distinctive, nearly constant action, and
+//! readers of run files. (Each test crate uses some of it.)
+#![allow(dead_code)]
 
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::policy::Policy;
@@ -22,4 +24,19 @@ pub fn demonstrations() -> Dataset {
         last.bias[3 + k] = -4.0;
     }
     generate(task, &[(Behaviour::Policy { name: "expert", policy: &demonstrator }, true)], 8, 2, "expert").unwrap()
+}
+
+/// A run file's text; the panic names the file.
+pub fn read(path: &std::path::Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A CSV without its timing columns (the last `timing` ones), which differ between runs.
+pub fn without_timing(text: &str, timing: usize) -> Vec<String> {
+    text.lines()
+        .map(|l| {
+            let fields: Vec<&str> = l.split(',').collect();
+            fields[..fields.len() - timing].join(",")
+        })
+        .collect()
 }
