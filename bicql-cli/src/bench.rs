@@ -72,8 +72,8 @@ enum BenchWhat {
         /// Steps per timed window.
         #[arg(long, default_value_t = 100)]
         steps: usize,
-        /// Timed windows; the best is kept.
-        #[arg(long, default_value_t = 3)]
+        /// Timed windows; their median and range are reported.
+        #[arg(long, default_value_t = 7)]
         windows: usize,
         /// Print one JSON object.
         #[arg(long)]
@@ -121,8 +121,8 @@ struct UpdateBenchArgs {
     /// Training steps (updates) per timed window.
     #[arg(long, default_value_t = 200)]
     updates: usize,
-    /// Timed windows; the best is kept.
-    #[arg(long, default_value_t = 3)]
+    /// Timed windows; their median and range are reported.
+    #[arg(long, default_value_t = 7)]
     windows: usize,
     /// Print one JSON object.
     #[arg(long)]
@@ -195,24 +195,36 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
             if !json {
                 println!(
-                    "{:<15} {:>7} {:>9} {:>9} {:>8} {:>11} {:>9} {:>8}",
-                    "task", "threads", "Q steps/s", "GFLOP/s", "of peak", "r steps/s", "GFLOP/s", "of peak"
+                    "{:<15} {:>7} {:>9} {:>9} {:>8} {:>11} {:>11} {:>9} {:>8} {:>11}",
+                    "task",
+                    "threads",
+                    "Q steps/s",
+                    "GFLOP/s",
+                    "of peak",
+                    "(range)",
+                    "r steps/s",
+                    "GFLOP/s",
+                    "of peak",
+                    "(range)"
                 );
+                println!("(medians over {windows} windows; the range is the slowest and the fastest window)");
             }
             let rows = bench_irl(&tasks, steps, windows, |r| {
                 if json {
                     eprintln!("measured {} on {} thread(s)", r.task, r.threads);
                 } else {
                     println!(
-                        "{:<15} {:>7} {:>9.1} {:>9.1} {:>7.0}% {:>11.1} {:>9.1} {:>7.0}%",
+                        "{:<15} {:>7} {:>9.1} {:>9.1} {:>7.0}% {:>11} {:>11.1} {:>9.1} {:>7.0}% {:>11}",
                         r.task,
                         r.threads,
                         r.q_steps_per_s,
                         r.q_step_gflops,
                         100.0 * r.q_step_fraction_of_peak,
+                        percent_range(r.q_step_fraction_of_peak_range),
                         r.reward_steps_per_s,
                         r.reward_step_gflops,
-                        100.0 * r.reward_step_fraction_of_peak
+                        100.0 * r.reward_step_fraction_of_peak,
+                        percent_range(r.reward_step_fraction_of_peak_range)
                     );
                 }
             });
@@ -267,6 +279,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// `[0.61, 0.74]` as `61–74 %`.
+fn percent_range([low, high]: [f64; 2]) -> String {
+    format!("{:.0}–{:.0}%", 100.0 * low, 100.0 * high)
+}
+
 /// `bench sac` and `bench dac`: one table (or JSON object) of training steps per second.
 fn update_bench(args: UpdateBenchArgs, dac: bool) -> anyhow::Result<ExitCode> {
     let UpdateBenchArgs { tasks, updates, windows, json } = args;
@@ -274,22 +291,24 @@ fn update_bench(args: UpdateBenchArgs, dac: bool) -> anyhow::Result<ExitCode> {
     let tasks = if tasks.is_empty() { Task::ALL.to_vec() } else { tasks };
     if !json {
         println!(
-            "{:<15} {:<28} {:>10} {:>9} {:>9} {:>8}",
-            "task", "setting", "updates/s", "GFLOP/s", "peak", "of peak"
+            "{:<15} {:<28} {:>10} {:>9} {:>9} {:>8} {:>11}",
+            "task", "setting", "updates/s", "GFLOP/s", "peak", "of peak", "(range)"
         );
+        println!("(medians over {windows} windows; the range is the slowest and the fastest window)");
     }
     let show = |r: &SacBench| {
         if json {
             eprintln!("measured {} ({})", r.task, r.setting);
         } else {
             println!(
-                "{:<15} {:<28} {:>10.1} {:>9.1} {:>9.1} {:>7.0}%",
+                "{:<15} {:<28} {:>10.1} {:>9.1} {:>9.1} {:>7.0}% {:>11}",
                 r.task,
                 r.setting,
                 r.updates_per_s,
                 r.gflops,
                 r.peak_gflops,
-                100.0 * r.fraction_of_peak
+                100.0 * r.fraction_of_peak,
+                percent_range(r.fraction_of_peak_range)
             );
         }
     };

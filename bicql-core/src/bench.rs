@@ -1,9 +1,11 @@
 //! Training-step speed of the learners against the machine's GEMM peak, measured in one run.
 //!
-//! For each task's dimensions, SAC updates on a random batch of 256 are timed (best of several
-//! windows) on 1 thread and on all threads, and two independent 1-thread learners are run side
+//! For each task's dimensions, SAC updates on a random batch of 256 are timed (the median of
+//! several windows, with the slowest and fastest: these machines' second core is shared and
+//! noisy) on 1 thread and on all threads, and two independent 1-thread learners are run side
 //! by side (the case of a sweep: two runs on two cores). GFLOP/s counts the update's GEMM
-//! flops ([`SacLearner::update_flops`]); the peak is [`measure_gemm_peak`] on the same pool.
+//! flops ([`SacLearner::update_flops`]); the peak is [`measure_gemm_peak`] on the same pool,
+//! the higher of two measurements just before and just after the task's windows.
 //! DAC's training step (a discriminator step, the batch relabelled, the SAC update) is measured
 //! the same way ([`bench_dac`]).
 
@@ -32,16 +34,21 @@ pub struct SacBench {
     pub setting: String,
     /// Cores in use: 1, or all of them (shared by one learner, or one learner each).
     pub threads: usize,
-    /// Updates per second (summed over the runs side by side).
+    /// Updates per second, the median window (summed over the runs side by side).
     pub updates_per_s: f64,
+    /// The slowest and the fastest window's updates per second (summed likewise).
+    pub updates_per_s_range: [f64; 2],
     /// GEMM GFLOP of one training step (the SAC update, plus the discriminator step for DAC).
     pub gflop_per_update: f64,
     /// Achieved GEMM GFLOP/s: `updates_per_s × gflop_per_update`.
     pub gflops: f64,
-    /// GEMM peak of the threads used, measured in this run.
+    /// GEMM peak of the threads used, measured in this run (the higher of the measurements just
+    /// before and just after the task's windows).
     pub peak_gflops: f64,
-    /// `gflops / peak_gflops`.
+    /// `gflops / peak_gflops`, at the median window.
     pub fraction_of_peak: f64,
+    /// The fraction of the peak at the slowest and at the fastest window.
+    pub fraction_of_peak_range: [f64; 2],
 }
 
 /// The whole report.
@@ -109,21 +116,70 @@ impl Subject {
     }
 }
 
-/// Training steps per second of one subject: the best of `windows` windows of `updates` steps.
-fn updates_per_s(subject: &mut Subject, updates: usize, windows: usize) -> f64 {
-    let mut rng = ChaCha8Rng::seed_from_u64(9);
-    for _ in 0..updates.min(20) {
-        subject.step(&mut rng);
+/// Rates measured in several timed windows: their median and their range.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Windows {
+    /// The median window's rate (the mean of the middle two for an even count).
+    pub median: f64,
+    /// The slowest window's rate.
+    pub min: f64,
+    /// The fastest window's rate.
+    pub max: f64,
+}
+
+impl Windows {
+    /// Summarises per-window rates (at least one).
+    ///
+    /// ```
+    /// use bicql_core::bench::Windows;
+    /// let w = Windows::of(&[3.0, 1.0, 10.0, 2.0]);
+    /// assert_eq!((w.median, w.min, w.max), (2.5, 1.0, 10.0));
+    /// ```
+    pub fn of(rates: &[f64]) -> Windows {
+        let mut sorted = rates.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let k = sorted.len();
+        assert!(k > 0, "at least one window");
+        let median = if k % 2 == 1 { sorted[k / 2] } else { 0.5 * (sorted[k / 2 - 1] + sorted[k / 2]) };
+        Windows { median, min: sorted[0], max: sorted[k - 1] }
     }
-    (0..windows)
+
+    /// Every rate multiplied by `k` (GFLOP/s from steps/s, a fraction of the peak).
+    fn scaled(self, k: f64) -> Windows {
+        Windows { median: self.median * k, min: self.min * k, max: self.max * k }
+    }
+
+    /// The window-wise sum of independent runs' rates (runs side by side).
+    fn sum(all: impl IntoIterator<Item = Windows>) -> Windows {
+        all.into_iter().fold(Windows { median: 0.0, min: 0.0, max: 0.0 }, |a, b| Windows {
+            median: a.median + b.median,
+            min: a.min + b.min,
+            max: a.max + b.max,
+        })
+    }
+}
+
+/// Times `windows` windows of `steps` calls of `step` (after a short warm-up).
+fn time_windows(steps: usize, windows: usize, mut step: impl FnMut()) -> Windows {
+    for _ in 0..steps.min(20) {
+        step();
+    }
+    let rates: Vec<f64> = (0..windows.max(1))
         .map(|_| {
             let t = Instant::now();
-            for _ in 0..updates {
-                subject.step(&mut rng);
+            for _ in 0..steps {
+                step();
             }
-            updates as f64 / t.elapsed().as_secs_f64()
+            steps as f64 / t.elapsed().as_secs_f64()
         })
-        .fold(0.0, f64::max)
+        .collect();
+    Windows::of(&rates)
+}
+
+/// Training steps per second of one subject over `windows` windows of `updates` steps.
+fn updates_per_s(subject: &mut Subject, updates: usize, windows: usize) -> Windows {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    time_windows(updates, windows, || subject.step(&mut rng))
 }
 
 fn pool(threads: usize) -> rayon::ThreadPool {
@@ -151,46 +207,63 @@ fn bench_updates(
     let config = SacConfig::default();
     let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let one = pool(1);
-    let peak_1 = one.install(|| measure_gemm_peak(1024));
-    let peak_all = if all > 1 { pool(all).install(|| measure_gemm_peak(2048)) } else { peak_1 };
+    // The peak is measured just before and just after each task's windows and the higher one
+    // kept: this machine's speed drifts by tens of percent over minutes, so a peak measured
+    // once at the start is not the peak of later windows.
+    let peaks = || {
+        let peak_1 = one.install(|| measure_gemm_peak(1024));
+        let peak_all = if all > 1 { pool(all).install(|| measure_gemm_peak(2048)) } else { peak_1 };
+        (peak_1, peak_all)
+    };
+    let mut before = peaks();
     let mut results = Vec::new();
     for &task in tasks {
+        let first_row = results.len();
         let subject = Subject::new(task, &config, 0, dac);
         let gflop = subject.flops() / 1e9;
-        let row = |setting: String, threads: usize, ups: f64, peak: f64| SacBench {
-            task: task.gym_id().into(),
-            obs_dim: task.observation_dim(),
-            act_dim: task.action_dim(),
-            setting,
-            threads,
-            updates_per_s: ups,
-            gflop_per_update: gflop,
-            gflops: ups * gflop,
-            peak_gflops: peak,
-            fraction_of_peak: ups * gflop / peak,
+        let row = |setting: String, threads: usize, ups: Windows, peak: f64| {
+            let fraction = ups.scaled(gflop / peak);
+            SacBench {
+                task: task.gym_id().into(),
+                obs_dim: task.observation_dim(),
+                act_dim: task.action_dim(),
+                setting,
+                threads,
+                updates_per_s: ups.median,
+                updates_per_s_range: [ups.min, ups.max],
+                gflop_per_update: gflop,
+                gflops: ups.median * gflop,
+                peak_gflops: peak,
+                fraction_of_peak: fraction.median,
+                fraction_of_peak_range: [fraction.min, fraction.max],
+            }
         };
         let mut l = subject.clone();
         let single = one.install(|| updates_per_s(&mut l, updates, windows));
-        results.push(row("1 thread".into(), 1, single, peak_1));
-        progress(results.last().unwrap());
+        let mut measured = vec![("1 thread".to_string(), 1, single)];
         if all > 1 {
             let mut l = subject.clone();
             let shared = pool(all).install(|| updates_per_s(&mut l, updates, windows));
-            results.push(row(format!("{all} threads"), all, shared, peak_all));
-            progress(results.last().unwrap());
+            measured.push((format!("{all} threads"), all, shared));
             // Independent runs, one per core, each on its own 1-thread pool.
-            let side_by_side: f64 = std::thread::scope(|s| {
+            let side_by_side = std::thread::scope(|s| {
                 let handles: Vec<_> = (0..all)
                     .map(|i| {
                         let mut l = Subject::new(task, &config, i as u64, dac);
                         s.spawn(move || pool(1).install(|| updates_per_s(&mut l, updates, windows)))
                     })
                     .collect();
-                handles.into_iter().map(|h| h.join().expect("benchmark thread")).sum()
+                Windows::sum(handles.into_iter().map(|h| h.join().expect("benchmark thread")))
             });
-            results.push(row(format!("{all} × 1 thread side by side"), all, side_by_side, peak_all));
-            progress(results.last().unwrap());
+            measured.push((format!("{all} × 1 thread side by side"), all, side_by_side));
         }
+        let after = peaks();
+        let (peak_1, peak_all) = (before.0.max(after.0), before.1.max(after.1));
+        for (setting, threads, ups) in measured {
+            results.push(row(setting, threads, ups, if threads == 1 { peak_1 } else { peak_all }));
+        }
+        results[first_row..].iter().for_each(&mut progress);
+        before = after;
     }
     SacBenchReport { simd: simd_level().into(), batch: config.batch_size, hidden: config.hidden, results }
 }
@@ -204,18 +277,26 @@ pub struct IrlBench {
     pub threads: usize,
     /// Actions sampled per state for V̂, M (the default config's).
     pub num_samples: usize,
-    /// Critic (Q) steps per second, best window.
+    /// Critic (Q) steps per second, the median window.
     pub q_steps_per_s: f64,
+    /// The slowest and the fastest window's critic steps per second.
+    pub q_steps_per_s_range: [f64; 2],
     /// Achieved GEMM GFLOP/s of the critic steps.
     pub q_step_gflops: f64,
-    /// Critic GFLOP/s divided by `peak_gflops`.
+    /// Critic GFLOP/s divided by `peak_gflops`, at the median window.
     pub q_step_fraction_of_peak: f64,
-    /// Reward steps per second, best window.
+    /// The critic's fraction of the peak at the slowest and at the fastest window.
+    pub q_step_fraction_of_peak_range: [f64; 2],
+    /// Reward steps per second, the median window.
     pub reward_steps_per_s: f64,
+    /// The slowest and the fastest window's reward steps per second.
+    pub reward_steps_per_s_range: [f64; 2],
     /// Achieved GEMM GFLOP/s of the reward steps.
     pub reward_step_gflops: f64,
-    /// Reward GFLOP/s divided by `peak_gflops`.
+    /// Reward GFLOP/s divided by `peak_gflops`, at the median window.
     pub reward_step_fraction_of_peak: f64,
+    /// The reward step's fraction of the peak at the slowest and at the fastest window.
+    pub reward_step_fraction_of_peak_range: [f64; 2],
     /// GEMM peak of the pool at this thread count, measured in this run.
     pub peak_gflops: f64,
 }
@@ -232,20 +313,30 @@ pub fn bench_irl(tasks: &[Task], steps: usize, windows: usize, mut progress: imp
     let mut out = Vec::new();
     for &threads in &settings {
         let p = pool(threads);
-        let peak = p.install(|| measure_gemm_peak(if threads == 1 { 1024 } else { 2048 }));
+        // The higher of the peaks measured just before and just after each task (as bench_sac).
+        let measure_peak = || p.install(|| measure_gemm_peak(if threads == 1 { 1024 } else { 2048 }));
+        let mut before = measure_peak();
         for &task in tasks {
             let (q, r, qf, rf) =
                 p.install(|| irl_steps(task.observation_dim(), task.action_dim(), &config, steps, windows));
+            let after = measure_peak();
+            let peak = before.max(after);
+            before = after;
+            let (q_fraction, r_fraction) = (q.scaled(qf / 1e9 / peak), r.scaled(rf / 1e9 / peak));
             let row = IrlBench {
                 task: task.gym_id().into(),
                 threads,
                 num_samples: config.num_samples,
-                q_steps_per_s: q,
-                q_step_gflops: q * qf / 1e9,
-                q_step_fraction_of_peak: q * qf / 1e9 / peak,
-                reward_steps_per_s: r,
-                reward_step_gflops: r * rf / 1e9,
-                reward_step_fraction_of_peak: r * rf / 1e9 / peak,
+                q_steps_per_s: q.median,
+                q_steps_per_s_range: [q.min, q.max],
+                q_step_gflops: q.median * qf / 1e9,
+                q_step_fraction_of_peak: q_fraction.median,
+                q_step_fraction_of_peak_range: [q_fraction.min, q_fraction.max],
+                reward_steps_per_s: r.median,
+                reward_steps_per_s_range: [r.min, r.max],
+                reward_step_gflops: r.median * rf / 1e9,
+                reward_step_fraction_of_peak: r_fraction.median,
+                reward_step_fraction_of_peak_range: [r_fraction.min, r_fraction.max],
                 peak_gflops: peak,
             };
             progress(&row);
@@ -259,15 +350,15 @@ pub fn bench_irl(tasks: &[Task], steps: usize, windows: usize, mut progress: imp
 // BiCQL-ML
 // ---------------------------------------------------------------------------------------------
 
-/// Critic steps and reward steps per second on random data of the given sizes (best of
-/// `windows` windows of `steps` steps), on the current rayon pool; and their GEMM flops.
+/// Critic steps and reward steps per second on random data of the given sizes (over `windows`
+/// windows of `steps` steps), on the current rayon pool; and their GEMM flops.
 pub fn irl_steps(
     obs_dim: usize,
     act_dim: usize,
     config: &crate::bicql::BiCqlConfig,
     steps: usize,
     windows: usize,
-) -> (f64, f64, f64, f64) {
+) -> (Windows, Windows, f64, f64) {
     let mut learner = crate::bicql::BiCqlLearner::new(obs_dim, act_dim, config).expect("benchmark sizes are valid");
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let n = config.batch_size;
@@ -278,18 +369,7 @@ pub fn irl_steps(
         next_actions: DMatrix::from_fn(act_dim, n, |_, _| rng.gen_range(-1.0..1.0)),
     };
     let mut best = |f: &mut dyn FnMut(&mut crate::bicql::BiCqlLearner, &mut ChaCha8Rng)| {
-        for _ in 0..steps.min(10) {
-            f(&mut learner, &mut rng);
-        }
-        (0..windows)
-            .map(|_| {
-                let t = std::time::Instant::now();
-                for _ in 0..steps {
-                    f(&mut learner, &mut rng);
-                }
-                steps as f64 / t.elapsed().as_secs_f64()
-            })
-            .fold(0.0, f64::max)
+        time_windows(steps, windows, || f(&mut learner, &mut rng))
     };
     let q = best(&mut |l, r| {
         l.q_step(&batch, r).expect("benchmark step");

@@ -19,8 +19,8 @@
 
 use crate::dataset::Dataset;
 use crate::nn::{
-    soft_update, strip_prefix, with_prefix, Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp, MlpGrads,
-    MlpTape, NamedTensor, NnError,
+    soft_update, strip_prefix, threads::keep_workers_awake, with_prefix, Activation, Adam, AdamConfig, GradMode, Init,
+    InputGrad, Mlp, MlpGrads, MlpTape, NamedTensor, NnError,
 };
 use crate::reward::RewardModel;
 use crate::soft_value::{self, Proposal};
@@ -676,7 +676,13 @@ impl BiCqlLearner {
     }
 
     /// One lower-level step: Adam on ½ mean (Q − y)² + α mean (V̂(s) − Q).
+    ///
+    /// The pool's other workers wait for its joins spinning, not parked ([`keep_workers_awake`]).
     pub(crate) fn q_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<QStepStats, NnError> {
+        keep_workers_awake(|| self.q_step_awake(batch, rng))
+    }
+
+    fn q_step_awake(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<QStepStats, NnError> {
         let (o, m, n) = (self.obs_dim, self.config.num_samples, batch.state_actions.ncols());
         let (tau, gamma, alpha) = (self.config.temperature as f32, self.config.gamma as f32, self.alpha() as f32);
         let inv_n = 1.0 / n as f32;
@@ -736,7 +742,13 @@ impl BiCqlLearner {
     /// ã drawn uniformly from the box onto Q(s, ã) − γ (1 − d) V̂(s'): the paper's "lower rewards
     /// for alternatives" made explicit, with the data's s' standing in for the unknown next state
     /// of ã. Without it r_θ is fitted only at the data's actions and extrapolates freely.
+    ///
+    /// The pool's other workers wait for its joins spinning, not parked ([`keep_workers_awake`]).
     pub(crate) fn reward_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<f64, NnError> {
+        keep_workers_awake(|| self.reward_step_awake(batch, rng))
+    }
+
+    fn reward_step_awake(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<f64, NnError> {
         let (m, n, k) = (self.config.num_samples, batch.state_actions.ncols(), self.config.reward_alternatives);
         let (o, d) = (self.obs_dim, batch.state_actions.nrows() - self.obs_dim);
         let gamma = self.config.gamma as f32;
@@ -1038,16 +1050,20 @@ pub fn learn(
     let stop = options.stop_at.unwrap_or(config.outer_iterations).min(config.outer_iterations);
     while state.iteration < stop && !state.stopped_early {
         let rng = &mut state.rng;
-        let mut q_stats = QStepStats::default();
-        for _ in 0..config.q_steps {
-            let batch = batch_of(data, &sample_rows(&splits.train, config.batch_size, rng));
-            q_stats = learner.q_step(&batch, rng)?;
-        }
-        let mut reward_loss = None;
-        for _ in 0..config.reward_steps {
-            let batch = batch_of(data, &sample_rows(reward_rows, config.batch_size, rng));
-            reward_loss = Some(learner.reward_step(&batch, rng)?);
-        }
+        // The workers stay awake between steps too: a batch is gathered serially in between.
+        let (q_stats, reward_loss) = keep_workers_awake(|| -> Result<_, NnError> {
+            let mut q_stats = QStepStats::default();
+            for _ in 0..config.q_steps {
+                let batch = batch_of(data, &sample_rows(&splits.train, config.batch_size, rng));
+                q_stats = learner.q_step(&batch, rng)?;
+            }
+            let mut reward_loss = None;
+            for _ in 0..config.reward_steps {
+                let batch = batch_of(data, &sample_rows(reward_rows, config.batch_size, rng));
+                reward_loss = Some(learner.reward_step(&batch, rng)?);
+            }
+            Ok((q_stats, reward_loss))
+        })?;
         state.iteration += 1;
         let mut stats = diagnostics(&mut learner, data, &splits, &mut state.previous_probe, &mut state.rng);
         stats.iteration = state.iteration;

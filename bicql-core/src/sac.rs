@@ -26,8 +26,8 @@
 use crate::dataset::Dataset;
 use crate::eval::{evaluate_summary, EVAL_SEED_BASE};
 use crate::nn::{
-    serial, soft_update, strip_prefix, with_prefix, Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp,
-    MlpGrads, MlpTape, NnError, PolicySample,
+    serial, soft_update, strip_prefix, threads::keep_workers_awake, with_prefix, Activation, Adam, AdamConfig,
+    GradMode, Init, InputGrad, Mlp, MlpGrads, MlpTape, NnError, PolicySample,
 };
 use crate::policy::Policy;
 use crate::replay_buffer::{Batch, BufferCursor, ReplayBuffer};
@@ -512,7 +512,14 @@ impl SacLearner {
     }
 
     /// One gradient update on `batch` (its `rewards` row is the reward learned from).
+    ///
+    /// The pool's other worker is kept awake for the update ([`keep_workers_awake`]): its joins
+    /// follow short serial stretches, and waking a parked worker costs as much as a critic pass.
     pub fn update(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<UpdateStats, NnError> {
+        keep_workers_awake(|| self.update_awake(batch, rng))
+    }
+
+    fn update_awake(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<UpdateStats, NnError> {
         let n = batch.len();
         let inv_n = 1.0 / n as f32;
         let (o, a) = (batch.obs.nrows(), batch.actions.nrows());
@@ -1221,104 +1228,110 @@ pub fn train_with_demonstrations(
     let mut throughput = Throughput { since: Instant::now(), updates: 0, env_steps: 0, updates_per_s: 0.0 };
     let stop = options.stop_at.unwrap_or(config.total_steps).min(config.total_steps);
 
-    while state.step < stop {
-        // Act: uniform random before learning starts, then a sample of the current policy.
-        let action: Vec<f64> = if state.step < config.learning_starts {
-            (0..act_dim).map(|_| state.explore_rng.gen_range(-1.0..1.0)).collect()
-        } else {
-            let x = DMatrix::from_iterator(obs_dim, 1, state.obs.iter().map(|&v| v as f32));
-            let head = learner.actor.net.forward(&x, &mut explore_tape);
-            learner.actor.head.sample(head, &mut state.explore_rng, &mut explore_sample);
-            explore_sample.action.iter().map(|&a| a as f64).collect()
-        };
-        let step = env.step(&action)?;
-        let r = reward.reward(&state.obs, &action, &step.obs, step.reward);
+    // On several threads the other workers wait for the updates' joins by spinning, not parked:
+    // the env step between two updates is long enough for a parked worker to sleep and too short
+    // to pay its wake-up ([`keep_workers_awake`]).
+    keep_workers_awake(|| -> Result<(), SacError> {
+        while state.step < stop {
+            // Act: uniform random before learning starts, then a sample of the current policy.
+            let action: Vec<f64> = if state.step < config.learning_starts {
+                (0..act_dim).map(|_| state.explore_rng.gen_range(-1.0..1.0)).collect()
+            } else {
+                let x = DMatrix::from_iterator(obs_dim, 1, state.obs.iter().map(|&v| v as f32));
+                let head = learner.actor.net.forward(&x, &mut explore_tape);
+                learner.actor.head.sample(head, &mut state.explore_rng, &mut explore_sample);
+                explore_sample.action.iter().map(|&a| a as f64).collect()
+            };
+            let step = env.step(&action)?;
+            let r = reward.reward(&state.obs, &action, &step.obs, step.reward);
 
-        // Store: time-outs are not terminal, the target bootstraps through them (and, with
-        // absorbing states, through terminal transitions too).
-        let absorbing = config.absorbing_states;
-        store_transition(&mut buffer, absorbing, &state.obs, &action, r, &step.obs, step.terminated, reward);
-        state.episode_return += step.reward;
-        state.episode_learned_return += r;
-        state.episode_length += 1;
-        state.step += 1;
-        throughput.env_steps += 1;
-        if step.done() {
-            state.episodes += 1;
-            files.log_episode(&state, step.terminated)?;
-            state.end_episode(env.reset(None)?);
-            reward.episode_start();
-        } else {
-            state.obs = step.obs;
-        }
+            // Store: time-outs are not terminal, the target bootstraps through them (and, with
+            // absorbing states, through terminal transitions too).
+            let absorbing = config.absorbing_states;
+            store_transition(&mut buffer, absorbing, &state.obs, &action, r, &step.obs, step.terminated, reward);
+            state.episode_return += step.reward;
+            state.episode_learned_return += r;
+            state.episode_length += 1;
+            state.step += 1;
+            throughput.env_steps += 1;
+            if step.done() {
+                state.episodes += 1;
+                files.log_episode(&state, step.terminated)?;
+                state.end_episode(env.reset(None)?);
+                reward.episode_start();
+            } else {
+                state.obs = step.obs;
+            }
 
-        // Learn: one update per env step once past learning_starts (SB3's `>`).
-        if state.step > config.learning_starts {
-            // An online reward (DAC's discriminator) steps first, then pays the batch anew.
-            if let Some(learned) = reward.learn(&buffer)? {
-                if let Some(bad) = non_finite_field(&learned) {
-                    return Err(files.diverged(state.step, format!("the online reward's {bad}"))?);
+            // Learn: one update per env step once past learning_starts (SB3's `>`).
+            if state.step > config.learning_starts {
+                // An online reward (DAC's discriminator) steps first, then pays the batch anew.
+                if let Some(learned) = reward.learn(&buffer)? {
+                    if let Some(bad) = non_finite_field(&learned) {
+                        return Err(files.diverged(state.step, format!("the online reward's {bad}"))?);
+                    }
+                    reward_stats = Some(learned);
                 }
-                reward_stats = Some(learned);
+                // Sample: from the replay buffer, and the last rows from the demonstrations when they
+                // are mixed in; an online reward then pays every row anew, theirs included.
+                match (&demonstrations, &mut state.demonstration_rng) {
+                    (Some(d), Some(rng)) => d.sample_into(&buffer, &mut state.replay_rng, rng, &mut batch),
+                    _ => buffer.sample_into(&mut state.replay_rng, &mut batch),
+                }
+                reward.relabel(&mut batch);
+                stats = learner.update(&batch, &mut state.update_rng)?;
+                throughput.updates += 1;
+                let values = [stats.critic_loss, stats.actor_loss, stats.alpha, stats.q_mean];
+                if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
+                    let what = ["critic loss", "actor loss", "alpha", "Q"][bad].to_string();
+                    return Err(files.diverged(state.step, what)?);
+                }
             }
-            // Sample: from the replay buffer, and the last rows from the demonstrations when they
-            // are mixed in; an online reward then pays every row anew, theirs included.
-            match (&demonstrations, &mut state.demonstration_rng) {
-                (Some(d), Some(rng)) => d.sample_into(&buffer, &mut state.replay_rng, rng, &mut batch),
-                _ => buffer.sample_into(&mut state.replay_rng, &mut batch),
-            }
-            reward.relabel(&mut batch);
-            stats = learner.update(&batch, &mut state.update_rng)?;
-            throughput.updates += 1;
-            let values = [stats.critic_loss, stats.actor_loss, stats.alpha, stats.q_mean];
-            if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
-                let what = ["critic loss", "actor loss", "alpha", "Q"][bad].to_string();
-                return Err(files.diverged(state.step, what)?);
-            }
-        }
 
-        // Log: training statistics every log_every env steps.
-        let now_wall = wall_before + started.elapsed().as_secs_f64();
-        if state.step % config.log_every == 0 {
-            let rates = throughput.lap();
-            if !learner.is_finite() {
-                return Err(files.diverged(state.step, "a network weight".into())?);
+            // Log: training statistics every log_every env steps.
+            let now_wall = wall_before + started.elapsed().as_secs_f64();
+            if state.step % config.log_every == 0 {
+                let rates = throughput.lap();
+                if !learner.is_finite() {
+                    return Err(files.diverged(state.step, "a network weight".into())?);
+                }
+                files.log_train(&state, &stats, &reward_stats, rates, now_wall)?;
             }
-            files.log_train(&state, &stats, &reward_stats, rates, now_wall)?;
-        }
 
-        // Eval: the deterministic policy's true return, and a snapshot of it.
-        if config.eval_every > 0 && state.step % config.eval_every == 0 {
-            let summary = evaluate_summary(&learner.actor, task, config.eval_episodes, EVAL_SEED_BASE)?;
-            let entry = (state.step, summary.mean_return, summary.std_return);
-            state.last_eval = Some(entry);
-            if state.best_eval.is_none_or(|b| summary.mean_return > b.1) {
-                state.best_eval = Some(entry);
+            // Eval: the deterministic policy's true return, and a snapshot of it.
+            if config.eval_every > 0 && state.step % config.eval_every == 0 {
+                let summary = evaluate_summary(&learner.actor, task, config.eval_episodes, EVAL_SEED_BASE)?;
+                let entry = (state.step, summary.mean_return, summary.std_return);
+                state.last_eval = Some(entry);
+                if state.best_eval.is_none_or(|b| summary.mean_return > b.1) {
+                    state.best_eval = Some(entry);
+                }
+                files.log_eval(state.step, &summary, now_wall)?;
+                let mut snapshot = learner.actor.clone();
+                annotate(&mut snapshot, &state, config, Some(&summary));
+                snapshot.save(&out.join("policies").join(format!("step_{:010}", state.step)))?;
             }
-            files.log_eval(state.step, &summary, now_wall)?;
-            let mut snapshot = learner.actor.clone();
-            annotate(&mut snapshot, &state, config, Some(&summary));
-            snapshot.save(&out.join("policies").join(format!("step_{:010}", state.step)))?;
-        }
-        if state.step % 100 == 0 {
-            progress(&Progress {
-                step: state.step,
-                total_steps: config.total_steps,
-                episodes: state.episodes,
-                recent_return: mean(&state.recent_returns),
-                last_eval: state.last_eval.map(|e| e.1),
-                updates_per_s: throughput.updates_per_s,
-                stats,
-            });
-        }
+            if state.step % 100 == 0 {
+                progress(&Progress {
+                    step: state.step,
+                    total_steps: config.total_steps,
+                    episodes: state.episodes,
+                    recent_return: mean(&state.recent_returns),
+                    last_eval: state.last_eval.map(|e| e.1),
+                    updates_per_s: throughput.updates_per_s,
+                    stats,
+                });
+            }
 
-        // Checkpoint: every checkpoint_every env steps and at the end.
-        let checkpoint_due = config.checkpoint_every > 0 && state.step % config.checkpoint_every == 0;
-        if checkpoint_due || state.step == config.total_steps {
-            state.wall_s = now_wall;
-            files.save_checkpoint(&mut state, &learner, &buffer, &env, reward)?;
+            // Checkpoint: every checkpoint_every env steps and at the end.
+            let checkpoint_due = config.checkpoint_every > 0 && state.step % config.checkpoint_every == 0;
+            if checkpoint_due || state.step == config.total_steps {
+                state.wall_s = now_wall;
+                files.save_checkpoint(&mut state, &learner, &buffer, &env, reward)?;
+            }
         }
-    }
+        Ok(())
+    })?;
 
     state.wall_s = wall_before + started.elapsed().as_secs_f64();
     let finished = state.step >= config.total_steps;
