@@ -58,7 +58,7 @@ pub fn available() -> usize {
 ///     let (a, b) = rayon::join(|| (0..1000u64).sum::<u64>(), || (1000..2000u64).sum::<u64>());
 ///     a + b
 /// }));
-/// assert_eq!(sum, (0..2000u64).sum());
+/// assert_eq!(sum, (0..2000u64).sum::<u64>());
 /// ```
 pub fn keep_workers_awake<R>(f: impl FnOnce() -> R) -> R {
     let spinners = rayon::current_num_threads().saturating_sub(1);
