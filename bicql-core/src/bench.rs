@@ -128,7 +128,10 @@ pub struct Windows {
 }
 
 impl Windows {
-    /// Summarises per-window rates (at least one).
+    /// Summarises per-window rates.
+    ///
+    /// # Panics
+    /// If `rates` is empty (the benchmarks always time at least one window).
     ///
     /// ```
     /// use bicql_core::bench::Windows;
