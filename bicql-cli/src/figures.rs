@@ -6,6 +6,7 @@
 
 use bicql_core::pipeline::{demonstrations_suffix, eval_curve, parse_eval_curve, RunResult};
 use bicql_core::plot::{svg_figure, Panel, Series};
+use bicql_core::reproduce::at_common_steps;
 use bicql_core::stats::mean_sd_sample;
 use bicql_core::store;
 use clap::Args;
@@ -84,17 +85,13 @@ fn setting(r: &RunResult) -> String {
 
 /// The seeds' learning curves on the env steps every one of them evaluated at: `(step, mean, min, max)`.
 fn seed_band(curves: &[Vec<(u64, f64)>]) -> Vec<(f64, f64, f64, f64)> {
-    let Some(first) = curves.first() else { return Vec::new() };
-    first
-        .iter()
-        .filter_map(|&(step, _)| {
-            let values: Vec<f64> = curves.iter().filter_map(|c| c.iter().find(|p| p.0 == step).map(|p| p.1)).collect();
-            (values.len() == curves.len()).then(|| {
-                let mean = values.iter().sum::<f64>() / values.len() as f64;
-                let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
-                let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                (step as f64, mean, lo, hi)
-            })
+    at_common_steps(curves)
+        .into_iter()
+        .map(|(step, values)| {
+            let mean = values.iter().sum::<f64>() / values.len() as f64;
+            let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            (step as f64, mean, lo, hi)
         })
         .collect()
 }

@@ -149,15 +149,29 @@ fn colour(method: &str) -> RGBColor {
 /// assert_eq!(band, vec![(10, 2.0, 2f64.sqrt())]);
 /// ```
 pub fn mean_band(curves: &[Vec<(u64, f64)>]) -> Vec<(u64, f64, f64)> {
+    at_common_steps(curves)
+        .into_iter()
+        .map(|(step, values)| {
+            let (m, sd) = mean_sd_sample(&values);
+            (step, m, sd)
+        })
+        .collect()
+}
+
+/// The curves' values at each env step that every curve has, in the first curve's order:
+/// `(step, one value per curve)`.
+///
+/// ```
+/// let at = bicql_core::reproduce::at_common_steps(&[vec![(10, 1.0), (20, 3.0)], vec![(10, 3.0)]]);
+/// assert_eq!(at, vec![(10, vec![1.0, 3.0])]);
+/// ```
+pub fn at_common_steps(curves: &[Vec<(u64, f64)>]) -> Vec<(u64, Vec<f64>)> {
     let Some(first) = curves.first() else { return Vec::new() };
     first
         .iter()
         .filter_map(|&(step, _)| {
             let values: Vec<f64> = curves.iter().filter_map(|c| c.iter().find(|p| p.0 == step).map(|p| p.1)).collect();
-            (values.len() == curves.len()).then(|| {
-                let (m, sd) = mean_sd_sample(&values);
-                (step, m, sd)
-            })
+            (values.len() == curves.len()).then_some((step, values))
         })
         .collect()
 }
