@@ -541,8 +541,13 @@ impl SacLearner {
             || serial(|| net.forward(actor_next, &mut self.actor_next_tape)),
         );
 
-        // ã ~ π(·|s): used by the α loss and (after the critic step) the actor loss.
-        self.actor.head.sample(head, rng, &mut self.sample);
+        // ã ~ π(·|s) (used by the α loss and, after the critic step, the actor loss) and ã' ~ π(·|s') (the
+        // target): the noise drawn in this order, the squashing of each on its own thread.
+        let policy_head = &self.actor.head;
+        policy_head.draw_noise(n, rng, &mut self.sample);
+        policy_head.draw_noise(n, rng, &mut self.next_sample);
+        let (sample, next_sample) = (&mut self.sample, &mut self.next_sample);
+        rayon::join(|| policy_head.sample_drawn(head, sample), || policy_head.sample_drawn(next_head, next_sample));
         let mean_log_prob = self.sample.log_prob.iter().map(|&l| l as f64).sum::<f64>() / n as f64;
         let alpha = self.state.log_alpha.exp();
 
@@ -553,7 +558,6 @@ impl SacLearner {
         }
 
         // y = r + γ (1 − d) [min_k Q̄_k(s', ã') − α log π(ã'|s')],  ã' ~ π(·|s').
-        self.actor.head.sample(next_head, rng, &mut self.next_sample);
         let next_actions = &self.next_sample.action;
         let next_q = both(&mut self.critics, |c| {
             fill_state_action(c.target.input_mut(&mut c.target_tape, n), &batch.next_obs, next_actions);

@@ -151,16 +151,67 @@ impl Dense {
         let bias_grad = grads.as_mut().map(|(g, _)| g.bias.as_mut_slice());
         activation.backward_and_sum_bias(delta, y, self.fan_out(), bias_grad);
         let x = DMatrixView::from_slice(x, self.fan_in(), batch);
-        let delta = DMatrixView::from_slice(delta, self.fan_out(), batch);
+        let delta_slice: &[f32] = delta;
+        let delta = DMatrixView::from_slice(delta_slice, self.fan_out(), batch);
         if let Some((g, mode)) = grads {
             let beta = if mode == GradMode::Accumulate { 1.0 } else { 0.0 };
             // dW = δ xᵀ (the batch is the inner dimension of this product).
             gemm_with(1.0, &delta, Op::Id, &x, Op::Tr, beta, &mut g.weight, par);
         }
         if let Some(dx) = input_grad {
-            // dx = Wᵀ δ.
-            let mut dx = DMatrixViewMut::from_slice(dx, self.fan_in(), batch);
-            gemm_with(1.0, &self.weight, Op::Tr, &delta, Op::Id, 0.0, &mut dx, par);
+            if self.fan_out() == 1 {
+                // dx = Wᵀ δ is an outer product here (a critic's or a reward's output layer): by hand, one
+                // product per element as the GEMM crate computes it (same bits), which ran this k = 1 shape at
+                // ~5 GFLOP/s.
+                outer_product(self.weight.as_slice(), delta_slice, dx);
+            } else {
+                // dx = Wᵀ δ.
+                let mut dx = DMatrixViewMut::from_slice(dx, self.fan_in(), batch);
+                gemm_with(1.0, &self.weight, Op::Tr, &delta, Op::Id, 0.0, &mut dx, par);
+            }
+        }
+    }
+}
+
+/// `out[:, j] = w * delta[j]` (column-major, `out.len() = w.len() * delta.len()`): each element one rounded product
+/// `w_i δ_j`, signed zeros included, as the GEMM crate gives for `k = 1` (checked bit for bit in the tests).
+fn outer_product(w: &[f32], delta: &[f32], out: &mut [f32]) {
+    debug_assert_eq!(out.len(), w.len() * delta.len());
+    super::simd::vectorized(
+        #[inline(always)]
+        || {
+            for (column, &d) in out.chunks_exact_mut(w.len()).zip(delta) {
+                for (o, &wi) in column.iter_mut().zip(w) {
+                    *o = wi * d;
+                }
+            }
+        },
+    )
+}
+
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DMatrix;
+
+    /// The hand-written outer product gives the GEMM crate's bits, signed zeros included.
+    #[test]
+    fn outer_product_has_the_gemm_bits() {
+        for (rows, columns) in [(37, 29), (256, 256)] {
+            let w: Vec<f32> =
+                (0..rows).map(|i| if i % 5 == 0 { -0.0 } else { (i as f32 * 0.731).sin() * 3.0 }).collect();
+            let delta: Vec<f32> = (0..columns)
+                .map(|j| if j % 3 == 0 { 0.0 } else if j % 7 == 0 { -0.0 } else { (j as f32).cos() / 7.0 })
+                .collect();
+            let mut by_hand = vec![f32::NAN; rows * columns];
+            outer_product(&w, &delta, &mut by_hand);
+            let w_row = DMatrix::from_row_slice(1, rows, &w);
+            let delta_row = DMatrix::from_row_slice(1, columns, &delta);
+            let mut by_gemm = DMatrix::from_element(rows, columns, f32::NAN);
+            gemm_with(1.0, &w_row, Op::Tr, &delta_row, Op::Id, 0.0, &mut by_gemm, Parallelism::Serial);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&by_hand), bits(by_gemm.as_slice()), "{rows} x {columns}");
         }
     }
 }

@@ -77,9 +77,40 @@ impl SquashedGaussian {
 
     /// Draws `eps` from `rng` (per column, dimension by dimension) and runs [`SquashedGaussian::sample_with_noise`].
     pub fn sample(&self, head: &DMatrix<f32>, rng: &mut impl Rng, out: &mut PolicySample) {
-        let batch = head.ncols();
+        self.draw_noise(head.ncols(), rng, out);
+        self.forward_from_noise(head, out);
+    }
+
+    /// The first half of [`SquashedGaussian::sample`]: draws `eps` for `batch` columns into `out.noise`, exactly
+    /// as `sample` draws it. With [`SquashedGaussian::sample_drawn`] it lets a caller draw several batches' noise
+    /// from one RNG in order and then transform them on different threads, with the same bits as sampling them one
+    /// after the other.
+    ///
+    /// ```
+    /// use bicql_core::nn::policy::{PolicySample, SquashedGaussian};
+    /// use nalgebra::DMatrix;
+    /// use rand::SeedableRng;
+    /// let head = SquashedGaussian::new(2);
+    /// let out = DMatrix::from_fn(4, 3, |i, j| (i as f32 - j as f32) * 0.3);
+    /// let (mut at_once, mut in_halves) = (PolicySample::default(), PolicySample::default());
+    /// head.sample(&out, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7), &mut at_once);
+    /// head.draw_noise(3, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7), &mut in_halves);
+    /// head.sample_drawn(&out, &mut in_halves);
+    /// assert_eq!(at_once.action, in_halves.action);
+    /// assert_eq!(at_once.log_prob, in_halves.log_prob);
+    /// ```
+    pub fn draw_noise(&self, batch: usize, rng: &mut impl Rng, out: &mut PolicySample) {
         resize(&mut out.noise, self.action_dim, batch);
         out.noise.iter_mut().for_each(|e| *e = rng.sample(StandardNormal));
+    }
+
+    /// The second half of [`SquashedGaussian::sample`]: the sample for the noise already in `out.noise` (drawn by
+    /// [`SquashedGaussian::draw_noise`] for `head.ncols()` columns).
+    ///
+    /// # Panics
+    /// When `out.noise` is not `action_dim × head.ncols()`.
+    pub fn sample_drawn(&self, head: &DMatrix<f32>, out: &mut PolicySample) {
+        assert_eq!(out.noise.shape(), (self.action_dim, head.ncols()), "SquashedGaussian: noise drawn for another batch");
         self.forward_from_noise(head, out);
     }
 
