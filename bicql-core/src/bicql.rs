@@ -68,6 +68,31 @@ pub enum RewardData {
     All,
 }
 
+/// What the upper level regresses r_θ(s, a) onto.
+///
+/// Both are functions of the current critic φ; they differ by a potential-based shaping term. With V̂(s) the soft
+/// value, `Q(s, a) − γ (1 − d) V̂(s') = A(s, a) + V̂(s) − γ (1 − d) V̂(s')` where `A = Q − V̂` is the soft advantage:
+/// the two rewards have the same optimal policies in an MDP without early termination (Ng et al., 1999), but the
+/// advantage is greedy-aligned — at every state the action it pays most is the Boltzmann policy's mode, the
+/// expert's where φ fits the data — so an agent need not discover the expert's long-horizon plan through a reward
+/// that pays it only later (docs/reward-robustness.md, §1, item 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardTarget {
+    /// The paper's inverse Bellman target `Q(s, a) − γ (1 − d) V̂(s')`.
+    #[default]
+    InverseBellman,
+    /// The soft advantage `Q(s, a) − V̂(s)` (V̂ at the transition's own state, with the same proposal and M);
+    /// with `reward_alternatives` the alternatives' targets `Q(s, ã) − V̂(s)` need no next state.
+    SoftAdvantage,
+}
+
+impl RewardTarget {
+    fn is_inverse_bellman(&self) -> bool {
+        *self == RewardTarget::InverseBellman
+    }
+}
+
 /// Which outer iteration's reward is the result.
 ///
 /// The demonstrations' likelihood on the training transitions rises with every outer iteration,
@@ -229,6 +254,10 @@ pub struct BiCqlConfig {
     /// Alternative actions per transition in the reward regression (0: the paper's regression
     /// at the data's actions only); see the reward step.
     pub reward_alternatives: usize,
+    /// What r_θ is regressed onto (the paper: the inverse Bellman target). Left out of a config
+    /// file when it is the paper's, so earlier runs' files read and compare as they were.
+    #[serde(skip_serializing_if = "RewardTarget::is_inverse_bellman")]
+    pub reward_target: RewardTarget,
     /// Which outer iteration's reward is the result.
     pub reward_selection: RewardSelection,
     /// Adam learning rate of the critic.
@@ -270,6 +299,7 @@ impl Default for BiCqlConfig {
             target_update: TargetUpdate::Periodic { every: 1000 },
             reward_data: RewardData::Expert,
             reward_alternatives: 0,
+            reward_target: RewardTarget::InverseBellman,
             reward_selection: RewardSelection::BestHeldOutLikelihood { patience: 5 },
             q_lr: 3e-4,
             reward_lr: 3e-4,
@@ -736,7 +766,8 @@ impl BiCqlLearner {
         })
     }
 
-    /// One upper-level step: Adam on mean (r_θ(s, a) − (Q(s, a) − γ (1 − d) V̂_φ(s')))².
+    /// One upper-level step: Adam on mean (r_θ(s, a) − (Q(s, a) − γ (1 − d) V̂_φ(s')))², or with
+    /// [`RewardTarget::SoftAdvantage`] on mean (r_θ(s, a) − (Q(s, a) − V̂_φ(s)))².
     ///
     /// With `reward_alternatives = K > 0`, each (s, a, s') also regresses r_θ(s, ã) for K actions
     /// ã drawn uniformly from the box onto Q(s, ã) − γ (1 − d) V̂(s'): the paper's "lower rewards
@@ -752,7 +783,14 @@ impl BiCqlLearner {
         let (m, n, k) = (self.config.num_samples, batch.state_actions.ncols(), self.config.reward_alternatives);
         let (o, d) = (self.obs_dim, batch.state_actions.nrows() - self.obs_dim);
         let gamma = self.config.gamma as f32;
-        let next_value = self.soft_value(Critic::Online, &batch.next_obs, &batch.next_actions, m, rng);
+        // The value part of the target, per transition: γ (1 − d) V̂(s') or V̂(s).
+        let value_term = match self.config.reward_target {
+            RewardTarget::InverseBellman => {
+                let next_value = self.soft_value(Critic::Online, &batch.next_obs, &batch.next_actions, m, rng);
+                DMatrix::from_fn(1, n, |_, j| gamma * batch.not_done[j] * next_value[j])
+            }
+            RewardTarget::SoftAdvantage => self.soft_value(Critic::Online, &batch.states(o), &batch.actions(o), m, rng),
+        };
         // Columns 0..n: the data; then K alternatives per transition, transition-major.
         let mut inputs = DMatrix::zeros(o + d, n * (1 + k));
         inputs.columns_mut(0, n).copy_from(&batch.state_actions);
@@ -770,7 +808,7 @@ impl BiCqlLearner {
         let total = n * (1 + k);
         let residual = DMatrix::from_fn(1, total, |_, c| {
             let j = if c < n { c } else { (c - n) / k };
-            r[c] - (q_values[c] - gamma * batch.not_done[j] * next_value[j])
+            r[c] - (q_values[c] - value_term[j])
         });
         let loss = residual.iter().map(|x| (*x as f64).powi(2)).sum::<f64>() / total as f64;
         let d_r = residual * (2.0 / total as f32);
@@ -1158,4 +1196,58 @@ fn diverged(folder: &RunFolder<BiCqlConfig>, iteration: usize, what: &str) -> Bi
         _ => "none (no iteration had finished)".into(),
     };
     BiCqlError::Diverged { iteration, what: what.into(), checkpoint }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    fn random_batch(o: usize, a: usize, n: usize, rng: &mut ChaCha8Rng) -> Batch {
+        let mut uniform = |rows: usize| DMatrix::from_fn(rows, n, |_, _| rng.gen_range(-1.0f32..1.0));
+        let (state_actions, next_obs, next_actions) = (uniform(o + a), uniform(o), uniform(a));
+        let not_done = DMatrix::from_fn(1, n, |_, j| if j % 4 == 0 { 0.0 } else { 1.0 });
+        Batch { state_actions, next_obs, not_done, next_actions }
+    }
+
+    /// The reward step's loss is mean (r_θ − t)² before its update, with t the configured target computed here
+    /// from the critic and the same proposal draws: Q(s, a) − γ (1 − d) V̂(s') or Q(s, a) − V̂(s). The
+    /// advantage's does not depend on s' or d at all.
+    #[test]
+    fn the_reward_step_regresses_onto_its_configured_target() {
+        let (o, a, n) = (5, 3, 16);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let batch = random_batch(o, a, n, &mut rng);
+        for target in [RewardTarget::InverseBellman, RewardTarget::SoftAdvantage] {
+            let config = BiCqlConfig { hidden: vec![16], reward_target: target, ..BiCqlConfig::default() };
+            let mut learner = BiCqlLearner::new(o, a, &config).unwrap();
+            let (m, gamma) = (config.num_samples, config.gamma as f32);
+            let draws = ChaCha8Rng::seed_from_u64(17);
+            let value = match target {
+                RewardTarget::InverseBellman => {
+                    let v =
+                        learner.soft_value(Critic::Online, &batch.next_obs, &batch.next_actions, m, &mut draws.clone());
+                    DMatrix::from_fn(1, n, |_, j| gamma * batch.not_done[j] * v[j])
+                }
+                RewardTarget::SoftAdvantage => {
+                    learner.soft_value(Critic::Online, &batch.states(o), &batch.actions(o), m, &mut draws.clone())
+                }
+            };
+            let q = learner.q.forward(&batch.state_actions, &mut learner.tapes.q_data).clone();
+            let r = learner.rewards(&batch.state_actions);
+            let want = (0..n).map(|j| ((r[j] - (q[j] - value[j])) as f64).powi(2)).sum::<f64>() / n as f64;
+            let got = learner.clone().reward_step(&batch, &mut draws.clone()).unwrap();
+            assert!((got - want).abs() <= 1e-6 * want.max(1.0), "{target:?}: loss {got}, want {want}");
+
+            // Another s' and other terminals: the advantage's loss is unchanged, the inverse Bellman one is not.
+            let mut other = random_batch(o, a, n, &mut ChaCha8Rng::seed_from_u64(99));
+            other.state_actions.copy_from(&batch.state_actions);
+            other.not_done.fill(1.0);
+            let moved = learner.clone().reward_step(&other, &mut draws.clone()).unwrap();
+            match target {
+                RewardTarget::SoftAdvantage => assert_eq!(moved, got),
+                RewardTarget::InverseBellman => assert!((moved - got).abs() > 1e-6, "s' did not enter: {moved}"),
+            }
+        }
+    }
 }

@@ -189,7 +189,6 @@ fn outer_product(w: &[f32], delta: &[f32], out: &mut [f32]) {
     )
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -202,7 +201,15 @@ mod tests {
             let w: Vec<f32> =
                 (0..rows).map(|i| if i % 5 == 0 { -0.0 } else { (i as f32 * 0.731).sin() * 3.0 }).collect();
             let delta: Vec<f32> = (0..columns)
-                .map(|j| if j % 3 == 0 { 0.0 } else if j % 7 == 0 { -0.0 } else { (j as f32).cos() / 7.0 })
+                .map(|j| {
+                    if j % 3 == 0 {
+                        0.0
+                    } else if j % 7 == 0 {
+                        -0.0
+                    } else {
+                        (j as f32).cos() / 7.0
+                    }
+                })
                 .collect();
             let mut by_hand = vec![f32::NAN; rows * columns];
             outer_product(&w, &delta, &mut by_hand);

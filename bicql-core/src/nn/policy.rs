@@ -110,7 +110,11 @@ impl SquashedGaussian {
     /// # Panics
     /// When `out.noise` is not `action_dim × head.ncols()`.
     pub fn sample_drawn(&self, head: &DMatrix<f32>, out: &mut PolicySample) {
-        assert_eq!(out.noise.shape(), (self.action_dim, head.ncols()), "SquashedGaussian: noise drawn for another batch");
+        assert_eq!(
+            out.noise.shape(),
+            (self.action_dim, head.ncols()),
+            "SquashedGaussian: noise drawn for another batch"
+        );
         self.forward_from_noise(head, out);
     }
 
