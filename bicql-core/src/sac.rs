@@ -1054,8 +1054,8 @@ impl RunFiles {
         self.scalars(step, &values)
     }
 
-    /// Drops log rows written after `step` (by a run killed after its last checkpoint), and a
-    /// torn last line.
+    /// Drops log rows written after `step` (by a run killed after its last checkpoint; 0: every
+    /// row of a run killed before its first), and a torn last line.
     fn truncate_logs(&self, step: u64) -> Result<(), StoreError> {
         for (file, header) in [("train.csv", true), ("evals.csv", true), ("episodes.csv", true), ("log.jsonl", false)] {
             let path = self.folder.dir().join(file);
@@ -1214,6 +1214,8 @@ pub fn train_with_demonstrations(
             state
         }
         Start::Fresh => {
+            // A run killed before its first checkpoint left logs but nothing to resume: start them again.
+            files.truncate_logs(0)?;
             let obs = env.reset(Some(config.seed))?;
             reward.episode_start();
             let fingerprint = demonstrations.as_ref().map(|d| d.fingerprint.clone());

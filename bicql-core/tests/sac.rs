@@ -147,6 +147,33 @@ fn a_run_stopped_anywhere_resumes_exactly() {
     std::fs::remove_dir_all(&parted).unwrap();
 }
 
+/// A run killed before its first checkpoint has written logs but left nothing to resume from; started again in the
+/// same folder (as `bicql run` restarts such a stage) it must write the logs of one run, not append a second run's.
+#[test]
+fn a_run_killed_before_its_first_checkpoint_starts_again_with_clean_logs() {
+    let task = Task::Hopper;
+    let config = SacConfig { total_steps: 800, eval_every: 200, checkpoint_every: 600, ..tiny_config() };
+    let whole = scratch("clean-whole");
+    train(task, &config, &mut EnvReward, &whole, &TrainOptions::default(), &mut |_| {}).unwrap();
+    let killed = scratch("clean-killed");
+    let early = TrainOptions { resume: false, stop_at: Some(500) };
+    train(task, &config, &mut EnvReward, &killed, &early, &mut |_| {}).unwrap();
+    // Stopped as if killed at step 500, before step 600's checkpoint: nothing to resume from.
+    assert!(!killed.join("checkpoints/LATEST").exists());
+    assert!(read(&killed.join("evals.csv")).lines().count() > 1, "the killed run wrote evaluations");
+    train(task, &config, &mut EnvReward, &killed, &TrainOptions::default(), &mut |_| {}).unwrap();
+    for (file, timing) in [("evals.csv", 1), ("train.csv", 3)] {
+        assert_eq!(
+            without_timing(&read(&whole.join(file)), timing),
+            without_timing(&read(&killed.join(file)), timing),
+            "{file}"
+        );
+    }
+    assert_eq!(read(&whole.join("episodes.csv")), read(&killed.join("episodes.csv")));
+    std::fs::remove_dir_all(&whole).unwrap();
+    std::fs::remove_dir_all(&killed).unwrap();
+}
+
 /// The TensorBoard files of the uninterrupted run hold its logs' scalars at their steps, and the
 /// killed-and-resumed run's files (two: one per process) hold exactly the same ones, none twice.
 fn tensorboard_files_hold_the_logs_once(whole: &std::path::Path, parted: &std::path::Path) {
