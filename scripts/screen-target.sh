@@ -43,6 +43,6 @@ for task in "${tasks[@]}"; do
     fi
     "$bicql" audit --reward "$run/reward" --json >"$run.audit.json.tmp"
     mv "$run.audit.json.tmp" "$run.audit.json"
-    echo "$cell $name: $(grep -o '"min_margin":[^,]*' "$run.audit.json") $(grep -o '"worst_set":"[^"]*"' "$run.audit.json")"
+    echo "$cell $name: $(grep -o '"min_margin": *[^,]*' "$run.audit.json") $(grep -o '"worst_set": *"[^"]*"' "$run.audit.json")"
   done
 done
