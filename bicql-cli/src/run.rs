@@ -22,7 +22,9 @@ pub struct RunArgs {
     /// Expert trajectories to learn from (the paper's regimes: 1 and 10).
     #[arg(long, default_value_t = 10)]
     trajectories: usize,
-    /// quick: a few minutes on 2 cores; default: about 40 minutes of one core; full: paper scale.
+    /// quick: a few minutes on 2 cores; default: SAC given the env steps it needs on the task's
+    /// true reward (Hopper 300k, Walker2d and HalfCheetah 400k, Ant 500k), 40–80 minutes of one
+    /// core; full: paper scale (1M).
     #[arg(long, default_value_t = Budget::Default)]
     budget: Budget,
     /// Seed of the demonstrations, the reward learner, SAC and the baselines.

@@ -797,3 +797,71 @@ fn iqlearn_and_csil_write_rewards_that_sac_and_eval_read() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_run_whose_sac_stage_finished_shorter_than_the_plan_continues_it_to_the_same_files() {
+    // A run folder made when the budget gave SAC fewer env steps (as the kept grid's 300k ones
+    // under today's per-task default): `bicql run` with the longer plan continues the finished
+    // stage from its last checkpoint, to the files of a run made at the longer plan from the start.
+    let dir = scratch("continue");
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    let sac_of = |steps: u32| {
+        let path = dir.join(format!("sac-{steps}.json"));
+        std::fs::write(
+            &path,
+            format!(
+                r#"{{"total_steps": {steps}, "learning_starts": 200, "batch_size": 32, "hidden": [16, 16],
+                    "eval_every": 200, "eval_episodes": 1, "checkpoint_every": 200, "log_every": 100}}"#
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let tiny_irl = dir.join("irl.json");
+    std::fs::write(
+        &tiny_irl,
+        r#"{"outer_iterations": 1, "q_steps": 20, "reward_steps": 10, "hidden": [16, 16], "batch_size": 32}"#,
+    )
+    .unwrap();
+    let run_with = |steps: u32, out: &PathBuf| {
+        bicql(&[
+            "--threads",
+            "1",
+            "run",
+            "--quiet",
+            "--trajectories",
+            "1",
+            "--no-bc",
+            "--irl-config",
+            &p(&tiny_irl),
+            "--sac-config",
+            &p(&sac_of(steps)),
+            "--out",
+            &p(out),
+        ])
+    };
+    let (grown, direct) = (dir.join("grown"), dir.join("direct"));
+    for (steps, out) in [(400, &grown), (600, &grown), (600, &direct)] {
+        let o = run_with(steps, out);
+        assert!(o.status.success(), "{steps}: {}{}", stdout(&o), stderr(&o));
+    }
+    let evals = |run: &PathBuf| {
+        let text = std::fs::read_to_string(run.join("sac/evals.csv")).unwrap();
+        // Step and the true return's mean and std: the wall-clock columns differ by run.
+        text.lines().map(|l| l.split(',').take(3).collect::<Vec<_>>().join(",")).collect::<Vec<_>>()
+    };
+    assert_eq!(evals(&grown).len(), 4, "a header and evaluations at 200, 400, 600: {:?}", evals(&grown));
+    assert_eq!(evals(&grown), evals(&direct));
+    let weights = |run: &PathBuf| std::fs::read(run.join("sac/policy/policy.safetensors")).unwrap();
+    assert_eq!(weights(&grown), weights(&direct), "the continued run's final policy is the direct run's");
+    let result: serde_json::Value = serde_json::from_slice(&std::fs::read(grown.join("result.json")).unwrap()).unwrap();
+    assert_eq!(result["env_steps"], 600, "{result}");
+    // A plan shorter than the finished stage is refused, naming the folder; nothing is changed.
+    let before = weights(&grown);
+    let o = run_with(400, &grown);
+    assert_eq!(o.status.code(), Some(1), "{}", stdout(&o));
+    assert!(stderr(&o).contains("finished at 600 env steps, more than this plan's 400"), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&p(&grown.join("sac"))), "{}", stderr(&o));
+    assert_eq!(weights(&grown), before);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

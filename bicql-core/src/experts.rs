@@ -261,4 +261,24 @@ mod tests {
         assert_eq!(return_at(&curve, 305_000), Some(at_300k), "the last evaluation at or before");
         assert!(true_reward_curve(&dir.join("missing")).is_empty(), "no file: no reference, no error");
     }
+
+    #[test]
+    fn the_default_budget_gives_sac_the_steps_it_needs_on_each_tasks_true_reward() {
+        // The rule of `sac::default_env_steps`, recomputed from the shipped files: the first
+        // multiple of 100k env steps (at least 300k) whose last evaluation of the expert's own
+        // SAC run scored ≥ 90.
+        for task in [Task::Hopper, Task::Walker2d, Task::HalfCheetah, Task::Ant] {
+            let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/policies").join(task.name());
+            let returns = load_returns(&dir).unwrap();
+            let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
+            let curve = true_reward_curve(&dir);
+            let reach = (3..=10u64)
+                .map(|k| k * 100_000)
+                .find(|&steps| {
+                    return_at(&curve, steps).is_some_and(|r| crate::eval::normalized_score(r, random, expert) >= 90.0)
+                })
+                .unwrap_or_else(|| panic!("{}: SAC on the true reward never reached 90 by 1M", task.name()));
+            assert_eq!(crate::sac::default_env_steps(task), reach, "{}", task.name());
+        }
+    }
 }

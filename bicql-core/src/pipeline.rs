@@ -94,7 +94,7 @@ impl RunPlan {
     /// use bicql_core::{bicql::Preset, budget::Budget, pipeline::RunPlan};
     /// use bicql_envs::Task;
     /// let plan = RunPlan::new(Task::Walker2d, 1, Budget::Default, Preset::Gated, 2);
-    /// assert_eq!(plan.sac.total_steps, 300_000);
+    /// assert_eq!(plan.sac.total_steps, 400_000);
     /// assert_eq!((plan.irl.seed, plan.sac.seed), (2, 2));
     /// assert_eq!(plan.setting(), "gated");
     /// assert_eq!(plan.default_out(), std::path::Path::new("runs/walker2d-1traj-default-gated-seed2"));
@@ -456,7 +456,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     // return; with a demonstration_share, the demonstrations (paid the learned reward) fill that
     // much of its batches: an evaluator option, reported as such.
     let sac_dir = out.join("sac");
-    let summary: SacSummary = finished_or(&sac_dir, || {
+    let summary = finished_sac_or(&sac_dir, plan.sac.total_steps, || {
         let mut reward = RewardModel::load(&reward_dir)?.scaled(plan.reward_scaling);
         on_event(RunEvent::Training { stage: Stage::Sac, total: plan.sac.total_steps });
         let options = TrainOptions { resume: has_checkpoint(&sac_dir)?, stop_at: None };
@@ -528,7 +528,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     let dac_final = match &plan.dac {
         None => None,
         Some(config) => {
-            let s: SacSummary = finished_or(&dac_dir, || {
+            let s = finished_sac_or(&dac_dir, plan.sac.total_steps, || {
                 on_event(RunEvent::Training { stage: Stage::Dac, total: plan.sac.total_steps });
                 let options = TrainOptions { resume: has_checkpoint(&dac_dir)?, stop_at: None };
                 Ok(dac::train(&data, task, &plan.sac, config, &dac_dir, &options, &mut |p| {
@@ -550,7 +550,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     // 7. The reward learners beside BiCQL-ML: each one's reward (and IQ-Learn's own policy), then
     // SAC on it exactly as on BiCQL-ML's (same configuration, scaling and evaluator).
     let sac_on = |reward_dir: &Path, dir: &Path, stage: Stage, on_event: &mut dyn FnMut(RunEvent<'_>)| {
-        let s: SacSummary = finished_or(dir, || {
+        let s = finished_sac_or(dir, plan.sac.total_steps, || {
             let mut reward = RewardModel::load(reward_dir)?.scaled(plan.reward_scaling);
             on_event(RunEvent::Training { stage, total: plan.sac.total_steps });
             let options = TrainOptions { resume: has_checkpoint(dir)?, stop_at: None };
@@ -842,6 +842,29 @@ fn finished_or<S: serde::de::DeserializeOwned>(
     match store::read_json::<S>(&dir.join("summary.json")) {
         Ok(s) => Ok(s),
         Err(_) => compute(),
+    }
+}
+
+/// A SAC stage's summary (SAC on a reward, or DAC's agent): its `summary.json` when it finished
+/// at the plan's length, else what `compute` returns. A stage that finished **shorter** than the
+/// plan (a folder from before the default budget grew, or run at another budget) is continued
+/// from its last checkpoint to the plan's length (SAC's resume may change only the number of env
+/// steps, and nothing before that step depends on it, so the files are those of a run made at the
+/// plan's length from the start); one that ran **longer** is refused, naming the folder.
+fn finished_sac_or(
+    dir: &Path,
+    total_steps: u64,
+    compute: impl FnOnce() -> Result<SacSummary, PipelineError>,
+) -> Result<SacSummary, PipelineError> {
+    match store::read_json::<SacSummary>(&dir.join("summary.json")) {
+        Ok(s) if s.env_steps == total_steps => Ok(s),
+        Ok(s) if s.env_steps > total_steps => Err(PipelineError::Plan(format!(
+            "{} finished at {} env steps, more than this plan's {total_steps}: run it with the budget it was \
+             made with, or give another --out",
+            dir.display(),
+            s.env_steps
+        ))),
+        _ => compute(),
     }
 }
 

@@ -196,13 +196,15 @@ impl Default for SacConfig {
 }
 
 impl SacConfig {
-    /// SAC on a task ([`SacConfig::preset`]) at a compute budget: 30k env steps (quick), 300k
-    /// (default: the main job's agent), 1M (full, the paper's).
+    /// SAC on a task ([`SacConfig::preset`]) at a compute budget: 30k env steps (quick), the
+    /// task's [`default_env_steps`] (default: the main job's agent), 1M (full, the paper's).
     ///
     /// ```
     /// use bicql_core::{budget::Budget, sac::SacConfig};
     /// use bicql_envs::Task;
     /// assert_eq!(SacConfig::for_budget(Budget::Default, Task::Hopper).total_steps, 300_000);
+    /// assert_eq!(SacConfig::for_budget(Budget::Default, Task::Ant).total_steps, 500_000);
+    /// assert_eq!(SacConfig::for_budget(Budget::Full, Task::Ant).total_steps, 1_000_000);
     /// ```
     pub fn for_budget(budget: crate::budget::Budget, task: Task) -> SacConfig {
         use crate::budget::Budget;
@@ -215,9 +217,34 @@ impl SacConfig {
                 checkpoint_every: 10_000,
                 ..base
             },
-            Budget::Default => SacConfig { total_steps: 300_000, eval_every: 10_000, checkpoint_every: 50_000, ..base },
+            Budget::Default => {
+                SacConfig { total_steps: default_env_steps(task), eval_every: 10_000, checkpoint_every: 50_000, ..base }
+            }
             Budget::Full => SacConfig { total_steps: 1_000_000, ..base },
         }
+    }
+}
+
+/// The default budget's env steps for SAC on a task: the steps SAC needs on the task's **true**
+/// reward to reach the expert, so that a learned reward is measured by an evaluator that could
+/// reach the expert at all. The first multiple of 100k env steps at which the shipped expert's
+/// own SAC run (the same SAC, on the true reward; `assets/policies/<task>/training_evals.csv`,
+/// one seed) scored ≥ 90 % of the way from the random policy to the expert, and never fewer than
+/// 300k: Hopper 300k (≥ 90 from 150k), Walker2d 400k (first at 370k), HalfCheetah 400k (340k),
+/// Ant 500k (500k). Until session 10 the default was 300k for every task, where SAC on the true
+/// reward scores 75.5 (Walker2d), 83.7 (HalfCheetah) and 18.6 (Ant).
+///
+/// ```
+/// use bicql_core::sac::default_env_steps;
+/// use bicql_envs::Task;
+/// let steps = [Task::Hopper, Task::Walker2d, Task::HalfCheetah, Task::Ant].map(default_env_steps);
+/// assert_eq!(steps, [300_000, 400_000, 400_000, 500_000]);
+/// ```
+pub fn default_env_steps(task: Task) -> u64 {
+    match task {
+        Task::Hopper => 300_000,
+        Task::Walker2d | Task::HalfCheetah => 400_000,
+        Task::Ant => 500_000,
     }
 }
 
