@@ -1,6 +1,8 @@
-//! `bicql experts`: choose, measure and ship the expert and medium policies of a SAC run.
+//! `bicql experts`: choose, measure and ship the expert and medium policies of a SAC run, or
+//! re-measure a shipped folder on fresh blocks of seeds (`--check`).
 
-use bicql_core::experts::{run_task, ship};
+use bicql_core::experts::{check, run_task, ship, worst_block, BlockReturn, SEED_BLOCKS};
+use bicql_envs::Task;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -8,32 +10,73 @@ use std::process::ExitCode;
 #[derive(Args)]
 pub struct ExpertsArgs {
     /// The SAC run folder (made by `bicql sac --out`).
-    #[arg(long)]
-    run: PathBuf,
+    #[arg(long, required_unless_present = "check", conflicts_with = "check")]
+    run: Option<PathBuf>,
     /// Where to write expert/, medium/ and returns.json (e.g. assets/policies/hopper).
+    #[arg(long, required_unless_present = "check", conflicts_with = "check")]
+    out: Option<PathBuf>,
+    /// Re-measure a shipped folder (e.g. assets/policies/ant) on fresh blocks of seeds, beside
+    /// its returns.json: whether its numbers hold on other seeds. Writes nothing.
+    #[arg(long, requires = "task")]
+    check: Option<PathBuf>,
+    /// The task of the folder given to --check.
     #[arg(long)]
-    out: PathBuf,
-    /// Deterministic episodes to measure each policy on.
+    task: Option<Task>,
+    /// Deterministic episodes to measure each policy on (per block of seeds).
     #[arg(long, default_value_t = 50)]
     episodes: usize,
 }
 
 pub fn run(args: ExpertsArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
-    let task = run_task(&args.run)?;
+    if let (Some(dir), Some(task)) = (&args.check, args.task) {
+        let (returns, [expert, medium]) = check(dir, task, args.episodes)?;
+        println!("{} ({}): {SEED_BLOCKS} blocks of {} episodes each", returns.task, dir.display(), args.episodes);
+        for (name, shipped, blocks) in [("expert", &returns.expert, &expert), ("medium", &returns.medium, &medium)] {
+            println!(
+                "  {name:<7} shipped {:.1} ± {:.1} on {} episodes",
+                shipped.mean_return, shipped.std_return, shipped.episodes
+            );
+            print_blocks(blocks);
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let (run, out) = (args.run.expect("clap requires --run"), args.out.expect("clap requires --out"));
+    let task = run_task(&run)?;
     let commands = vec![
         format!("scripts/bicql --threads 1 sac --task {} --seed <seed> --out <run>", task.name()),
-        format!("scripts/bicql experts --run <run> --out {} --episodes {}", args.out.display(), args.episodes),
+        format!("scripts/bicql experts --run <run> --out {} --episodes {}", out.display(), args.episodes),
     ];
-    let r = ship(&args.run, task, args.episodes, &args.out, commands)?;
+    let r = ship(&run, task, args.episodes, &out, commands)?;
     println!("{} ({} episodes each, seeds from {}):", r.task, args.episodes, r.expert.first_seed);
+    for c in &r.selection {
+        println!(
+            "  candidate step {:>8}: worst selection block {:.1} (training eval {:.1})",
+            c.env_steps,
+            worst_block(&c.blocks),
+            c.training_eval
+        );
+    }
     for (name, p) in [("expert", &r.expert), ("medium", &r.medium)] {
         println!(
             "  {name:<7} step {:>8}: {:>8.1} ± {:<7.1} (training eval {:.1})",
             p.env_steps, p.mean_return, p.std_return, p.training_eval
         );
+        print_blocks(&p.blocks);
     }
     println!("  random {:>15.1} ± {:.1}", r.random.mean_return, r.random.std_return);
-    println!("written to {}", args.out.display());
+    println!("written to {}", out.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// One line per block of seeds, then the spread of their means.
+fn print_blocks(blocks: &[BlockReturn]) {
+    for b in blocks {
+        println!(
+            "    seeds from {:>10}: {:>8.1} ± {:<7.1} lowest {:>8.1}, {} of {} ended by a fall",
+            b.first_seed, b.mean_return, b.std_return, b.min_return, b.terminated, b.episodes
+        );
+    }
+    let best = blocks.iter().map(|b| b.mean_return).fold(f64::NEG_INFINITY, f64::max);
+    println!("    block means {:.1} – {:.1}", worst_block(blocks), best);
 }

@@ -299,6 +299,35 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     let out = bicql(&["experts", "--run", &p(&run), "--out", &p(&shipped), "--episodes", "3"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("expert") && shipped.join("returns.json").exists());
+    // The expert is the candidate whose worst selection block is best; each shipped policy carries
+    // its blocks of fresh seeds, the first being the shipping measurement itself.
+    let returns: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(shipped.join("returns.json")).unwrap()).unwrap();
+    let worst = |blocks: &serde_json::Value| {
+        blocks.as_array().unwrap().iter().map(|b| b["mean_return"].as_f64().unwrap()).fold(f64::INFINITY, f64::min)
+    };
+    let candidates = returns["selection"].as_array().unwrap();
+    assert!((1..=5).contains(&candidates.len()), "{returns}");
+    assert!(candidates.iter().all(|c| c["blocks"].as_array().unwrap().len() == 3), "{returns}");
+    let chosen = candidates.iter().max_by(|a, b| worst(&a["blocks"]).total_cmp(&worst(&b["blocks"]))).unwrap();
+    assert_eq!(chosen["env_steps"], returns["expert"]["env_steps"], "{returns}");
+    for policy in ["expert", "medium"] {
+        let blocks = returns[policy]["blocks"].as_array().unwrap();
+        assert_eq!(blocks.len(), 4, "{returns}");
+        assert_eq!(blocks[0]["mean_return"], returns[policy]["mean_return"], "{returns}");
+        assert_eq!(blocks[1]["first_seed"], 2_001_000_000u64, "{returns}");
+    }
+    // --check re-measures the shipped folder on the same blocks, writing nothing.
+    let before = std::fs::read(shipped.join("returns.json")).unwrap();
+    let out = bicql(&["experts", "--check", &p(&shipped), "--task", "hopper", "--episodes", "3"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert_eq!(text.matches("seeds from").count(), 8, "{text}");
+    let first = format!("{:.1}", returns["expert"]["blocks"][0]["mean_return"].as_f64().unwrap());
+    assert!(text.contains(&format!("seeds from 2000000000: {first:>8}")), "{first} in {text}");
+    assert_eq!(std::fs::read(shipped.join("returns.json")).unwrap(), before);
+    let out = bicql(&["experts", "--check", &p(&shipped)]);
+    assert_eq!(out.status.code(), Some(2), "--check needs --task: {}", stderr(&out));
     // Datasets from the shipped policies.
     let data = dir.join("mixed.hdf5");
     let out = Command::new(env!("CARGO_BIN_EXE_bicql"))

@@ -2,14 +2,19 @@
 //!
 //! From a run folder of [`crate::sac::train`] (policy snapshots at every evaluation):
 //! * the **expert** is, of the [`EXPERT_CANDIDATES`] snapshots with the best training evaluations,
-//!   the one with the best mean return on [`SELECTION_EPISODES`] selection episodes (seeds of their
-//!   own, so the shipped measurement is not the one it was chosen on);
+//!   the one whose **worst** block of [`SELECTION_EPISODES`] selection episodes, over
+//!   [`SELECTION_BLOCKS`] blocks of seeds of their own, has the best mean return (so the shipped
+//!   measurement is not the one it was chosen on, and a policy that falls in a few episodes out of
+//!   fifty is not chosen for a lucky block: the Ant expert chosen on one block of 20 gave 4658 on
+//!   its 50 shipping episodes and 4403–4493 on two other blocks of 50);
 //! * the **medium** policy is the snapshot whose evaluation is closest to a third of the
 //!   expert's return (D4RL's "medium");
 //!
 //! and both, plus the uniform random policy, are re-measured on `episodes` fresh deterministic
 //! episodes (seeds that no evaluation of the run used), so the shipped numbers are not the
-//! maximum the selection picked.
+//! maximum the selection picked. The expert and medium policies are also measured on
+//! [`SEED_BLOCKS`] − 1 further blocks of as many fresh episodes ([`ShippedPolicy::blocks`]):
+//! the spread a user gets from other seeds, which [`check`] re-measures for a shipped folder.
 
 use crate::eval::evaluate;
 use crate::policy::Policy;
@@ -25,9 +30,17 @@ pub const SHIP_SEED_BASE: u64 = 2_000_000_000;
 /// Seeds of the expert selection episodes start here.
 pub const SELECTION_SEED_BASE: u64 = 3_000_000_000;
 /// Snapshots (best training evaluations first) considered for the expert.
-pub const EXPERT_CANDIDATES: usize = 3;
-/// Episodes each candidate is measured on for the selection.
-pub const SELECTION_EPISODES: usize = 20;
+pub const EXPERT_CANDIDATES: usize = 5;
+/// Episodes of each selection block.
+pub const SELECTION_EPISODES: usize = 50;
+/// Blocks of selection episodes each candidate is measured on (the worst block decides).
+pub const SELECTION_BLOCKS: usize = 3;
+/// Blocks of fresh episodes each shipped policy is measured on (the first is the shipping
+/// measurement itself).
+pub const SEED_BLOCKS: usize = 4;
+/// Seeds of block `b` start at its base + `b` × this (blocks never share a seed for up to a
+/// million episodes each).
+pub const BLOCK_STRIDE: u64 = 1_000_000;
 
 /// Why experts could not be chosen.
 #[derive(Debug, Error)]
@@ -71,6 +84,82 @@ pub struct ShippedPolicy {
     /// Seed of the first shipping episode ([`SHIP_SEED_BASE`]); episode i resets with
     /// `first_seed + i`.
     pub first_seed: u64,
+    /// The same policy on [`SEED_BLOCKS`] blocks of `episodes` fresh episodes each, the first
+    /// being the shipping measurement above (empty in files shipped before the blocks existed:
+    /// [`check`] measures them).
+    #[serde(default)]
+    pub blocks: Vec<BlockReturn>,
+}
+
+/// A policy's returns on one block of consecutive episode seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BlockReturn {
+    /// Seed of the block's first episode; episode i resets with `first_seed + i`.
+    pub first_seed: u64,
+    /// Episodes in the block.
+    pub episodes: usize,
+    /// Mean return over the block.
+    pub mean_return: f64,
+    /// Population standard deviation of the block's returns.
+    pub std_return: f64,
+    /// The block's lowest episode return.
+    pub min_return: f64,
+    /// Episodes of the block that ended by termination (a fall) rather than by the time limit.
+    pub terminated: usize,
+}
+
+/// Measures `policy` on `blocks` blocks of `episodes` deterministic episodes, block `b` from seed
+/// `base + b ×` [`BLOCK_STRIDE`].
+///
+/// ```no_run
+/// use bicql_core::{experts::{seed_blocks, SHIP_SEED_BASE}, policy::Policy};
+/// use bicql_envs::Task;
+/// let expert = Policy::load(std::path::Path::new("assets/policies/ant/expert"))?;
+/// for b in seed_blocks(&expert, Task::Ant, 50, 4, SHIP_SEED_BASE)? {
+///     println!("seeds from {}: {:.1} ({} falls)", b.first_seed, b.mean_return, b.terminated);
+/// }
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn seed_blocks(
+    policy: &Policy,
+    task: Task,
+    episodes: usize,
+    blocks: usize,
+    base: u64,
+) -> Result<Vec<BlockReturn>, EnvError> {
+    (0..blocks as u64)
+        .map(|b| {
+            let first_seed = base + b * BLOCK_STRIDE;
+            let runs = evaluate(policy, task, episodes, first_seed)?;
+            let summary = ReturnSummary::of(&runs);
+            Ok(BlockReturn {
+                first_seed,
+                episodes,
+                mean_return: summary.mean_return,
+                std_return: summary.std_return,
+                min_return: runs.iter().map(|e| e.episode_return).fold(f64::INFINITY, f64::min),
+                terminated: runs.iter().filter(|e| e.terminated).count(),
+            })
+        })
+        .collect()
+}
+
+/// The lowest block mean of `blocks` (NaN for none).
+pub fn worst_block(blocks: &[BlockReturn]) -> f64 {
+    blocks.iter().map(|b| b.mean_return).reduce(f64::min).unwrap_or(f64::NAN)
+}
+
+/// A shipped folder's expert and medium policies re-measured on [`SEED_BLOCKS`] blocks of
+/// `episodes` fresh episodes (the first block is the shipping measurement's seeds), for
+/// `bicql experts --check`: whether the shipped numbers hold on other seeds.
+pub fn check(dir: &Path, task: Task, episodes: usize) -> Result<(ShippedReturns, [Vec<BlockReturn>; 2]), ExpertsError> {
+    let returns = load_returns(dir)?;
+    let measure = |name: &str| -> Result<Vec<BlockReturn>, ExpertsError> {
+        let policy = Policy::load(&dir.join(name))?;
+        Ok(seed_blocks(&policy, task, episodes, SEED_BLOCKS, SHIP_SEED_BASE)?)
+    };
+    let blocks = [measure(&returns.expert.path)?, measure(&returns.medium.path)?];
+    Ok((returns, blocks))
 }
 
 /// The `returns.json` of a shipped task.
@@ -93,6 +182,21 @@ pub struct ShippedReturns {
     pub run_seed: u64,
     /// The commands that made these files.
     pub commands: Vec<String>,
+    /// The expert's candidates as they were measured for the choice (empty in files shipped
+    /// before session 10, whose rule was the best mean on one block of 20 episodes among 3).
+    #[serde(default)]
+    pub selection: Vec<SelectionCandidate>,
+}
+
+/// One candidate snapshot of the expert choice and its selection blocks.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SelectionCandidate {
+    /// Env steps the snapshot had trained for.
+    pub env_steps: u64,
+    /// Its evaluation during training (10 episodes).
+    pub training_eval: f64,
+    /// Its [`SELECTION_BLOCKS`] blocks of [`SELECTION_EPISODES`] selection episodes.
+    pub blocks: Vec<BlockReturn>,
 }
 
 /// A snapshot of the run: folder, env step, evaluation.
@@ -144,16 +248,20 @@ pub fn ship(
     let mut ranked: Vec<&Snapshot> = snaps.iter().collect();
     ranked.sort_by(|a, b| b.eval.total_cmp(&a.eval));
     let mut best: Option<(&Snapshot, f64)> = None;
+    let mut selection = Vec::new();
     for candidate in ranked.into_iter().take(EXPERT_CANDIDATES) {
         let policy = Policy::load(&candidate.dir)?;
-        let selection = ReturnSummary::of(&evaluate(&policy, task, SELECTION_EPISODES, SELECTION_SEED_BASE)?);
-        if best.is_none_or(|(_, m)| selection.mean_return > m) {
-            best = Some((candidate, selection.mean_return));
+        let blocks = seed_blocks(&policy, task, SELECTION_EPISODES, SELECTION_BLOCKS, SELECTION_SEED_BASE)?;
+        let worst = worst_block(&blocks);
+        if best.is_none_or(|(_, m)| worst > m) {
+            best = Some((candidate, worst));
         }
+        selection.push(SelectionCandidate { env_steps: candidate.step, training_eval: candidate.eval, blocks });
     }
     let best = best.expect("not empty").0;
     let expert = Policy::load(&best.dir)?;
     let expert_return = measure(&expert, task, episodes)?;
+    let expert_blocks = seed_blocks(&expert, task, episodes, SEED_BLOCKS, SHIP_SEED_BASE)?;
     let random = ReturnSummary::of(&random_policy_episodes(task, episodes, SHIP_SEED_BASE)?);
     let target = random.mean_return + (expert_return.mean_return - random.mean_return) / 3.0;
     let medium_snap = snaps
@@ -163,6 +271,7 @@ pub fn ship(
         .expect("the best snapshot itself qualifies");
     let medium = Policy::load(&medium_snap.dir)?;
     let medium_return = measure(&medium, task, episodes)?;
+    let medium_blocks = seed_blocks(&medium, task, episodes, SEED_BLOCKS, SHIP_SEED_BASE)?;
     expert.save(&out.join("expert"))?;
     medium.save(&out.join("medium"))?;
     let config: serde_json::Value = store::read_json(&run.join("config.json"))?;
@@ -171,7 +280,7 @@ pub fn ship(
         *c = c.replace("<seed>", &seed.to_string());
     }
     let (run_env_steps, run_wall_s) = last_train_row(run);
-    let shipped = |path: &str, snap: &Snapshot, r: &ReturnSummary| ShippedPolicy {
+    let shipped = |path: &str, snap: &Snapshot, r: &ReturnSummary, blocks: Vec<BlockReturn>| ShippedPolicy {
         path: path.into(),
         env_steps: snap.step,
         training_eval: snap.eval,
@@ -179,11 +288,13 @@ pub fn ship(
         std_return: r.std_return,
         episodes: r.episodes,
         first_seed: SHIP_SEED_BASE,
+        blocks,
     };
     let returns = ShippedReturns {
         task: task.gym_id().into(),
-        expert: shipped("expert", best, &expert_return),
-        medium: shipped("medium", medium_snap, &medium_return),
+        expert: shipped("expert", best, &expert_return, expert_blocks),
+        medium: shipped("medium", medium_snap, &medium_return, medium_blocks),
+        selection,
         random,
         run_env_steps,
         run_wall_s,
