@@ -93,6 +93,84 @@ impl RewardTarget {
     }
 }
 
+/// A contrast against offline negatives in the reward step (docs/reward-robustness.md, lever 2):
+///
+/// ```text
+/// L(θ) = mean_D (r_θ − t)²  +  λ_c [ mean_N r_θ − mean_{D_E} r_θ ]  +  λ_2 mean_{D_E ∪ N} r_θ²
+/// ```
+///
+/// The regression fits r_θ only where the data is; the contrast lowers it at negatives N the
+/// learner makes without any environment step: each transition's state with uniform actions
+/// (the actions CQL pushes Q down at, whose rewards the regression never sees) and the
+/// transition's action at its state perturbed by N(0, σ²) in units of each observation
+/// dimension's std on D (the states just off the demonstrations). The L2 term keeps the scale:
+/// without it the contrast is unbounded below at N; with free values it puts a negative at
+/// `−λ_c (|D_E| + |N|) / (2 λ_2 |N|)` (tested). CLARE (ICLR 2023) and Offline ML-IRL (NeurIPS
+/// 2023) fit their rewards with such a term; here without a learned model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Contrast {
+    /// λ_c, the weight of `mean_N r − mean_{D_E} r`.
+    pub weight: f64,
+    /// λ_2, the weight of `mean r²` over the batch and its negatives.
+    pub l2: f64,
+    /// Negatives per transition with a uniform action at its state.
+    pub action_negatives: usize,
+    /// Negatives per transition at its state perturbed, with its action.
+    pub state_negatives: usize,
+    /// σ of the state perturbation, in units of each observation dimension's std on D.
+    pub state_noise: f64,
+}
+
+impl Contrast {
+    fn negatives(&self) -> usize {
+        self.action_negatives + self.state_negatives
+    }
+}
+
+/// The reward step's loss and its gradient with respect to each column's r_θ.
+///
+/// Columns `0..targets.len()` are regressed onto `targets` (the first `n_data` of them the batch's
+/// own transitions, the rest alternatives); columns from `targets.len()` on are the contrast's
+/// negatives. Without a contrast the loss is the regression's mean square alone.
+fn reward_loss(r: &[f32], targets: &[f32], n_data: usize, contrast: Option<&Contrast>) -> (f64, Vec<f32>) {
+    let regressed = targets.len();
+    let mut grad = vec![0.0f32; r.len()];
+    // (Summed, then divided, and the gradient's factor taken once: the bits of the step
+    // without a contrast are those of the regression as it was written before the contrast.)
+    let scale = 2.0 / regressed as f32;
+    let mut squares = 0.0f64;
+    for c in 0..regressed {
+        let residual = r[c] - targets[c];
+        squares += (residual as f64).powi(2);
+        grad[c] = residual * scale;
+    }
+    let mut loss = squares / regressed as f64;
+    if let Some(k) = contrast {
+        let negatives = r.len() - regressed;
+        let (weight, l2) = (k.weight as f32, k.l2 as f32);
+        if negatives > 0 {
+            let mean_negative = r[regressed..].iter().map(|&x| x as f64).sum::<f64>() / negatives as f64;
+            let mean_data = r[..n_data].iter().map(|&x| x as f64).sum::<f64>() / n_data as f64;
+            loss += k.weight * (mean_negative - mean_data);
+            for g in &mut grad[regressed..] {
+                *g += weight / negatives as f32;
+            }
+            for g in &mut grad[..n_data] {
+                *g -= weight / n_data as f32;
+            }
+        }
+        // The scale term over the batch's transitions and the negatives (not the alternatives).
+        let counted = n_data + negatives;
+        let columns = (0..n_data).chain(regressed..r.len());
+        for c in columns {
+            loss += k.l2 * (r[c] as f64).powi(2) / counted as f64;
+            grad[c] += 2.0 * l2 * r[c] / counted as f32;
+        }
+    }
+    (loss, grad)
+}
+
 /// Which outer iteration's reward is the result.
 ///
 /// The demonstrations' likelihood on the training transitions rises with every outer iteration,
@@ -258,6 +336,10 @@ pub struct BiCqlConfig {
     /// file when it is the paper's, so earlier runs' files read and compare as they were.
     #[serde(skip_serializing_if = "RewardTarget::is_inverse_bellman")]
     pub reward_target: RewardTarget,
+    /// A contrast against offline negatives in the reward step (none: the paper's regression
+    /// alone). Left out of a config file when none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub contrast: Option<Contrast>,
     /// Which outer iteration's reward is the result.
     pub reward_selection: RewardSelection,
     /// Adam learning rate of the critic.
@@ -300,6 +382,7 @@ impl Default for BiCqlConfig {
             reward_data: RewardData::Expert,
             reward_alternatives: 0,
             reward_target: RewardTarget::InverseBellman,
+            contrast: None,
             reward_selection: RewardSelection::BestHeldOutLikelihood { patience: 5 },
             q_lr: 3e-4,
             reward_lr: 3e-4,
@@ -366,6 +449,20 @@ impl BiCqlConfig {
         if let Some(gate) = self.support_gate {
             if !(gate.width.is_finite() && gate.width > 0.0) {
                 return bad("support_gate.width", "must be a positive number");
+            }
+        }
+        if let Some(c) = self.contrast {
+            if !(c.weight.is_finite() && c.weight >= 0.0) {
+                return bad("contrast.weight", "must be a number ≥ 0");
+            }
+            if !(c.l2.is_finite() && c.l2 > 0.0) {
+                return bad("contrast.l2", "must be a positive number (without it the contrast has no minimum)");
+            }
+            if c.negatives() == 0 {
+                return bad("contrast.action_negatives/state_negatives", "at least one negative per transition");
+            }
+            if !(c.state_noise.is_finite() && c.state_noise >= 0.0) {
+                return bad("contrast.state_noise", "must be a number ≥ 0");
             }
         }
         if let RewardSelection::BestHeldOutLikelihood { patience } = self.reward_selection {
@@ -579,6 +676,9 @@ pub struct BiCqlLearner {
     state: LearnerState,
     config: BiCqlConfig,
     obs_dim: usize,
+    /// Each observation dimension's std on D (1 until [`BiCqlLearner::set_observation_std`]):
+    /// the unit of the contrast's state perturbations.
+    obs_std: Vec<f32>,
     // Scratch.
     tapes: Tapes,
     log_q: Vec<f32>,
@@ -655,9 +755,26 @@ impl BiCqlLearner {
             },
             config: config.clone(),
             obs_dim,
+            obs_std: vec![1.0; obs_dim],
             tapes: Tapes::default(),
             log_q: Vec::new(),
         })
+    }
+
+    /// Sets each observation dimension's std on D, the unit of the contrast's state
+    /// perturbations (a dimension constant on D counts as 1).
+    pub fn set_observation_std(&mut self, data: &Dataset) {
+        self.obs_std = (0..self.obs_dim)
+            .map(|d| {
+                let values: Vec<f64> = (0..data.len()).map(|i| data.obs(i)[d] as f64).collect();
+                let std = mean_std(&values).1 as f32;
+                if std > 0.0 && std.is_finite() {
+                    std
+                } else {
+                    1.0
+                }
+            })
+            .collect();
     }
 
     /// The current conservative weight α.
@@ -791,8 +908,13 @@ impl BiCqlLearner {
             }
             RewardTarget::SoftAdvantage => self.soft_value(Critic::Online, &batch.states(o), &batch.actions(o), m, rng),
         };
-        // Columns 0..n: the data; then K alternatives per transition, transition-major.
-        let mut inputs = DMatrix::zeros(o + d, n * (1 + k));
+        // Columns 0..n: the data; then K alternatives per transition, transition-major; then the
+        // contrast's negatives, transition-major (uniform actions first, then perturbed states).
+        let regressed = n * (1 + k);
+        let contrast = self.config.contrast;
+        let (action_negatives, state_negatives) = contrast.map_or((0, 0), |c| (c.action_negatives, c.state_negatives));
+        let per_transition = action_negatives + state_negatives;
+        let mut inputs = DMatrix::zeros(o + d, regressed + n * per_transition);
         inputs.columns_mut(0, n).copy_from(&batch.state_actions);
         for j in 0..n {
             for i in 0..k {
@@ -803,15 +925,38 @@ impl BiCqlLearner {
                 }
             }
         }
-        let q_values = self.q.forward(&inputs, &mut self.tapes.q_data).clone();
+        if let Some(c) = contrast {
+            let noise = rand_distr::Normal::new(0.0f32, c.state_noise as f32).expect("validated: σ ≥ 0");
+            for j in 0..n {
+                for i in 0..per_transition {
+                    let mut column = inputs.column_mut(regressed + j * per_transition + i);
+                    column.copy_from(&batch.state_actions.column(j));
+                    if i < action_negatives {
+                        for a in 0..d {
+                            column[o + a] = rng.gen::<f32>() * 2.0 - 1.0;
+                        }
+                    } else {
+                        for s in 0..o {
+                            column[s] += self.obs_std[s] * rng.sample(noise);
+                        }
+                    }
+                }
+            }
+        }
+        let q_values = if per_transition == 0 {
+            self.q.forward(&inputs, &mut self.tapes.q_data).clone()
+        } else {
+            self.q.forward(&inputs.columns(0, regressed).into_owned(), &mut self.tapes.q_data).clone()
+        };
         let r = self.reward.forward(&inputs, &mut self.tapes.reward);
-        let total = n * (1 + k);
-        let residual = DMatrix::from_fn(1, total, |_, c| {
-            let j = if c < n { c } else { (c - n) / k };
-            r[c] - (q_values[c] - value_term[j])
-        });
-        let loss = residual.iter().map(|x| (*x as f64).powi(2)).sum::<f64>() / total as f64;
-        let d_r = residual * (2.0 / total as f32);
+        let targets: Vec<f32> = (0..regressed)
+            .map(|c| {
+                let j = if c < n { c } else { (c - n) / k };
+                q_values[c] - value_term[j]
+            })
+            .collect();
+        let (loss, grad) = reward_loss(r.as_slice(), &targets, n, contrast.as_ref());
+        let d_r = DMatrix::from_row_slice(1, grad.len(), &grad);
         self.reward.backward(
             &mut self.tapes.reward,
             &d_r,
@@ -1037,6 +1182,9 @@ pub fn learn(
     let (folder, start): (_, Start<LearnerState, LoopState>) =
         RunFolder::open(out, options.resume, CHECKPOINT, config, &description)?;
     let mut learner = BiCqlLearner::new(data.obs_dim, data.act_dim, config)?;
+    if config.contrast.is_some() {
+        learner.set_observation_std(data);
+    }
     let resumed = matches!(start, Start::Resume(_));
     let mut state = match start {
         Start::Resume(saved) => {
@@ -1248,6 +1396,97 @@ mod tests {
                 RewardTarget::SoftAdvantage => assert_eq!(moved, got),
                 RewardTarget::InverseBellman => assert!((moved - got).abs() > 1e-6, "s' did not enter: {moved}"),
             }
+        }
+    }
+
+    fn contrast(weight: f64, l2: f64) -> Contrast {
+        Contrast { weight, l2, action_negatives: 2, state_negatives: 1, state_noise: 0.3 }
+    }
+
+    /// The contrast's loss has the gradient it reports (central differences), and minimised over free values it
+    /// puts every negative at −λ_c (|D_E| + |N|) / (2 λ_2 |N|) and each transition's r where
+    /// 2 (r − t)/R − λ_c/n + 2 λ_2 r/(n + |N|) = 0 (R: the regressed columns, alternatives included); the
+    /// alternatives stay at their targets.
+    #[test]
+    fn the_contrast_loss_has_its_closed_form_minimum_and_its_gradient() {
+        let (n, alternatives, negatives) = (4, 4, 6);
+        let targets: Vec<f32> = (0..n + alternatives).map(|c| 0.5 * c as f32 - 1.0).collect();
+        let k = contrast(0.8, 0.1);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let r: Vec<f32> = (0..n + alternatives + negatives).map(|_| rng.gen_range(-2.0f32..2.0)).collect();
+        let (_, grad) = reward_loss(&r, &targets, n, Some(&k));
+        for c in 0..r.len() {
+            let h = 1e-2f32;
+            let (mut up, mut down) = (r.clone(), r.clone());
+            up[c] += h;
+            down[c] -= h;
+            let numeric = (reward_loss(&up, &targets, n, Some(&k)).0 - reward_loss(&down, &targets, n, Some(&k)).0)
+                / (2.0 * h as f64);
+            assert!((numeric - grad[c] as f64).abs() < 1e-3, "column {c}: {numeric} vs {}", grad[c]);
+        }
+        // Gradient descent on the values themselves.
+        let mut x = r.clone();
+        for _ in 0..20_000 {
+            let (_, g) = reward_loss(&x, &targets, n, Some(&k));
+            for (v, g) in x.iter_mut().zip(&g) {
+                *v -= 0.5 * g;
+            }
+        }
+        let (w, l2, counted) = (k.weight, k.l2, (n + negatives) as f64);
+        let negative = -w * counted / (2.0 * l2 * negatives as f64);
+        for v in &x[n + alternatives..] {
+            assert!((*v as f64 - negative).abs() < 1e-3, "negative at {v}, want {negative}");
+        }
+        for j in 0..n {
+            let regressed = (n + alternatives) as f64;
+            let want = (2.0 * targets[j] as f64 / regressed + w / n as f64) / (2.0 / regressed + 2.0 * l2 / counted);
+            assert!((x[j] as f64 - want).abs() < 1e-3, "transition {j} at {}, want {want}", x[j]);
+        }
+        for c in n..n + alternatives {
+            assert!((x[c] - targets[c]).abs() < 1e-3, "alternative {c} at {}, want its target", x[c]);
+        }
+        // Without a contrast: the regression alone, negatives (none here) untouched.
+        let (plain, g) = reward_loss(&r[..n + alternatives], &targets, n, None);
+        let want = (0..n + alternatives).map(|c| ((r[c] - targets[c]) as f64).powi(2)).sum::<f64>() / 8.0;
+        assert!((plain - want).abs() < 1e-9 && g.len() == n + alternatives);
+    }
+
+    /// Trained with the contrast, r_θ at uniform actions of the batch's states falls well below r_θ at the data's
+    /// actions; without it the regression alone leaves them close. A bad contrast is refused, naming its field.
+    #[test]
+    fn the_contrast_lowers_the_reward_off_the_data_and_is_validated() {
+        let (o, a, n) = (5, 3, 64);
+        let batch = random_batch(o, a, n, &mut ChaCha8Rng::seed_from_u64(3));
+        let off_data = {
+            let mut x = batch.state_actions.clone();
+            let mut rng = ChaCha8Rng::seed_from_u64(8);
+            for j in 0..n {
+                for i in 0..a {
+                    x[(o + i, j)] = rng.gen_range(-1.0f32..1.0);
+                }
+            }
+            x
+        };
+        let gap = |contrast: Option<Contrast>| {
+            let config = BiCqlConfig { hidden: vec![32, 32], contrast, reward_lr: 1e-3, ..BiCqlConfig::default() };
+            let mut learner = BiCqlLearner::new(o, a, &config).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            for _ in 0..1500 {
+                learner.reward_step(&batch, &mut rng).unwrap();
+            }
+            let on = learner.rewards(&batch.state_actions).mean();
+            let off = learner.rewards(&off_data).mean();
+            on - off
+        };
+        let (plain, contrasted) = (gap(None), gap(Some(contrast(1.0, 0.05))));
+        assert!(contrasted > plain + 1.0, "data over uniform actions: {contrasted} with the contrast, {plain} without");
+        for (bad, field) in [
+            (Contrast { l2: 0.0, ..contrast(1.0, 0.1) }, "contrast.l2"),
+            (Contrast { action_negatives: 0, state_negatives: 0, ..contrast(1.0, 0.1) }, "contrast.action_negatives"),
+            (Contrast { weight: f64::NAN, ..contrast(1.0, 0.1) }, "contrast.weight"),
+        ] {
+            let err = BiCqlConfig { contrast: Some(bad), ..BiCqlConfig::default() }.validate().unwrap_err();
+            assert!(err.to_string().contains(field), "{err}");
         }
     }
 }
