@@ -22,7 +22,7 @@ use crate::nn::{
     soft_update, strip_prefix, threads::keep_workers_awake, with_prefix, Activation, Adam, AdamConfig, GradMode, Init,
     InputGrad, Mlp, MlpGrads, MlpTape, NamedTensor, NnError,
 };
-use crate::reward::RewardModel;
+use crate::reward::{BoundedMlp, RewardModel, RewardNets};
 use crate::soft_value::{self, Proposal};
 use crate::stats::{mean_std, pearson, spearman};
 use crate::store::{self, CheckpointKind, OpenError, RunFolder, Start, StoreError};
@@ -336,6 +336,11 @@ pub struct BiCqlConfig {
     /// file when it is the paper's, so earlier runs' files read and compare as they were.
     #[serde(skip_serializing_if = "RewardTarget::is_inverse_bellman")]
     pub reward_target: RewardTarget,
+    /// R of a bounded reward r_θ = R·tanh(f_θ/R), with the critic's bootstrap V̂(s') clipped to
+    /// [−R, R]/(1 − γ) (docs/reward-robustness.md lever 3; none: the paper's linear head). Left
+    /// out of a config file when none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reward_bound: Option<f64>,
     /// A contrast against offline negatives in the reward step (none: the paper's regression
     /// alone). Left out of a config file when none.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -382,6 +387,7 @@ impl Default for BiCqlConfig {
             reward_data: RewardData::Expert,
             reward_alternatives: 0,
             reward_target: RewardTarget::InverseBellman,
+            reward_bound: None,
             contrast: None,
             reward_selection: RewardSelection::BestHeldOutLikelihood { patience: 5 },
             q_lr: 3e-4,
@@ -449,6 +455,11 @@ impl BiCqlConfig {
         if let Some(gate) = self.support_gate {
             if !(gate.width.is_finite() && gate.width > 0.0) {
                 return bad("support_gate.width", "must be a positive number");
+            }
+        }
+        if let Some(bound) = self.reward_bound {
+            if !(bound.is_finite() && bound > 0.0) {
+                return bad("reward_bound", "must be a positive number (or left out: an unbounded reward)");
             }
         }
         if let Some(c) = self.contrast {
@@ -834,9 +845,14 @@ impl BiCqlLearner {
         let (tau, gamma, alpha) = (self.config.temperature as f32, self.config.gamma as f32, self.alpha() as f32);
         let inv_n = 1.0 / n as f32;
 
-        // y = r_θ(s, a) + γ (1 − d) V̂_φ̄(s').
-        let rewards = self.reward.forward(&batch.state_actions, &mut self.tapes.reward).clone();
-        let next_value = self.soft_value(Critic::Target, &batch.next_obs, &batch.next_actions, m, rng);
+        // y = r_θ(s, a) + γ (1 − d) V̂_φ̄(s'); with a bounded reward, V̂_φ̄(s') clipped to the values
+        // such rewards can sum to, [−R, R]/(1 − γ).
+        let rewards = self.rewards(&batch.state_actions);
+        let mut next_value = self.soft_value(Critic::Target, &batch.next_obs, &batch.next_actions, m, rng);
+        if let Some(bound) = self.config.reward_bound {
+            let limit = (bound / (1.0 - self.config.gamma)) as f32;
+            next_value.apply(|v| *v = v.clamp(-limit, limit));
+        }
         let targets = DMatrix::from_fn(1, n, |_, j| rewards[j] + gamma * batch.not_done[j] * next_value[j]);
 
         // Q on the data and on M proposal actions per state; V̂_φ(s) and its weights.
@@ -948,14 +964,25 @@ impl BiCqlLearner {
         } else {
             self.q.forward(&inputs.columns(0, regressed).into_owned(), &mut self.tapes.q_data).clone()
         };
-        let r = self.reward.forward(&inputs, &mut self.tapes.reward);
+        let f = self.reward.forward(&inputs, &mut self.tapes.reward);
+        let r = match self.config.reward_bound {
+            None => f.clone(),
+            Some(bound) => BoundedMlp::bound_values(f.clone(), bound as f32),
+        };
         let targets: Vec<f32> = (0..regressed)
             .map(|c| {
                 let j = if c < n { c } else { (c - n) / k };
                 q_values[c] - value_term[j]
             })
             .collect();
-        let (loss, grad) = reward_loss(r.as_slice(), &targets, n, contrast.as_ref());
+        let (loss, mut grad) = reward_loss(r.as_slice(), &targets, n, contrast.as_ref());
+        if let Some(bound) = self.config.reward_bound {
+            // dr/df = 1 − tanh²(f/R) = 1 − (r/R)².
+            let bound = bound as f32;
+            for (g, r) in grad.iter_mut().zip(r.iter()) {
+                *g *= 1.0 - (r / bound).powi(2);
+            }
+        }
         let d_r = DMatrix::from_row_slice(1, grad.len(), &grad);
         self.reward.backward(
             &mut self.tapes.reward,
@@ -968,9 +995,13 @@ impl BiCqlLearner {
         Ok(loss)
     }
 
-    /// r_θ on `state_actions` (`(obs + act) × n`).
+    /// r_θ on `state_actions` (`(obs + act) × n`), bounded when the configuration says so.
     pub fn rewards(&mut self, state_actions: &DMatrix<f32>) -> DMatrix<f32> {
-        self.reward.forward(state_actions, &mut self.tapes.reward).clone()
+        let f = self.reward.forward(state_actions, &mut self.tapes.reward).clone();
+        match self.config.reward_bound {
+            None => f,
+            Some(bound) => BoundedMlp::bound_values(f, bound as f32),
+        }
     }
 
     fn is_finite(&self) -> bool {
@@ -1335,7 +1366,11 @@ fn reward_model(
     support: &Option<Support>,
 ) -> RewardModel {
     let json = serde_json::to_value(config).expect("a configuration serialises");
-    RewardModel::fitted(learner.reward.clone(), task, json, data).with_support(support.clone())
+    let nets = match config.reward_bound {
+        None => RewardNets::Mlp(learner.reward.clone()),
+        Some(bound) => RewardNets::BoundedMlp(BoundedMlp { net: learner.reward.clone(), bound: bound as f32 }),
+    };
+    RewardModel::fitted_nets(nets, task, json, data).with_support(support.clone())
 }
 
 fn diverged(folder: &RunFolder<BiCqlConfig>, iteration: usize, what: &str) -> BiCqlError {
@@ -1488,5 +1523,69 @@ mod tests {
             let err = BiCqlConfig { contrast: Some(bad), ..BiCqlConfig::default() }.validate().unwrap_err();
             assert!(err.to_string().contains(field), "{err}");
         }
+    }
+
+    /// With `reward_bound` R the reward is R·tanh(f/R) everywhere the learner uses it: the reward step's loss
+    /// is mean (R tanh(f/R) − t)², its gradient (here in the output layer's bias and one weight, against central
+    /// differences of that loss, a contrast included) has the tanh's factor, the rewards stay within [−R, R], and
+    /// the saved reward evaluates the same values.
+    #[test]
+    fn a_bounded_reward_is_bounded_in_its_loss_its_gradient_and_its_saved_form() {
+        let (o, a, n) = (5, 3, 16);
+        let batch = random_batch(o, a, n, &mut ChaCha8Rng::seed_from_u64(3));
+        let bound = 0.3;
+        let config = BiCqlConfig {
+            hidden: vec![16],
+            reward_bound: Some(bound),
+            contrast: Some(contrast(0.5, 0.1)),
+            ..BiCqlConfig::default()
+        };
+        let mut learner = BiCqlLearner::new(o, a, &config).unwrap();
+        // Scale the reward net up so that f/R is well into the tanh's curve.
+        for p in learner.reward.params_mut() {
+            p.iter_mut().for_each(|x| *x *= 3.0);
+        }
+        let draws = ChaCha8Rng::seed_from_u64(17);
+        let loss_at = |l: &BiCqlLearner| l.clone().reward_step(&batch, &mut draws.clone()).unwrap();
+        let mut stepped = learner.clone();
+        stepped.reward_step(&batch, &mut draws.clone()).unwrap();
+        let last = learner.reward.layers.len() - 1;
+        let analytic = [stepped.reward_grads.layers[last].bias[0], stepped.reward_grads.layers[last].weight[(0, 2)]];
+        for (which, want) in analytic.into_iter().enumerate() {
+            let h = 1e-3f32;
+            let nudge = |l: &mut BiCqlLearner, by: f32| {
+                let layer = &mut l.reward.layers[last];
+                if which == 0 {
+                    layer.bias[0] += by;
+                } else {
+                    layer.weight[(0, 2)] += by;
+                }
+            };
+            let (mut up, mut down) = (learner.clone(), learner.clone());
+            nudge(&mut up, h);
+            nudge(&mut down, -h);
+            let numeric = (loss_at(&up) - loss_at(&down)) / (2.0 * h as f64);
+            assert!((numeric - want as f64).abs() < 2e-3 * (1.0 + numeric.abs()), "{which}: {numeric} vs {want}");
+        }
+        let r = learner.rewards(&batch.state_actions);
+        let f = learner.reward.forward(&batch.state_actions, &mut MlpTape::default()).clone();
+        assert!(f.iter().any(|f| f.abs() > bound as f32), "the test reaches the saturation: {f}");
+        for (r, f) in r.iter().zip(f.iter()) {
+            assert!(r.abs() <= bound as f32 && (r - bound as f32 * (f / bound as f32).tanh()).abs() < 1e-6, "{r} {f}");
+        }
+        let dir = std::env::temp_dir().join(format!("bicql-bounded-{}", std::process::id()));
+        let data = crate::dataset::random_transitions(o, a, 20, &mut ChaCha8Rng::seed_from_u64(4));
+        let model = reward_model(&learner, &data, None, &config, &None);
+        model.save(&dir).unwrap();
+        let mut loaded = RewardModel::load(&dir).unwrap();
+        assert_eq!(loaded.card.kind, "bicql_reward_bounded_mlp");
+        assert_eq!(loaded.evaluate(&batch.state_actions), r);
+        let card = std::fs::read_to_string(dir.join("reward.json")).unwrap();
+        std::fs::write(dir.join("reward.json"), card.replace("\"bound\": 0.3", "\"bound\": -0.3")).unwrap();
+        let err = RewardModel::load(&dir).unwrap_err().to_string();
+        assert!(err.contains("form.bound") && err.contains("reward.json"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+        let err = BiCqlConfig { reward_bound: Some(-1.0), ..BiCqlConfig::default() }.validate().unwrap_err();
+        assert!(err.to_string().contains("reward_bound"), "{err}");
     }
 }

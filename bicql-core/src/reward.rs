@@ -22,7 +22,7 @@
 
 pub mod forms;
 
-pub use forms::{RewardForm, RewardNets, SoftQReward, StationaryPolicy};
+pub use forms::{BoundedMlp, RewardForm, RewardNets, SoftQReward, StationaryPolicy};
 
 use crate::dataset::Dataset;
 use crate::nn::{strip_prefix, with_prefix, Activation, Init, Mlp, MlpTape, NamedTensor, NnError, SquashedGaussian};
@@ -315,6 +315,7 @@ impl RewardModel {
     pub fn fitted_nets(nets: RewardNets, task: Option<&str>, config: serde_json::Value, data: &Dataset) -> RewardModel {
         let (sizes, form) = match &nets {
             RewardNets::Mlp(net) => (net.sizes(), RewardForm::Mlp),
+            RewardNets::BoundedMlp(b) => (b.net.sizes(), RewardForm::BoundedMlp { bound: b.bound as f64 }),
             RewardNets::SoftQ(q) => (
                 q.critic.sizes(),
                 RewardForm::SoftQ {
@@ -395,6 +396,7 @@ impl RewardModel {
     pub fn evaluate_transitions(&mut self, state_actions: &DMatrix<f32>, next_obs: &DMatrix<f32>) -> DMatrix<f32> {
         match &self.nets {
             RewardNets::Mlp(net) => net.forward(state_actions, &mut self.tape).clone(),
+            RewardNets::BoundedMlp(b) => b.evaluate(state_actions, &mut self.tape),
             RewardNets::SoftQ(q) => {
                 DMatrix::from_row_slice(1, state_actions.ncols(), &q.evaluate(state_actions, next_obs))
             }
@@ -406,6 +408,7 @@ impl RewardModel {
     pub fn named_tensors(&self) -> Vec<NamedTensor> {
         match &self.nets {
             RewardNets::Mlp(net) => with_prefix("reward", net.named_tensors()),
+            RewardNets::BoundedMlp(b) => with_prefix("reward", b.net.named_tensors()),
             RewardNets::SoftQ(q) => {
                 let mut out = with_prefix("critic", q.critic.named_tensors());
                 out.extend(with_prefix("actor", q.actor.named_tensors()));
@@ -535,6 +538,15 @@ impl RewardModel {
                 }
                 RewardNets::Mlp(mlp(&card.sizes, "reward")?)
             }
+            RewardForm::BoundedMlp { bound } => {
+                if !critic_sizes_fit {
+                    return Err(invalid(format!("field `sizes` {:?} does not fit obs_dim + act_dim → 1", card.sizes)));
+                }
+                if !(bound.is_finite() && *bound > 0.0) {
+                    return Err(invalid(format!("field `form.bound` is {bound}; it must be a positive number")));
+                }
+                RewardNets::BoundedMlp(BoundedMlp { net: mlp(&card.sizes, "reward")?, bound: *bound as f32 })
+            }
             RewardForm::SoftQ { gamma, alpha, samples, noise_seed, actor_sizes, log_std_min, log_std_max } => {
                 if !critic_sizes_fit {
                     return Err(invalid(format!(
@@ -655,6 +667,11 @@ impl RewardSource for RewardModel {
             RewardNets::Mlp(net) => {
                 net.params().for_each(&mut add);
                 "BiCQL-ML reward"
+            }
+            RewardNets::BoundedMlp(b) => {
+                b.net.params().for_each(&mut add);
+                add(&[b.bound]);
+                "BiCQL-ML bounded reward"
             }
             RewardNets::SoftQ(q) => {
                 q.critic.params().chain(q.actor.params()).for_each(&mut add);

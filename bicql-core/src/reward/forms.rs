@@ -2,6 +2,8 @@
 //!
 //! * [`RewardForm::Mlp`]: r(s, a) is an MLP (BiCQL-ML's reward; every card written before the
 //!   field `form` existed).
+//! * [`RewardForm::BoundedMlp`]: r(s, a) = R·tanh(f(s, a)/R) of an MLP f, bounded in (−R, R)
+//!   (BiCQL-ML with `reward_bound`, docs/reward-robustness.md lever 3).
 //! * [`RewardForm::SoftQ`]: the implicit reward of an inverse soft-Q learner (IQ-Learn),
 //!   ```text
 //!   r(s, a, s') = Q(s, a) − γ V^π(s'),   V^π(s') = 1/M Σ_m [ Q(s', a'_m) − α log π(a'_m | s') ]
@@ -33,6 +35,11 @@ pub enum RewardForm {
     /// r(s, a): one MLP on `[s; a]`, the card's `sizes`.
     #[default]
     Mlp,
+    /// r(s, a) = R·tanh(f(s, a)/R): the MLP f of the card's `sizes`, bounded by R.
+    BoundedMlp {
+        /// R, the bound (positive).
+        bound: f64,
+    },
     /// r(s, a, s') = Q(s, a) − γ V^π(s') (IQ-Learn's implicit reward).
     SoftQ {
         /// γ of the soft Bellman operator the critic was learnt with.
@@ -68,6 +75,7 @@ impl RewardForm {
     pub fn kind(&self) -> &'static str {
         match self {
             RewardForm::Mlp => "bicql_reward_mlp",
+            RewardForm::BoundedMlp { .. } => "bicql_reward_bounded_mlp",
             RewardForm::SoftQ { .. } => "bicql_reward_soft_q",
             RewardForm::PolicyRatio { .. } => "bicql_reward_policy_ratio",
         }
@@ -79,10 +87,42 @@ impl RewardForm {
 pub enum RewardNets {
     /// r(s, a).
     Mlp(Mlp),
+    /// R·tanh(f(s, a)/R).
+    BoundedMlp(BoundedMlp),
     /// Q and π of an inverse soft-Q learner.
     SoftQ(SoftQReward),
     /// A stationary policy and its prior.
     PolicyRatio(StationaryPolicy),
+}
+
+/// A reward bounded in (−R, R): r = R·tanh(f/R) of an MLP f ([`RewardForm::BoundedMlp`]). Near
+/// 0 it is f itself; it saturates smoothly toward ±R.
+///
+/// ```
+/// use bicql_core::reward::BoundedMlp;
+/// let f = nalgebra::DMatrix::from_row_slice(1, 3, &[0.01f32, 3.0, -1e6]);
+/// let r = BoundedMlp::bound_values(f, 2.0);
+/// assert!((r[0] - 0.01).abs() < 1e-6 && r[1] < 2.0 && r[1] > 1.8 && r[2] == -2.0);
+/// ```
+#[derive(Debug, Clone)]
+pub struct BoundedMlp {
+    /// f: `[s; a]` → 1, linear output.
+    pub net: Mlp,
+    /// R.
+    pub bound: f32,
+}
+
+impl BoundedMlp {
+    /// R·tanh(f/R) of each value of `f`.
+    pub fn bound_values(mut f: DMatrix<f32>, bound: f32) -> DMatrix<f32> {
+        f.apply(|x| *x = bound * (*x / bound).tanh());
+        f
+    }
+
+    /// r for each column of `state_actions`.
+    pub fn evaluate(&self, state_actions: &DMatrix<f32>, tape: &mut MlpTape) -> DMatrix<f32> {
+        BoundedMlp::bound_values(self.net.forward(state_actions, tape).clone(), self.bound)
+    }
 }
 
 /// The implicit reward Q(s, a) − γ V^π(s') ([`RewardForm::SoftQ`]).
