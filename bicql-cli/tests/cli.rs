@@ -885,6 +885,8 @@ fn a_run_whose_sac_stage_finished_shorter_than_the_plan_continues_it_to_the_same
     assert_eq!(weights(&grown), weights(&direct), "the continued run's final policy is the direct run's");
     let result: serde_json::Value = serde_json::from_slice(&std::fs::read(grown.join("result.json")).unwrap()).unwrap();
     assert_eq!(result["env_steps"], 600, "{result}");
+    let config = std::fs::read_to_string(grown.join("sac/config.json")).unwrap();
+    assert!(config.contains("\"total_steps\": 600"), "config.json says the run's length now: {config}");
     // A plan shorter than the finished stage is refused, naming the folder; nothing is changed.
     let before = weights(&grown);
     let o = run_with(400, &grown);

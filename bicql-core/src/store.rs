@@ -408,7 +408,14 @@ impl<C: Clone + PartialEq + Serialize + DeserializeOwned> RunFolder<C> {
         let lock = OutputLock::acquire(out)?;
         let checkpoints = Checkpoints::new(out.join("checkpoints"));
         let start = match (resume, checkpoints.latest()?) {
-            (true, Some(dir)) => Start::Resume(read_checkpoint(dir, &kind, config)?),
+            (true, Some(dir)) => {
+                let (saved, lengthened) = read_checkpoint(dir, &kind, config)?;
+                // A resume that changed the run's length: config.json says what the run is now.
+                if lengthened {
+                    write_json(&out.join("config.json"), description)?;
+                }
+                Start::Resume(saved)
+            }
             (true, None) => {
                 return Err(OpenError::Refused {
                     dir: out.into(),
@@ -457,12 +464,13 @@ impl<C: Clone + PartialEq + Serialize + DeserializeOwned> RunFolder<C> {
     }
 }
 
-/// Reads the checkpoint in `dir` after checking its format and configuration.
-fn read_checkpoint<C: PartialEq + DeserializeOwned, L: DeserializeOwned, S: DeserializeOwned>(
+/// Reads the checkpoint in `dir` after checking its format and configuration; true beside it
+/// when the configuration's `may_change` field differs from the checkpoint's.
+fn read_checkpoint<C: Clone + PartialEq + DeserializeOwned, L: DeserializeOwned, S: DeserializeOwned>(
     dir: PathBuf,
     kind: &CheckpointKind<C>,
     config: &C,
-) -> Result<Saved<L, S>, OpenError> {
+) -> Result<(Saved<L, S>, bool), OpenError> {
     let refuse = |why: String| OpenError::Refused { dir: dir.clone(), why };
     let path = dir.join("state.json");
     let text = std::fs::read(&path).map_err(io_error("read", &path))?;
@@ -470,7 +478,8 @@ fn read_checkpoint<C: PartialEq + DeserializeOwned, L: DeserializeOwned, S: Dese
     if format != kind.format {
         return Err(refuse(format!("checkpoint format {format} (this bicql reads {})", kind.format)));
     }
-    let SavedConfig { config: mut saved } = parse(&path, &text)?;
+    let SavedConfig { config: mut saved }: SavedConfig<C> = parse(&path, &text)?;
+    let as_saved = saved.clone();
     (kind.adopt)(&mut saved, config);
     if &saved != config {
         return Err(refuse(format!(
@@ -480,7 +489,7 @@ fn read_checkpoint<C: PartialEq + DeserializeOwned, L: DeserializeOwned, S: Dese
     }
     let (learner, state) = (parse(&path, &text)?, parse(&path, &text)?);
     let (tensors, _) = load_tensors(&dir.join("tensors.safetensors"))?;
-    Ok(Saved { dir, tensors, learner, state })
+    Ok((Saved { dir, tensors, learner, state }, as_saved != *config))
 }
 
 /// One part of a JSON file's text (the fields of `T`; the others are skipped).
