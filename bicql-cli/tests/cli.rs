@@ -1,6 +1,6 @@
 //! The `bicql` binary as a user runs it.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn bicql(args: &[&str]) -> Output {
@@ -151,6 +151,15 @@ fn bench_gate_measures_the_gate_against_the_env_step() {
     }
     let share = row["occupancy_share_of_collection"].as_f64().unwrap();
     assert!(share > 0.0 && share < 1.0, "{row}");
+}
+
+/// `bicql [global] run` with one trajectory, no BC, and the given learner and SAC configs.
+fn tiny_run(global: &[&str], irl: &Path, sac: &Path, out: &Path) -> Output {
+    let p = |x: &Path| x.to_str().unwrap().to_string();
+    let (irl, sac, out) = (p(irl), p(sac), p(out));
+    let run =
+        ["run", "--quiet", "--trajectories", "1", "--no-bc", "--irl-config", &irl, "--sac-config", &sac, "--out", &out];
+    bicql(&[global, &run[..]].concat())
 }
 
 fn scratch(name: &str) -> PathBuf {
@@ -721,19 +730,7 @@ fn run_with_a_demonstration_share_passes_its_demonstrations_to_sac_and_reports_i
     )
     .unwrap();
     let run = dir.join("run");
-    let out = bicql(&[
-        "run",
-        "--quiet",
-        "--trajectories",
-        "1",
-        "--no-bc",
-        "--irl-config",
-        &p(&tiny_irl),
-        "--sac-config",
-        &p(&tiny_sac),
-        "--out",
-        &p(&run),
-    ]);
+    let out = tiny_run(&[], &tiny_irl, &tiny_sac, &run);
     assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
     let description = std::fs::read_to_string(run.join("sac/config.json")).unwrap();
     assert!(description.contains("\"demonstration_share\": 0.25"), "{description}");
@@ -852,23 +849,7 @@ fn a_run_whose_sac_stage_finished_shorter_than_the_plan_continues_it_to_the_same
         r#"{"outer_iterations": 1, "q_steps": 20, "reward_steps": 10, "hidden": [16, 16], "batch_size": 32}"#,
     )
     .unwrap();
-    let run_with = |steps: u32, out: &PathBuf| {
-        bicql(&[
-            "--threads",
-            "1",
-            "run",
-            "--quiet",
-            "--trajectories",
-            "1",
-            "--no-bc",
-            "--irl-config",
-            &p(&tiny_irl),
-            "--sac-config",
-            &p(&sac_of(steps)),
-            "--out",
-            &p(out),
-        ])
-    };
+    let run_with = |steps: u32, out: &PathBuf| tiny_run(&["--threads", "1"], &tiny_irl, &sac_of(steps), out);
     let (grown, direct) = (dir.join("grown"), dir.join("direct"));
     for (steps, out) in [(400, &grown), (600, &grown), (600, &direct)] {
         let o = run_with(steps, out);
