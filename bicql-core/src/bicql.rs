@@ -806,10 +806,11 @@ impl BiCqlLearner {
             + q.forward_flops(b * m) // target on s'
             + self.reward.forward_flops(b);
         let with_alternatives = b * (1 + self.config.reward_alternatives);
+        let with_negatives = with_alternatives + b * self.config.contrast.map_or(0, |c| c.negatives());
         let reward = q.forward_flops(with_alternatives)
             + q.forward_flops(b * m)
-            + self.reward.forward_flops(with_alternatives)
-            + self.reward.backward_flops(with_alternatives, InputGrad::Skip);
+            + self.reward.forward_flops(with_negatives)
+            + self.reward.backward_flops(with_negatives, InputGrad::Skip);
         (critic, reward)
     }
 

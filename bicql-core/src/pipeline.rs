@@ -7,7 +7,8 @@
 //! **skipped** when its `summary.json` is there (it finished), **resumed** from its latest
 //! checkpoint when one is there (it was killed), and **started** otherwise, so a run killed at
 //! any moment and started again with the same plan ends with the same files as one that never
-//! stopped. The reward learner is always called (a finished one returns at once: its loop has
+//! stopped. A SAC stage that finished shorter than the plan (a folder from a smaller budget) is
+//! continued to the plan's length, which gives the files of a run made at that length. The reward learner is always called (a finished one returns at once: its loop has
 //! nothing left to do). The folder:
 //!
 //! * `demonstrations.hdf5` — the expert's episodes (D4RL layout); `irl/` — BiCQL-ML (reward,
