@@ -231,10 +231,6 @@ fn snapshots(run: &Path) -> Result<Vec<Snapshot>, ExpertsError> {
     Ok(out)
 }
 
-fn measure(policy: &Policy, task: Task, episodes: usize) -> Result<ReturnSummary, EnvError> {
-    Ok(ReturnSummary::of(&evaluate(policy, task, episodes, SHIP_SEED_BASE)?))
-}
-
 /// Picks, measures and copies the expert and medium policies of `run` into `out`
 /// (`out/expert/`, `out/medium/`, `out/returns.json`).
 pub fn ship(
@@ -260,17 +256,16 @@ pub fn ship(
     }
     let best = best.expect("not empty").0;
     let expert = Policy::load(&best.dir)?;
-    let expert_return = measure(&expert, task, episodes)?;
+    // Block 0 of the shipped blocks is the shipping measurement itself.
     let expert_blocks = seed_blocks(&expert, task, episodes, SEED_BLOCKS, SHIP_SEED_BASE)?;
     let random = ReturnSummary::of(&random_policy_episodes(task, episodes, SHIP_SEED_BASE)?);
-    let target = random.mean_return + (expert_return.mean_return - random.mean_return) / 3.0;
+    let target = random.mean_return + (expert_blocks[0].mean_return - random.mean_return) / 3.0;
     let medium_snap = snaps
         .iter()
         .filter(|s| s.step <= best.step)
         .min_by(|a, b| (a.eval - target).abs().total_cmp(&(b.eval - target).abs()))
         .expect("the best snapshot itself qualifies");
     let medium = Policy::load(&medium_snap.dir)?;
-    let medium_return = measure(&medium, task, episodes)?;
     let medium_blocks = seed_blocks(&medium, task, episodes, SEED_BLOCKS, SHIP_SEED_BASE)?;
     expert.save(&out.join("expert"))?;
     medium.save(&out.join("medium"))?;
@@ -280,20 +275,20 @@ pub fn ship(
         *c = c.replace("<seed>", &seed.to_string());
     }
     let (run_env_steps, run_wall_s) = last_train_row(run);
-    let shipped = |path: &str, snap: &Snapshot, r: &ReturnSummary, blocks: Vec<BlockReturn>| ShippedPolicy {
+    let shipped = |path: &str, snap: &Snapshot, blocks: Vec<BlockReturn>| ShippedPolicy {
         path: path.into(),
         env_steps: snap.step,
         training_eval: snap.eval,
-        mean_return: r.mean_return,
-        std_return: r.std_return,
-        episodes: r.episodes,
+        mean_return: blocks[0].mean_return,
+        std_return: blocks[0].std_return,
+        episodes: blocks[0].episodes,
         first_seed: SHIP_SEED_BASE,
         blocks,
     };
     let returns = ShippedReturns {
         task: task.gym_id().into(),
-        expert: shipped("expert", best, &expert_return, expert_blocks),
-        medium: shipped("medium", medium_snap, &medium_return, medium_blocks),
+        expert: shipped("expert", best, expert_blocks),
+        medium: shipped("medium", medium_snap, medium_blocks),
         selection,
         random,
         run_env_steps,
