@@ -943,7 +943,7 @@ impl BiCqlLearner {
             }
         }
         if let Some(c) = contrast {
-            let noise = rand_distr::Normal::new(0.0f32, c.state_noise as f32).expect("validated: σ ≥ 0");
+            let sigma = c.state_noise as f32;
             for j in 0..n {
                 for i in 0..per_transition {
                     let mut column = inputs.column_mut(regressed + j * per_transition + i);
@@ -954,7 +954,7 @@ impl BiCqlLearner {
                         }
                     } else {
                         for s in 0..o {
-                            column[s] += self.obs_std[s] * rng.sample(noise);
+                            column[s] += self.obs_std[s] * sigma * rng.sample::<f32, _>(rand_distr::StandardNormal);
                         }
                     }
                 }
