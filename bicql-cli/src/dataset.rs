@@ -66,12 +66,25 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
         data.expert_indices().len(),
         args.out.display()
     );
+    // The rows' episodes are the metadata's, in order; one that ends in a terminal transition fell
+    // (or otherwise left the healthy range) before the time limit.
+    let ended_by_termination: Vec<bool> = data.episodes().iter().map(|rows| data.terminals[rows.end - 1]).collect();
     for who in ["random", "medium", "expert"] {
-        let returns: Vec<f64> =
-            data.metadata.episodes.iter().filter(|e| e.policy == who).map(|e| e.episode_return).collect();
-        if !returns.is_empty() {
-            let mean = returns.iter().sum::<f64>() / returns.len() as f64;
-            println!("  {who:<7} {} episodes, mean true return {mean:.1}", returns.len());
+        let episodes: Vec<(f64, bool)> = data
+            .metadata
+            .episodes
+            .iter()
+            .zip(&ended_by_termination)
+            .filter(|(e, _)| e.policy == who)
+            .map(|(e, &terminated)| (e.episode_return, terminated))
+            .collect();
+        if !episodes.is_empty() {
+            let mean = episodes.iter().map(|e| e.0).sum::<f64>() / episodes.len() as f64;
+            let terminated = episodes.iter().filter(|e| e.1).count();
+            println!(
+                "  {who:<7} {} episodes, mean true return {mean:.1}, {terminated} ended by termination (a fall) before the time limit",
+                episodes.len()
+            );
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -346,6 +346,13 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("random") && stdout(&out).contains("medium"), "{}", stdout(&out));
+    // The uniform random policy falls within a few dozen steps on Hopper, every episode: the summary counts them.
+    let random_line = stdout(&out).lines().find(|l| l.trim_start().starts_with("random")).map(str::to_string);
+    assert!(
+        random_line.as_deref().is_some_and(|l| l.ends_with(", 2 ended by termination (a fall) before the time limit")),
+        "{}",
+        stdout(&out)
+    );
     let out = bicql(&["irl", "--data", &p(&data), "--task", "ant", "--out", &p(&dir.join("wrong"))]);
     assert_eq!(out.status.code(), Some(1));
     assert!(stderr(&out).contains("Ant-v4"), "{}", stderr(&out));
@@ -376,6 +383,7 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     // The clip of the final policy beside the expert, shown by the report; every learner's scalars
     // for TensorBoard.
     assert!(report.contains("](policy.gif)"), "{report}");
+    assert!(report.contains("(normalised ") && report.contains(": what imitating them exactly would score) |"), "{report}");
     let (frames, _) = bicql_core::render::read_gif(&report_dir.join("policy.gif")).unwrap();
     assert!(!frames.is_empty() && frames[0].width == 480, "two 240-pixel panes");
     for stage in ["irl", "sac", "bc", "valuedice", "dac"] {

@@ -1077,8 +1077,10 @@ fn report_markdown(
     let _ = writeln!(m, "| reward learner | {} |", result.preset);
     let _ = writeln!(
         m,
-        "| demonstrations | {} transitions, mean true return {:.1} |",
-        result.demonstrations, result.demonstration_return
+        "| demonstrations | {} transitions, mean true return {:.1} (normalised {:.1}: what imitating them exactly would score) |",
+        result.demonstrations,
+        result.demonstration_return,
+        normalized_score(result.demonstration_return, random, expert)
     );
     let _ = writeln!(m, "| wall time of SAC | {:.0} s |", sac.wall_s);
     for (name, result) in ["BC (offline)", "ValueDICE (offline)", "DAC (online, same env steps)"].iter().zip(baselines)
