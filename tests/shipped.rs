@@ -103,7 +103,16 @@ fn every_kept_reward_audit_reproduces() {
             extra.push(("bc".into(), dir.join("bc_policy")));
         }
         extra.push(("sac-on-this-reward".into(), dir.join("policy")));
-        let bank = standard_bank(task, &root.join("assets/policies").join(task.name()), &extra).unwrap();
+        // A run made with an earlier shipped expert names that expert's folder in its bank.json (the
+        // bank's expert, noisy-expert and medium sets are that expert's), else the current one.
+        let policies = match std::fs::read_to_string(dir.join("bank.json")) {
+            Ok(text) => {
+                let bank: serde_json::Value = serde_json::from_str(&text).unwrap();
+                dir.join(bank["policies"].as_str().expect("bank.json: policies, a folder relative to the run"))
+            }
+            Err(_) => root.join("assets/policies").join(task.name()),
+        };
+        let bank = standard_bank(task, &policies, &extra).unwrap();
         let again = audit(task, &reward, &bank, &AuditOptions::default()).unwrap();
         let sets = kept["sets"].as_array().unwrap();
         assert_eq!(again.sets.len(), sets.len(), "{}", dir.display());

@@ -19,8 +19,8 @@ use serde::{Deserialize, Serialize};
 pub enum Budget {
     /// A few minutes on 2 cores: a smoke run.
     Quick,
-    /// The documented default: the main job, 40–80 minutes of one core per run (SAC's env steps
-    /// are the task's [`crate::sac::default_env_steps`]).
+    /// The documented default: the main job, 40 minutes (Hopper) to 2½ hours (Ant) of one core per
+    /// run (SAC's env steps are the task's [`crate::sac::default_env_steps`]).
     #[default]
     Default,
     /// The paper's scale (1M SAC steps).

@@ -203,7 +203,7 @@ impl SacConfig {
     /// use bicql_core::{budget::Budget, sac::SacConfig};
     /// use bicql_envs::Task;
     /// assert_eq!(SacConfig::for_budget(Budget::Default, Task::Hopper).total_steps, 300_000);
-    /// assert_eq!(SacConfig::for_budget(Budget::Default, Task::Ant).total_steps, 500_000);
+    /// assert_eq!(SacConfig::for_budget(Budget::Default, Task::Ant).total_steps, 900_000);
     /// assert_eq!(SacConfig::for_budget(Budget::Full, Task::Ant).total_steps, 1_000_000);
     /// ```
     pub fn for_budget(budget: crate::budget::Budget, task: Task) -> SacConfig {
@@ -231,20 +231,22 @@ impl SacConfig {
 /// own SAC run (the same SAC, on the true reward; `assets/policies/<task>/training_evals.csv`,
 /// one seed) scored ≥ 90 % of the way from the random policy to the expert, and never fewer than
 /// 300k: Hopper 300k (≥ 90 from 150k), Walker2d 400k (first at 370k), HalfCheetah 400k (340k),
-/// Ant 500k (500k). Until session 10 the default was 300k for every task, where SAC on the true
-/// reward scores 75.5 (Walker2d), 83.7 (HalfCheetah) and 18.6 (Ant).
+/// Ant 900k (first at 630k; its run wavers between 75 and 83 from 500k to 800k). Until session 10
+/// the default was 300k for every task, where SAC on the true reward scores 75.5 (Walker2d), 83.7
+/// (HalfCheetah) and 16.2 (Ant); Ant's was 500k in session 10, against the expert shipped then
+/// (its step 630k, 4657.8; re-chosen at step 940k, 5351.0, in session 11, which moved the bar).
 ///
 /// ```
 /// use bicql_core::sac::default_env_steps;
 /// use bicql_envs::Task;
 /// let steps = [Task::Hopper, Task::Walker2d, Task::HalfCheetah, Task::Ant].map(default_env_steps);
-/// assert_eq!(steps, [300_000, 400_000, 400_000, 500_000]);
+/// assert_eq!(steps, [300_000, 400_000, 400_000, 900_000]);
 /// ```
 pub fn default_env_steps(task: Task) -> u64 {
     match task {
         Task::Hopper => 300_000,
         Task::Walker2d | Task::HalfCheetah => 400_000,
-        Task::Ant => 500_000,
+        Task::Ant => 900_000,
     }
 }
 
