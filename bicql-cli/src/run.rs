@@ -42,7 +42,8 @@ pub struct RunArgs {
     /// settings.
     #[arg(long, conflicts_with = "preset")]
     irl_config: Option<PathBuf>,
-    /// A JSON file of SacConfig fields replacing the budget's SAC settings.
+    /// A JSON file of SacConfig fields replacing the budget's SAC settings (the fields it leaves
+    /// out take SacConfig's defaults, its seed --seed).
     #[arg(long)]
     sac_config: Option<PathBuf>,
     /// How SAC sees the learned reward: raw, standardised ((r − mean)/std on the data) or
@@ -83,6 +84,11 @@ pub struct RunArgs {
     /// A JSON file of CsilConfig fields replacing the budget's CSIL settings.
     #[arg(long, requires = "csil")]
     csil_config: Option<PathBuf>,
+    /// Also train SAC on the task's true reward with the same SAC settings, seed and env steps
+    /// (`true-reward/`): the control that says what this evaluator reaches at this seed, reported
+    /// beside the learned reward's result (as much compute again as SAC). No learner sees it.
+    #[arg(long)]
+    true_reward: bool,
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
@@ -93,35 +99,48 @@ pub struct RunArgs {
 fn plan(args: &RunArgs) -> anyhow::Result<RunPlan> {
     let mut plan = RunPlan::new(args.task, args.trajectories, args.budget, args.preset.unwrap_or_default(), args.seed)
         .with_baselines(args.valuedice, args.dac)
-        .with_reward_peers(args.iqlearn, args.csil);
+        .with_reward_peers(args.iqlearn, args.csil)
+        .with_true_reward_control(args.true_reward);
     plan.reward_scaling = args.reward_scaling;
-    fn read<T: serde::de::DeserializeOwned>(path: &Option<PathBuf>) -> anyhow::Result<Option<T>> {
-        Ok(match path {
-            Some(p) => Some(store::read_json(p)?),
-            None => None,
-        })
+    // A file that does not name a seed takes --seed (as the budget's configurations do), so
+    // `--seed 3 --sac-config F` is seed 3 whatever F leaves out.
+    let read = |path: &Option<PathBuf>| -> anyhow::Result<Option<serde_json::Value>> {
+        let Some(path) = path else { return Ok(None) };
+        let mut fields: serde_json::Value = store::read_json(path)?;
+        let object = fields
+            .as_object_mut()
+            .ok_or_else(|| anyhow::anyhow!("{}: expected a JSON object of configuration fields", path.display()))?;
+        object.entry("seed").or_insert(args.seed.into());
+        Ok(Some(fields))
+    };
+    fn parse<T: serde::de::DeserializeOwned>(
+        fields: Option<serde_json::Value>,
+        path: &Option<PathBuf>,
+    ) -> anyhow::Result<Option<T>> {
+        let (Some(fields), Some(path)) = (fields, path) else { return Ok(None) };
+        Ok(Some(serde_json::from_value(fields).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?))
     }
-    if let Some(c) = read(&args.irl_config)? {
+    if let Some(c) = parse(read(&args.irl_config)?, &args.irl_config)? {
         plan.irl = c;
     }
-    if let Some(c) = read(&args.sac_config)? {
+    if let Some(c) = parse(read(&args.sac_config)?, &args.sac_config)? {
         plan.sac = c;
     }
     if args.no_bc {
         plan.bc = None;
-    } else if let Some(c) = read(&args.bc_config)? {
+    } else if let Some(c) = parse(read(&args.bc_config)?, &args.bc_config)? {
         plan.bc = Some(c);
     }
-    if let Some(c) = read(&args.valuedice_config)? {
+    if let Some(c) = parse(read(&args.valuedice_config)?, &args.valuedice_config)? {
         plan.valuedice = Some(c);
     }
-    if let Some(c) = read(&args.dac_config)? {
+    if let Some(c) = parse(read(&args.dac_config)?, &args.dac_config)? {
         plan.dac = Some(c);
     }
-    if let Some(c) = read(&args.iqlearn_config)? {
+    if let Some(c) = parse(read(&args.iqlearn_config)?, &args.iqlearn_config)? {
         plan.iqlearn = Some(c);
     }
-    if let Some(c) = read(&args.csil_config)? {
+    if let Some(c) = parse(read(&args.csil_config)?, &args.csil_config)? {
         plan.csil = Some(c);
     }
     Ok(plan)
@@ -166,6 +185,7 @@ impl Printer {
                 let unit = match stage {
                     Stage::Reward => "BiCQL-ML outer iterations",
                     Stage::Sac => "SAC env steps",
+                    Stage::TrueReward => "SAC env steps on the true reward (the control)",
                     Stage::ValueDice => "ValueDICE steps",
                     Stage::Dac => "DAC env steps",
                     Stage::IqLearn => "IQ-Learn steps, then SAC env steps on its reward",
@@ -229,6 +249,9 @@ impl Printer {
             StageOutcome::Policy { stage, env_steps, final_return, normalised_score } => {
                 let what = match stage {
                     Stage::Sac => "SAC on the learned reward:".to_string(),
+                    Stage::TrueReward => {
+                        "SAC on the task's true reward (the control: same SAC seed and env steps):".to_string()
+                    }
                     Stage::Bc => "BC baseline on the same demonstrations:".to_string(),
                     Stage::ValueDice => "ValueDICE baseline on the same demonstrations:".to_string(),
                     Stage::IqLearn => "SAC on IQ-Learn's implicit reward (same demonstrations):".to_string(),

@@ -383,7 +383,10 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     // The clip of the final policy beside the expert, shown by the report; every learner's scalars
     // for TensorBoard.
     assert!(report.contains("](policy.gif)"), "{report}");
-    assert!(report.contains("(normalised ") && report.contains(": what imitating them exactly would score) |"), "{report}");
+    assert!(
+        report.contains("(normalised ") && report.contains(": what imitating them exactly would score) |"),
+        "{report}"
+    );
     let (frames, _) = bicql_core::render::read_gif(&report_dir.join("policy.gif")).unwrap();
     assert!(!frames.is_empty() && frames[0].width == 480, "two 240-pixel panes");
     for stage in ["irl", "sac", "bc", "valuedice", "dac"] {
@@ -751,6 +754,55 @@ fn run_with_a_demonstration_share_passes_its_demonstrations_to_sac_and_reports_i
     assert!(result["true_reward_sac_score"].is_null(), "{result}");
     let out = bicql(&["results", &p(&run)]);
     assert!(stdout(&out).contains("| hopper | 1 | 0 | default | 0.25 |"), "{}", stdout(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn run_with_true_reward_trains_the_control_as_bicql_sac_on_the_true_reward_would() {
+    let dir = scratch("run-control");
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    // SAC with demonstrations in its batches on the learned reward; the control has none.
+    let sac = r#"{"total_steps": 600, "learning_starts": 300, "batch_size": 32, "hidden": [16, 16],
+        "eval_every": 300, "eval_episodes": 1, "checkpoint_every": 300, "log_every": 100"#;
+    let (tiny_sac, plain_sac) = (dir.join("sac.json"), dir.join("plain.json"));
+    std::fs::write(&tiny_sac, format!("{sac}, \"demonstration_share\": 0.25}}")).unwrap();
+    std::fs::write(&plain_sac, format!("{sac}}}")).unwrap();
+    let tiny_irl = dir.join("irl.json");
+    std::fs::write(
+        &tiny_irl,
+        r#"{"outer_iterations": 1, "q_steps": 20, "reward_steps": 10, "hidden": [16, 16], "batch_size": 32}"#,
+    )
+    .unwrap();
+    let run = dir.join("run");
+    let args = ["run", "--quiet", "--trajectories", "1", "--no-bc", "--true-reward", "--seed", "3"];
+    let config = ["--irl-config", &p(&tiny_irl), "--sac-config", &p(&tiny_sac), "--out", &p(&run)];
+    let out = bicql(&["--threads", "1"].iter().chain(&args).chain(&config).copied().collect::<Vec<_>>());
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    assert!(stdout(&out).contains("[4/4] SAC on the task's true reward (the control"), "{}", stdout(&out));
+    // The same as SAC on the true reward run directly with the same settings and seed, share 0.
+    let direct = dir.join("direct");
+    let out = bicql(
+        &["--threads", "1", "sac", "--quiet", "--task", "hopper", "--seed", "3"]
+            .iter()
+            .copied()
+            .chain(["--config", &p(&plain_sac), "--out", &p(&direct)].iter().map(|s| &**s))
+            .collect::<Vec<_>>(),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let evals = |d: &PathBuf| std::fs::read_to_string(d.join("evals.csv")).unwrap();
+    let strip_wall = |t: String| t.lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect::<Vec<_>>();
+    assert_eq!(strip_wall(evals(&run.join("true-reward"))), strip_wall(evals(&direct)));
+    let result: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("result.json")).unwrap()).unwrap();
+    let last: f64 = evals(&direct).lines().last().unwrap().split(',').nth(1).unwrap().parse().unwrap();
+    assert_eq!(result["true_reward_control_final_return"].as_f64(), Some(last), "{result}");
+    assert!(result["true_reward_control_normalised_score"].is_f64(), "{result}");
+    let report = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(report.contains("this run's SAC seed and env steps (`true-reward/`, the control)"), "{report}");
+    // Resumed, the finished control is found finished (the same numbers, nothing trained again).
+    let out = bicql(&["--threads", "1"].iter().chain(&args).chain(&config).copied().collect::<Vec<_>>());
+    assert!(out.status.success(), "{}", stderr(&out));
+    let again: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("result.json")).unwrap()).unwrap();
+    assert_eq!(again["true_reward_control_final_return"], result["true_reward_control_final_return"]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

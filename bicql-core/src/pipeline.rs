@@ -47,7 +47,7 @@ use crate::experts::load_returns;
 use crate::iqlearn::{self, IqLearnConfig, IqLearnError, IqLearnOptions, IqLearnSummary};
 use crate::plot::{svg_plot, Series};
 use crate::policy::{Policy, PolicyError};
-use crate::reward::{RewardError, RewardModel, RewardScaling};
+use crate::reward::{EnvReward, RewardError, RewardModel, RewardScaling};
 use crate::sac::{self, SacConfig, SacError, SacSummary, TrainOptions};
 use crate::store::{self, StoreError};
 use crate::valuedice::{self, ValueDiceConfig, ValueDiceError, ValueDiceEval, ValueDiceOptions, ValueDiceSummary};
@@ -84,6 +84,10 @@ pub struct RunPlan {
     pub iqlearn: Option<IqLearnConfig>,
     /// CSIL's reward and SAC on it (None: skipped).
     pub csil: Option<CsilConfig>,
+    /// Also SAC on the task's *true* reward, with `sac`'s configuration, seed and env steps
+    /// (without demonstrations in its batches): what this evaluator makes of the reward the
+    /// learned one stands in for, at this seed. A control for the reader; no learner sees it.
+    pub true_reward_control: bool,
 }
 
 impl RunPlan {
@@ -114,6 +118,7 @@ impl RunPlan {
             dac: None,
             iqlearn: None,
             csil: None,
+            true_reward_control: false,
         }
     }
 
@@ -131,6 +136,20 @@ impl RunPlan {
         let seed = self.seed;
         self.iqlearn = iqlearn.then(|| IqLearnConfig { seed, ..IqLearnConfig::for_budget(self.budget) });
         self.csil = csil.then(|| CsilConfig { seed, ..CsilConfig::for_budget(self.budget) });
+        self
+    }
+
+    /// The plan with (or without) SAC on the task's true reward beside SAC on the learned one
+    /// ([`RunPlan::true_reward_control`]).
+    ///
+    /// ```
+    /// use bicql_core::{bicql::Preset, budget::Budget, pipeline::{RunPlan, Stage}};
+    /// use bicql_envs::Task;
+    /// let plan = RunPlan::new(Task::Walker2d, 10, Budget::Default, Preset::Gated, 2).with_true_reward_control(true);
+    /// assert_eq!(plan.stages()[3..], [Stage::TrueReward, Stage::Bc]);
+    /// ```
+    pub fn with_true_reward_control(mut self, control: bool) -> RunPlan {
+        self.true_reward_control = control;
         self
     }
 
@@ -182,6 +201,7 @@ impl RunPlan {
     /// The stages that report a result, in order (the audit and the report come after them).
     pub fn stages(&self) -> Vec<Stage> {
         let mut stages = vec![Stage::Demonstrations, Stage::Reward, Stage::Sac];
+        stages.extend(self.true_reward_control.then_some(Stage::TrueReward));
         stages.extend(self.bc.as_ref().map(|_| Stage::Bc));
         stages.extend(self.valuedice.as_ref().map(|_| Stage::ValueDice));
         stages.extend(self.dac.as_ref().map(|_| Stage::Dac));
@@ -212,6 +232,9 @@ impl RunPlan {
         if self.reward_scaling != RewardScaling::default() {
             let _ = write!(c, " --reward-scaling {}", self.reward_scaling);
         }
+        if self.true_reward_control {
+            c.push_str(" --true-reward");
+        }
         if self.bc.is_none() {
             c.push_str(" --no-bc");
         }
@@ -240,6 +263,9 @@ pub enum Stage {
     Reward,
     /// SAC on the learned reward, measured by the true return (`sac/`).
     Sac,
+    /// SAC on the task's true reward, same configuration, seed and env steps (`true-reward/`):
+    /// the control of [`RunPlan::true_reward_control`].
+    TrueReward,
     /// Behavioural cloning on the same demonstrations (`bc/`).
     Bc,
     /// Offline ValueDICE on the same demonstrations (`valuedice/`).
@@ -483,6 +509,32 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         normalised_score: score(final_return),
     }));
 
+    // 3b. The control: SAC on the true reward with the same configuration and seed (never with
+    // the demonstrations in its batches: it measures the evaluator alone).
+    let control_dir = out.join("true-reward");
+    let mut control_curve = Vec::new();
+    let control_final = if plan.true_reward_control {
+        let config = SacConfig { demonstration_share: 0.0, ..plan.sac.clone() };
+        let s = finished_sac_or(&control_dir, config.total_steps, || {
+            on_event(RunEvent::Training { stage: Stage::TrueReward, total: config.total_steps });
+            let options = TrainOptions { resume: has_checkpoint(&control_dir)?, stop_at: None };
+            Ok(sac::train(task, &config, &mut EnvReward, &control_dir, &options, &mut |p| {
+                on_event(RunEvent::Agent(p))
+            })?)
+        })?;
+        control_curve = eval_curve(&control_dir);
+        let r = s.last_eval.map_or(f64::NAN, |e| e.1);
+        on_event(RunEvent::Finished(StageOutcome::Policy {
+            stage: Stage::TrueReward,
+            env_steps: s.env_steps,
+            final_return: r,
+            normalised_score: score(r),
+        }));
+        s.last_eval.map(|e| (e.1, e.2))
+    } else {
+        None
+    };
+
     // 4. Behavioural cloning on the same demonstrations (seconds to a minute).
     let bc_dir = out.join("bc");
     let bc_final = match &plan.bc {
@@ -656,6 +708,9 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     if !reach.is_empty() {
         series.push(Series::curve("SAC on the true r (expert's run)", "#7f7f7f", reach));
     }
+    if !control_curve.is_empty() {
+        series.push(Series::curve("SAC on the true r (this seed)", "#bcbd22", as_points(&control_curve)));
+    }
     series.extend(bc_final.map(|(r, _)| Series::level("BC (offline)", "#ff7f0e", r)));
     series.extend(vd_final.map(|(r, _)| Series::level("ValueDICE (offline)", "#9467bd", r)));
     if !dac_curve.is_empty() {
@@ -720,6 +775,10 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         csil_audit_min_margin: csil_audit.as_ref().map(|a: &AuditReport| a.min_margin),
         csil_audit_expert_paid_most: csil_audit.as_ref().map(|a: &AuditReport| a.expert_paid_most),
         true_reward_sac_score: crate::experts::return_at(&true_reward_curve, summary.env_steps).map(score),
+        true_reward_control_final_return: control_final.map(|c| c.0),
+        true_reward_control_normalised_score: control_final.map(|c| score(c.0)),
+        true_reward_control_steps_to_90: control_final
+            .and_then(|_| steps_to_reach(&control_curve, random + 0.9 * (expert - random))),
     };
     let markdown = report_markdown(plan, &result, &history, &summary, [bc_final, vd_final, dac_final], &clip)
         + &peers_markdown(
@@ -1024,6 +1083,16 @@ pub struct RunResult {
     /// recorded).
     #[serde(default)]
     pub true_reward_sac_score: Option<f64>,
+    /// SAC on the task's true reward with this run's SAC configuration and seed (with
+    /// `--true-reward`, [`RunPlan::true_reward_control`]): its last evaluation's mean return.
+    #[serde(default)]
+    pub true_reward_control_final_return: Option<f64>,
+    /// Its normalised score.
+    #[serde(default)]
+    pub true_reward_control_normalised_score: Option<f64>,
+    /// Its first env step at a normalised score of 90 (None: never).
+    #[serde(default)]
+    pub true_reward_control_steps_to_90: Option<u64>,
 }
 
 /// The markdown report of a run (the audit and the command follow it).
@@ -1062,6 +1131,14 @@ fn report_markdown(
         let _ = writeln!(
             m,
             "| SAC on the task's true reward after as many env steps (the shipped expert's run, one seed) | normalised {reach:.1} |"
+        );
+    }
+    if let Some(r) = result.true_reward_control_final_return {
+        let _ = writeln!(
+            m,
+            "| SAC on the task's true reward, this run's SAC seed and env steps (`true-reward/`, the control) | {r:.1} (normalised {:.1}; at 90 from {}) |",
+            normalized_score(r, random, expert),
+            result.true_reward_control_steps_to_90.map_or("never".into(), |s| format!("{s} env steps"))
         );
     }
     let _ = writeln!(m, "| learned reward as SAC sees it | {} |", plan.reward_scaling);
@@ -1126,7 +1203,7 @@ fn report_markdown(
             s.soft_value_m500
         );
     }
-    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies), `bc/`, `valuedice/` and `dac/` (the baselines' policies and `evals.csv`).");
+    let _ = writeln!(m, "\nFiles: `demonstrations.hdf5`, `irl/` (reward, critic, `iterations.csv`), `sac/` (`evals.csv`, `train.csv`, policies), `bc/`, `valuedice/` and `dac/` (the baselines' policies and `evals.csv`), `true-reward/` (with `--true-reward`: SAC on the true reward, the control).");
     m
 }
 
