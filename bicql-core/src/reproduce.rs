@@ -114,6 +114,11 @@ pub fn collect(dir: &SweepDir) -> Result<Vec<SeedRun>, ReproduceError> {
             let steps = c.last().map_or(r.env_steps, |p| p.0);
             runs.push(run("DAC".into(), c, f, steps));
         }
+        if let Some(f) = r.true_reward_control_final_return {
+            let c = curve("true-reward");
+            let steps = c.last().map_or(r.env_steps, |p| p.0);
+            runs.push(run("SAC on the true reward".into(), c, f, steps));
+        }
         if let Some(f) = r.bc_final_return {
             runs.push(run("BC".into(), Vec::new(), f, 0));
         }
@@ -135,6 +140,7 @@ fn colour(method: &str) -> RGBColor {
         "DAC" => RGBColor(0x8c, 0x56, 0x4b),
         "BC" => RGBColor(0xff, 0x7f, 0x0e),
         "ValueDICE" => RGBColor(0x94, 0x67, 0xbd),
+        "SAC on the true reward" => RGBColor(0xbc, 0xbd, 0x22),
         "expert" => RGBColor(0x2c, 0xa0, 0x2c),
         "random" => RGBColor(0xd6, 0x27, 0x28),
         _ => RGBColor(0x7f, 0x7f, 0x7f),

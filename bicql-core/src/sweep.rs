@@ -152,6 +152,9 @@ pub enum Method {
     Iqlearn,
     /// CSIL's coherent reward, then SAC on it.
     Csil,
+    /// SAC on the task's true reward with the job's SAC settings and seed: the evaluator's
+    /// reach at each seed, the control beside the learned rewards (`bicql run --true-reward`).
+    SacTrueReward,
 }
 
 impl Method {
@@ -160,7 +163,9 @@ impl Method {
         match self {
             Method::BicqlGated => Some(Preset::Gated),
             Method::BicqlPaper => Some(Preset::Paper),
-            Method::Bc | Method::Valuedice | Method::Dac | Method::Iqlearn | Method::Csil => None,
+            Method::Bc | Method::Valuedice | Method::Dac | Method::Iqlearn | Method::Csil | Method::SacTrueReward => {
+                None
+            }
         }
     }
 }
@@ -390,6 +395,7 @@ impl SweepSpec {
                             dac: with(Method::Dac),
                             iqlearn: with(Method::Iqlearn),
                             csil: with(Method::Csil),
+                            true_reward: with(Method::SacTrueReward),
                         });
                     }
                 }
@@ -403,7 +409,8 @@ impl SweepSpec {
     pub fn plan(&self, job: &Job) -> Result<RunPlan, String> {
         let mut plan = RunPlan::new(job.task, job.trajectories, self.budget, job.preset, job.seed)
             .with_baselines(job.valuedice, job.dac)
-            .with_reward_peers(job.iqlearn, job.csil);
+            .with_reward_peers(job.iqlearn, job.csil)
+            .with_true_reward_control(job.true_reward);
         plan.reward_scaling = self.reward_scaling;
         if !job.bc {
             plan.bc = None;
@@ -481,6 +488,8 @@ pub struct Job {
     pub iqlearn: bool,
     /// Whether CSIL (and SAC on its reward) runs in this job.
     pub csil: bool,
+    /// Whether SAC on the true reward (the control) runs in this job.
+    pub true_reward: bool,
 }
 
 /// What `job.json` holds: every learner's configuration of the job (None: not run).
@@ -501,6 +510,9 @@ struct JobRecord {
     iqlearn: Option<IqLearnConfig>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     csil: Option<CsilConfig>,
+    // Absent (false) in the job.json of sweeps from before the control.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    true_reward_control: bool,
 }
 
 impl JobRecord {
@@ -518,6 +530,7 @@ impl JobRecord {
             dac: plan.dac.clone(),
             iqlearn: plan.iqlearn.clone(),
             csil: plan.csil.clone(),
+            true_reward_control: plan.true_reward_control,
         }
     }
 }
@@ -1215,6 +1228,21 @@ mod tests {
         assert_eq!(plan.valuedice.as_ref().map(|v| v.steps), Some(50));
         assert!(plan.bc.is_none() && plan.dac.is_none());
         assert_eq!(plan.setting(), "gated", "the preset's fields are untouched");
+    }
+
+    #[test]
+    fn sac_on_the_true_reward_is_a_method_run_in_the_first_presets_job() {
+        let s = spec("methods = [\"bicql-gated\", \"bicql-paper\", \"sac-true-reward\"]").unwrap();
+        let jobs = s.jobs();
+        let (gated, paper) = (&jobs[0], &jobs[1]);
+        assert!(gated.true_reward && !paper.true_reward, "one control per cell and seed");
+        let plan = s.plan(gated).unwrap();
+        assert!(plan.true_reward_control && plan.stages().contains(&crate::pipeline::Stage::TrueReward));
+        assert!(!s.plan(paper).unwrap().true_reward_control);
+        // The control adds to job.json only when it runs: earlier sweeps' records compare equal.
+        let plain = spec("methods = [\"bicql-gated\"]").unwrap();
+        let record = serde_json::to_string(&JobRecord::of(&plain.plan(&plain.jobs()[0]).unwrap())).unwrap();
+        assert!(!record.contains("true_reward_control"), "{record}");
     }
 
     #[test]
