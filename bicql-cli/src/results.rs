@@ -43,12 +43,12 @@ pub fn run(args: ResultsArgs) -> anyhow::Result<ExitCode> {
 /// The markdown table of `rows` (folder, result).
 pub fn table(rows: &[(String, &RunResult)]) -> String {
     let mut m = String::new();
-    let _ = writeln!(m, "| task | trajectories | seed | budget | demos in SAC's batches | reward learner | reward audit (smallest margin) | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | IQ-Learn policy normalised | SAC on IQ-Learn r normalised | SAC on CSIL r normalised | run |");
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(m, "| task | trajectories | seed | budget | demos in SAC's batches | reward learner | reward audit (smallest margin) | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | IQ-Learn policy normalised | SAC on IQ-Learn r normalised | SAC on CSIL r normalised | SAC on the true r, same seed (control) normalised | run |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (dir, r) in rows {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | `{}` |",
+            "| {} | {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | `{}` |",
             r.task,
             r.trajectories,
             r.seed,
@@ -72,6 +72,7 @@ pub fn table(rows: &[(String, &RunResult)]) -> String {
             r.iqlearn_policy_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
             r.iqlearn_sac_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
             r.csil_sac_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
+            r.true_reward_control_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
             dir
         );
     }
