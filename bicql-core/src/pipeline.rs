@@ -522,15 +522,9 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 on_event(RunEvent::Agent(p))
             })?)
         })?;
-        control_curve = eval_curve(&control_dir);
-        let r = s.last_eval.map_or(f64::NAN, |e| e.1);
-        on_event(RunEvent::Finished(StageOutcome::Policy {
-            stage: Stage::TrueReward,
-            env_steps: s.env_steps,
-            final_return: r,
-            normalised_score: score(r),
-        }));
-        s.last_eval.map(|e| (e.1, e.2))
+        let last;
+        (last, control_curve) = agent_finished(Stage::TrueReward, &control_dir, &s, &score, on_event);
+        last
     } else {
         None
     };
@@ -588,15 +582,9 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                     on_event(RunEvent::Agent(p))
                 })?)
             })?;
-            dac_curve = eval_curve(&dac_dir);
-            let r = s.last_eval.map_or(f64::NAN, |e| e.1);
-            on_event(RunEvent::Finished(StageOutcome::Policy {
-                stage: Stage::Dac,
-                env_steps: s.env_steps,
-                final_return: r,
-                normalised_score: score(r),
-            }));
-            s.last_eval.map(|e| (e.1, e.2))
+            let last;
+            (last, dac_curve) = agent_finished(Stage::Dac, &dac_dir, &s, &score, on_event);
+            last
         }
     };
 
@@ -619,14 +607,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 &mut |p| on_event(RunEvent::Agent(p)),
             )?)
         })?;
-        let r = s.last_eval.map_or(f64::NAN, |e| e.1);
-        on_event(RunEvent::Finished(StageOutcome::Policy {
-            stage,
-            env_steps: s.env_steps,
-            final_return: r,
-            normalised_score: score(r),
-        }));
-        Ok::<_, PipelineError>((s.last_eval.map(|e| (e.1, e.2)), eval_curve(dir)))
+        Ok::<_, PipelineError>(agent_finished(stage, dir, &s, &score, on_event))
     };
     // Each other reward goes through the audit as SAC saw it, with this run's BC policy, the SAC
     // policy trained on it (and IQ-Learn's own policy) in the bank; `<stage>/audit.json`.
@@ -931,6 +912,28 @@ fn finished_sac_or(
 /// Whether a stage's folder holds a checkpoint to resume from.
 fn has_checkpoint(dir: &Path) -> Result<bool, StoreError> {
     Ok(store::Checkpoints::new(dir.join("checkpoints")).latest()?.is_some())
+}
+
+/// An online agent's last evaluation `(mean, std)` and its evaluation curve `(env step, mean)`.
+type AgentResult = (Option<(f64, f64)>, Vec<(u64, f64)>);
+
+/// An online agent's stage (SAC on some reward, DAC) is done: tells the caller its last
+/// evaluation and returns that evaluation's `(mean, std)` and the run's evaluation curve.
+fn agent_finished(
+    stage: Stage,
+    dir: &Path,
+    summary: &SacSummary,
+    score: &dyn Fn(f64) -> f64,
+    on_event: &mut dyn FnMut(RunEvent<'_>),
+) -> AgentResult {
+    let r = summary.last_eval.map_or(f64::NAN, |e| e.1);
+    on_event(RunEvent::Finished(StageOutcome::Policy {
+        stage,
+        env_steps: summary.env_steps,
+        final_return: r,
+        normalised_score: score(r),
+    }));
+    (summary.last_eval.map(|e| (e.1, e.2)), eval_curve(dir))
 }
 
 /// `(env step, mean true return)` of a SAC run's evaluations (its `evals.csv`; empty when there
