@@ -104,43 +104,36 @@ fn plan(args: &RunArgs) -> anyhow::Result<RunPlan> {
     plan.reward_scaling = args.reward_scaling;
     // A file that does not name a seed takes --seed (as the budget's configurations do), so
     // `--seed 3 --sac-config F` is seed 3 whatever F leaves out.
-    let read = |path: &Option<PathBuf>| -> anyhow::Result<Option<serde_json::Value>> {
+    fn read<T: serde::de::DeserializeOwned>(path: &Option<PathBuf>, seed: u64) -> anyhow::Result<Option<T>> {
         let Some(path) = path else { return Ok(None) };
         let mut fields: serde_json::Value = store::read_json(path)?;
         let object = fields
             .as_object_mut()
             .ok_or_else(|| anyhow::anyhow!("{}: expected a JSON object of configuration fields", path.display()))?;
-        object.entry("seed").or_insert(args.seed.into());
-        Ok(Some(fields))
-    };
-    fn parse<T: serde::de::DeserializeOwned>(
-        fields: Option<serde_json::Value>,
-        path: &Option<PathBuf>,
-    ) -> anyhow::Result<Option<T>> {
-        let (Some(fields), Some(path)) = (fields, path) else { return Ok(None) };
+        object.entry("seed").or_insert(seed.into());
         Ok(Some(serde_json::from_value(fields).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?))
     }
-    if let Some(c) = parse(read(&args.irl_config)?, &args.irl_config)? {
+    if let Some(c) = read(&args.irl_config, args.seed)? {
         plan.irl = c;
     }
-    if let Some(c) = parse(read(&args.sac_config)?, &args.sac_config)? {
+    if let Some(c) = read(&args.sac_config, args.seed)? {
         plan.sac = c;
     }
     if args.no_bc {
         plan.bc = None;
-    } else if let Some(c) = parse(read(&args.bc_config)?, &args.bc_config)? {
+    } else if let Some(c) = read(&args.bc_config, args.seed)? {
         plan.bc = Some(c);
     }
-    if let Some(c) = parse(read(&args.valuedice_config)?, &args.valuedice_config)? {
+    if let Some(c) = read(&args.valuedice_config, args.seed)? {
         plan.valuedice = Some(c);
     }
-    if let Some(c) = parse(read(&args.dac_config)?, &args.dac_config)? {
+    if let Some(c) = read(&args.dac_config, args.seed)? {
         plan.dac = Some(c);
     }
-    if let Some(c) = parse(read(&args.iqlearn_config)?, &args.iqlearn_config)? {
+    if let Some(c) = read(&args.iqlearn_config, args.seed)? {
         plan.iqlearn = Some(c);
     }
-    if let Some(c) = parse(read(&args.csil_config)?, &args.csil_config)? {
+    if let Some(c) = read(&args.csil_config, args.seed)? {
         plan.csil = Some(c);
     }
     Ok(plan)
