@@ -512,8 +512,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     // 3b. The control: SAC on the true reward with the same configuration and seed (never with
     // the demonstrations in its batches: it measures the evaluator alone).
     let control_dir = out.join("true-reward");
-    let mut control_curve = Vec::new();
-    let control_final = if plan.true_reward_control {
+    let (control_final, control_curve) = if plan.true_reward_control {
         let config = SacConfig { demonstration_share: 0.0, ..plan.sac.clone() };
         let s = finished_sac_or(&control_dir, config.total_steps, || {
             on_event(RunEvent::Training { stage: Stage::TrueReward, total: config.total_steps });
@@ -522,11 +521,9 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 on_event(RunEvent::Agent(p))
             })?)
         })?;
-        let last;
-        (last, control_curve) = agent_finished(Stage::TrueReward, &control_dir, &s, &score, on_event);
-        last
+        agent_finished(Stage::TrueReward, &control_dir, &s, &score, on_event)
     } else {
-        None
+        (None, Vec::new())
     };
 
     // 4. Behavioural cloning on the same demonstrations (seconds to a minute).
@@ -571,9 +568,8 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
 
     // 6. Online DAC on the same demonstrations and env-step budget.
     let dac_dir = out.join("dac");
-    let mut dac_curve = Vec::new();
-    let dac_final = match &plan.dac {
-        None => None,
+    let (dac_final, dac_curve) = match &plan.dac {
+        None => (None, Vec::new()),
         Some(config) => {
             let s = finished_sac_or(&dac_dir, plan.sac.total_steps, || {
                 on_event(RunEvent::Training { stage: Stage::Dac, total: plan.sac.total_steps });
@@ -582,9 +578,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                     on_event(RunEvent::Agent(p))
                 })?)
             })?;
-            let last;
-            (last, dac_curve) = agent_finished(Stage::Dac, &dac_dir, &s, &score, on_event);
-            last
+            agent_finished(Stage::Dac, &dac_dir, &s, &score, on_event)
         }
     };
 
