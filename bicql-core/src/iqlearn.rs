@@ -33,8 +33,8 @@
 use crate::dataset::Dataset;
 use crate::eval::{evaluate_summary, EVAL_SEED_BASE};
 use crate::nn::{
-    strip_prefix, with_prefix, Activation, Adam, AdamConfig, GradMode, Init, InputGrad, Mlp, MlpGrads, MlpTape,
-    NamedTensor, NnError, PolicySample,
+    strip_prefix, threads::keep_workers_awake, with_prefix, Activation, Adam, AdamConfig, GradMode, Init, InputGrad,
+    Mlp, MlpGrads, MlpTape, NamedTensor, NnError, PolicySample,
 };
 use crate::policy::Policy;
 use crate::reward::{RewardModel, RewardNets, SoftQReward};
@@ -275,8 +275,15 @@ impl Learner {
         Ok(())
     }
 
-    /// One critic step, then one actor step, on the batch `rows` of `data`.
+    /// One critic step, then one actor step, on the batch `rows` of `data`. The pool's other
+    /// workers wait for the GEMMs' splits awake, as in SAC's update ([`keep_workers_awake`]): a
+    /// parked worker takes about one layer's time to wake. Which thread runs a job never changes
+    /// what it computes.
     fn step(&mut self, data: &Dataset, rows: &[usize], rng: &mut ChaCha8Rng) -> Result<StepStats, NnError> {
+        keep_workers_awake(|| self.step_awake(data, rows, rng))
+    }
+
+    fn step_awake(&mut self, data: &Dataset, rows: &[usize], rng: &mut ChaCha8Rng) -> Result<StepStats, NnError> {
         let n = rows.len();
         let (o, d) = (data.obs_dim, data.act_dim);
         let (gamma, alpha) = (self.config.gamma, self.config.alpha);
