@@ -2,6 +2,7 @@
 
 use bicql_core::pipeline::RunResult;
 use bicql_core::store;
+use bicql_core::timing::Timings;
 use clap::Args;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -36,19 +37,24 @@ pub fn run(args: ResultsArgs) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    print!("{}", table(&rows.iter().map(|(d, r)| (d.display().to_string(), r)).collect::<Vec<_>>()));
+    let rows: Vec<_> = rows
+        .iter()
+        .map(|(d, r)| (d.display().to_string(), r, Timings::read(d).map(|t| t.total().core_s / 3600.0)))
+        .collect();
+    print!("{}", table(&rows));
     Ok(ExitCode::SUCCESS)
 }
 
-/// The markdown table of `rows` (folder, result).
-pub fn table(rows: &[(String, &RunResult)]) -> String {
+/// The markdown table of `rows` (folder, result, core-hours from its `timings.json` where the run
+/// has one).
+pub fn table(rows: &[(String, &RunResult, Option<f64>)]) -> String {
     let mut m = String::new();
-    let _ = writeln!(m, "| task | trajectories | seed | budget | demos in SAC's batches | reward learner | reward audit (smallest margin) | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | IQ-Learn policy normalised | SAC on IQ-Learn r normalised | SAC on CSIL r normalised | SAC on the true r, same seed (control) normalised | run |");
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
-    for (dir, r) in rows {
+    let _ = writeln!(m, "| task | trajectories | seed | budget | demos in SAC's batches | reward learner | reward audit (smallest margin) | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | IQ-Learn policy normalised | SAC on IQ-Learn r normalised | SAC on CSIL r normalised | SAC on the true r, same seed (control) normalised | core-hours | run |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for (dir, r, core_hours) in rows {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | `{}` |",
+            "| {} | {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | `{}` |",
             r.task,
             r.trajectories,
             r.seed,
@@ -73,6 +79,7 @@ pub fn table(rows: &[(String, &RunResult)]) -> String {
             r.iqlearn_sac_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
             r.csil_sac_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
             r.true_reward_control_normalised_score.map_or("-".into(), |v| format!("{v:.1}")),
+            core_hours.map_or("-".into(), |h| format!("{h:.2}")),
             dir
         );
     }

@@ -418,6 +418,30 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     let out = bicql(&["results", &p(&report_dir), &p(&dir.join("unfinished"))]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("| hopper | 2 | 0 |") && stderr(&out).contains("unfinished"), "{}", stdout(&out));
+    // Where the time went: every stage that ran, in order, in timings.json, the report and the table.
+    let timings = bicql_core::timing::Timings::read(&report_dir).expect("timings.json");
+    let names: Vec<&str> = timings.stages.iter().map(|s| s.0.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "demonstrations",
+            "irl",
+            "sac",
+            "bc",
+            "valuedice",
+            "dac",
+            "iqlearn",
+            "iqlearn/sac",
+            "csil",
+            "csil/sac",
+            "audit, figure and clip"
+        ]
+    );
+    assert!(timings.stages.iter().all(|(_, t)| t.wall_s >= 0.0 && t.core_s >= t.wall_s), "{timings:?}");
+    assert!(timings.by_stage()["sac"].wall_s > 0.1, "SAC's 3000 env steps take time: {timings:?}");
+    assert!(report.contains("## Where the time went") && report.contains("| `dac` |"), "{report}");
+    let core_hours = format!("| {:.2} | `{}` |", timings.total().core_s / 3600.0, report_dir.display());
+    assert!(stdout(&out).contains("core-hours |") && stdout(&out).contains(&core_hours), "{}", stdout(&out));
     let json: serde_json::Value =
         serde_json::from_str(stdout(&bicql(&["results", "--json", &p(&report_dir)])).trim()).unwrap();
     assert_eq!(json["reward_scaling"], "non-negative");
@@ -521,6 +545,10 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     let out = main_job();
     assert!(out.status.success());
     assert_eq!(std::fs::read(report_dir.join("sac/policy/policy.safetensors")).unwrap(), before);
+    // The second invocation's laps (loading what is done) are added to the same stages.
+    let again = bicql_core::timing::Timings::read(&report_dir).unwrap();
+    assert_eq!(again.stages.len(), timings.stages.len());
+    assert!(again.total().wall_s >= timings.total().wall_s, "{again:?}");
     // Without a shipped expert, the error says how to make one.
     let out = Command::new(env!("CARGO_BIN_EXE_bicql"))
         .env("BICQL_ASSETS", dir.join("empty"))

@@ -21,6 +21,7 @@
 //! * [`replay_buffer`]: the ring of transitions off-policy learners sample from.
 //! * [`support`]: the distance to the demonstrations, and the gate that pays a reward only near them.
 //! * [`tensorboard`]: every learner's scalars as TensorBoard event files (written and read by hand).
+//! * [`timing`]: each stage's wall and core seconds in a run folder's `timings.json`, over resumes.
 //! * [`store`]: atomic file writes, JSON and safetensors tensor files.
 //! * [`pipeline`]: the main job (`bicql run`) as a library: plan, stage runner with its resume rules, `result.json`.
 //! * [`reproduce`]: the paper's figures (plotters: SVG and PNG), every seed's curve and the table, from a sweep.
@@ -95,4 +96,5 @@ pub mod store;
 pub mod support;
 pub mod sweep;
 pub mod tensorboard;
+pub mod timing;
 pub mod valuedice;

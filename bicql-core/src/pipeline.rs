@@ -19,7 +19,9 @@
 //!   policies in the bank; `report.md`, `return.svg` and `policy.gif` (a clip of the final policy
 //!   beside the expert, [`crate::render`]; a failure to render is noted in the report, never fatal)
 //!   — what a person reads; every learner's folder has `tensorboard/` ([`crate::tensorboard`]);
-//! * `result.json` — a [`RunResult`], the numbers that `bicql results` and `bicql figures` read.
+//! * `result.json` — a [`RunResult`], the numbers that `bicql results` and `bicql figures` read;
+//! * `timings.json` — each stage's wall and core seconds over every invocation
+//!   ([`crate::timing`]): the one file that differs between two runs of the same seed.
 //!
 //! ```no_run
 //! use bicql_core::{bicql::Preset, budget::Budget, pipeline};
@@ -50,6 +52,7 @@ use crate::policy::{Policy, PolicyError};
 use crate::reward::{EnvReward, RewardError, RewardModel, RewardScaling};
 use crate::sac::{self, SacConfig, SacError, SacSummary, TrainOptions};
 use crate::store::{self, StoreError};
+use crate::timing::StageClock;
 use crate::valuedice::{self, ValueDiceConfig, ValueDiceError, ValueDiceEval, ValueDiceOptions, ValueDiceSummary};
 use bicql_envs::Task;
 use serde::{Deserialize, Serialize};
@@ -432,6 +435,8 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
 
     // One process per run folder (its stages lock their own subfolders too).
     let _lock = store::OutputLock::acquire(out)?;
+    // Each stage's time, over resumes (`timings.json`: a measurement of the machine).
+    let mut clock = StageClock::start(out);
 
     // 1. The demonstrations.
     let data_path = out.join("demonstrations.hdf5");
@@ -458,6 +463,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     let episodes = &data.metadata.episodes;
     let demo_return = episodes.iter().map(|e| e.episode_return).sum::<f64>() / episodes.len().max(1) as f64;
     on_event(RunEvent::Finished(StageOutcome::Demonstrations { transitions: data.len(), mean_return: demo_return }));
+    clock.lap("demonstrations")?;
 
     // 2. The reward (a finished learner resumes to its end at once).
     let irl_dir = out.join("irl");
@@ -478,6 +484,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         expert_log_likelihood: chosen.map(|l| l.expert_log_likelihood),
         held_out_log_likelihood: chosen.and_then(|l| l.held_out_log_likelihood),
     }));
+    clock.lap("irl")?;
 
     // 3. SAC on the learned reward (scaled with its statistics on the data), measured by the true
     // return; with a demonstration_share, the demonstrations (paid the learned reward) fill that
@@ -508,6 +515,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         final_return,
         normalised_score: score(final_return),
     }));
+    clock.lap("sac")?;
 
     // 3b. The control: SAC on the true reward with the same configuration and seed (never with
     // the demonstrations in its batches: it measures the evaluator alone).
@@ -521,7 +529,9 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 on_event(RunEvent::Agent(p))
             })?)
         })?;
-        agent_finished(Stage::TrueReward, &control_dir, &s, &score, on_event)
+        let finished = agent_finished(Stage::TrueReward, &control_dir, &s, &score, on_event);
+        clock.lap("true-reward")?;
+        finished
     } else {
         (None, Vec::new())
     };
@@ -540,6 +550,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 final_return: r,
                 normalised_score: score(r),
             }));
+            clock.lap("bc")?;
             last
         }
     };
@@ -562,6 +573,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 final_return: r,
                 normalised_score: score(r),
             }));
+            clock.lap("valuedice")?;
             last
         }
     };
@@ -578,7 +590,9 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                     on_event(RunEvent::Agent(p))
                 })?)
             })?;
-            agent_finished(Stage::Dac, &dac_dir, &s, &score, on_event)
+            let finished = agent_finished(Stage::Dac, &dac_dir, &s, &score, on_event);
+            clock.lap("dac")?;
+            finished
         }
     };
 
@@ -627,8 +641,10 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
             Ok(iqlearn::train(&data, task, config, &iq_dir, &options, &mut |_| {})?)
         })?;
         iq_policy = s.evals.last().map(|e| (e.mean_return, e.std_return));
+        clock.lap("iqlearn")?;
         (iq_sac, iq_curve) = sac_on(&iq_dir.join("reward"), &iq_dir.join("sac"), Stage::IqLearn, on_event)?;
         iq_audit = Some(audit_peer(&iq_dir.join("reward"), &iq_dir, &[("iqlearn-policy", iq_dir.join("policy"))])?);
+        clock.lap("iqlearn/sac")?;
     }
     let csil_dir = out.join("csil");
     let (mut csil_sac, mut csil_curve, mut csil_audit) = (None, Vec::new(), None);
@@ -638,8 +654,10 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
             let options = CsilOptions { resume: has_checkpoint(&csil_dir)?, stop_at: None };
             Ok(csil::train(&data, task, config, &csil_dir, &options, &mut |_| {})?)
         })?;
+        clock.lap("csil")?;
         (csil_sac, csil_curve) = sac_on(&csil_dir.join("reward"), &csil_dir.join("sac"), Stage::Csil, on_event)?;
         csil_audit = Some(audit_peer(&csil_dir.join("reward"), &csil_dir, &[])?);
+        clock.lap("csil/sac")?;
     }
 
     // The reward audit: the chosen reward as SAC saw it, against the bank, with this run's BC
@@ -705,6 +723,8 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     if let Err(why) = &clip {
         log::warn!("no clip of the final policy: {why}");
     }
+    // The audit, the figure and the clip, timed before the report that prints the times.
+    clock.lap("audit, figure and clip")?;
     let threads = rayon::current_num_threads();
     let result = RunResult {
         task: task.name().into(),
@@ -772,6 +792,12 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         .filter_map(|(name, a)| a.as_ref().map(|a| format!("\n### Audit of {name}\n\n{}", audit::table(a))))
         .collect::<String>()
         + &format!("\n## Reward audit (`audit.json`)\n\n{}", audit::table(&audit_report))
+        + &format!(
+            "\n## Where the time went (`timings.json`)\n\nWall time of each stage over every invocation of \
+             this run (a resume adds its part; work a kill threw away is not counted), and core-hours = wall \
+             time × the thread count (this invocation's: {threads}).\n\n{}",
+            clock.timings().markdown()
+        )
         + &format!(
             "\nReproduce: `{}` (the same thread count gives the same numbers, bit for bit).\n",
             plan.command(threads)

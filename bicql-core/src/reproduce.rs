@@ -24,6 +24,7 @@ use crate::pipeline::{parse_eval_curve, RunResult};
 use crate::stats::mean_sd_sample;
 use crate::store::{self, StoreError};
 use crate::sweep::{SweepDir, SweepError};
+use crate::timing::Timings;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
@@ -56,7 +57,8 @@ pub enum ReproduceError {
 /// One method's run on one seed of one cell.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SeedRun {
-    /// The method: `BiCQL-ML (gated)`, `BiCQL-ML (paper)`, `DAC`, `BC`, `ValueDICE`.
+    /// The method: `BiCQL-ML (gated)`, `BiCQL-ML (paper)`, `DAC`, `BC`, `ValueDICE`, `SAC on
+    /// IQ-Learn's reward`, `IQ-Learn (offline policy)`, `SAC on CSIL's reward`, `SAC on the true reward`.
     pub method: String,
     /// The task's command-line name.
     pub task: String,
@@ -74,6 +76,10 @@ pub struct SeedRun {
     pub expert_return: f64,
     /// The uniform random policy's return (its 0).
     pub random_return: f64,
+    /// Core-hours of the stages that made it, from the job's `timings.json` (none in runs from
+    /// before the file): BiCQL-ML's demonstrations, reward, SAC, audit and report; each
+    /// baseline's own stage; an other reward learner's offline stage and its SAC.
+    pub core_hours: Option<f64>,
 }
 
 impl SeedRun {
@@ -94,36 +100,59 @@ pub fn collect(dir: &SweepDir) -> Result<Vec<SeedRun>, ReproduceError> {
     for job in spec.jobs() {
         let folder = dir.job(&job.id);
         let Ok(r) = store::read_json::<RunResult>(&folder.join("result.json")) else { continue };
+        let timings = Timings::read(&folder)
+            .map(|t| t.by_stage().into_iter().map(|(k, v)| (k.to_string(), v.core_s)).collect::<BTreeMap<_, _>>());
+        let hours =
+            |stages: &[&str]| timings.as_ref().map(|t| stages.iter().filter_map(|s| t.get(*s)).sum::<f64>() / 3600.0);
         let curve = |stage: &str| {
             parse_eval_curve(&std::fs::read_to_string(folder.join(stage).join("evals.csv")).unwrap_or_default())
         };
-        let run = |method: String, curve: Vec<(u64, f64)>, final_return: f64, env_steps: u64| SeedRun {
-            method,
-            task: r.task.clone(),
-            trajectories: r.trajectories,
-            seed: r.seed,
-            curve,
-            final_return,
-            env_steps,
-            expert_return: r.expert_return,
-            random_return: r.random_return,
-        };
-        runs.push(run(format!("BiCQL-ML ({})", job.preset.name()), curve("sac"), r.final_return, r.env_steps));
-        if let Some(f) = r.dac_final_return {
-            let c = curve("dac");
+        let run =
+            |method: String, curve: Vec<(u64, f64)>, final_return: f64, env_steps: u64, stages: &[&str]| SeedRun {
+                core_hours: hours(stages),
+                method,
+                task: r.task.clone(),
+                trajectories: r.trajectories,
+                seed: r.seed,
+                curve,
+                final_return,
+                env_steps,
+                expert_return: r.expert_return,
+                random_return: r.random_return,
+            };
+        let bicql_stages = ["demonstrations", "irl", "sac", "audit, figure and clip"];
+        runs.push(run(
+            format!("BiCQL-ML ({})", job.preset.name()),
+            curve("sac"),
+            r.final_return,
+            r.env_steps,
+            &bicql_stages,
+        ));
+        let mut online = |method: &str, stage: &str, f: f64, stages: &[&str]| {
+            let c = curve(stage);
             let steps = c.last().map_or(r.env_steps, |p| p.0);
-            runs.push(run("DAC".into(), c, f, steps));
+            runs.push(run(method.into(), c, f, steps, stages));
+        };
+        if let Some(f) = r.dac_final_return {
+            online("DAC", "dac", f, &["dac"]);
         }
         if let Some(f) = r.true_reward_control_final_return {
-            let c = curve("true-reward");
-            let steps = c.last().map_or(r.env_steps, |p| p.0);
-            runs.push(run("SAC on the true reward".into(), c, f, steps));
+            online("SAC on the true reward", "true-reward", f, &["true-reward"]);
+        }
+        if let Some(f) = r.iqlearn_sac_final_return {
+            online("SAC on IQ-Learn's reward", "iqlearn/sac", f, &["iqlearn", "iqlearn/sac"]);
+        }
+        if let Some(f) = r.csil_sac_final_return {
+            online("SAC on CSIL's reward", "csil/sac", f, &["csil", "csil/sac"]);
         }
         if let Some(f) = r.bc_final_return {
-            runs.push(run("BC".into(), Vec::new(), f, 0));
+            runs.push(run("BC".into(), Vec::new(), f, 0, &["bc"]));
         }
         if let Some(f) = r.valuedice_final_return {
-            runs.push(run("ValueDICE".into(), Vec::new(), f, 0));
+            runs.push(run("ValueDICE".into(), Vec::new(), f, 0, &["valuedice"]));
+        }
+        if let Some(f) = r.iqlearn_policy_final_return {
+            runs.push(run("IQ-Learn (offline policy)".into(), Vec::new(), f, 0, &["iqlearn"]));
         }
     }
     if runs.is_empty() {
@@ -141,6 +170,9 @@ fn colour(method: &str) -> RGBColor {
         "BC" => RGBColor(0xff, 0x7f, 0x0e),
         "ValueDICE" => RGBColor(0x94, 0x67, 0xbd),
         "SAC on the true reward" => RGBColor(0xbc, 0xbd, 0x22),
+        "SAC on IQ-Learn's reward" => RGBColor(0xe3, 0x77, 0xc2),
+        "IQ-Learn (offline policy)" => RGBColor(0xf7, 0xb6, 0xd2),
+        "SAC on CSIL's reward" => RGBColor(0x9e, 0xda, 0xe5),
         "expert" => RGBColor(0x2c, 0xa0, 0x2c),
         "random" => RGBColor(0xd6, 0x27, 0x28),
         _ => RGBColor(0x7f, 0x7f, 0x7f),
@@ -278,15 +310,19 @@ pub fn curves_csv(runs: &[SeedRun]) -> String {
 }
 
 /// The markdown table: per regime, task and method, the final normalised score (mean ± sample
-/// std over seeds), env steps to 90 % of the expert, and env steps used.
+/// std over seeds), env steps to 90 % of the expert, env steps used and core-hours per seed; then
+/// the core-hours of the whole sweep.
 fn table(grid: &BTreeMap<usize, BTreeMap<&str, Methods<'_>>>) -> String {
     let mut m = String::from(
         "Final normalised score 100·(R − R_random)/(R_expert − R_random) of the last evaluation, mean ± std \
          over seeds (sample std); env steps to 90: the first evaluation at a normalised score of 90, median over \
-         the seeds that reached it (how many did, in brackets); env steps used: per seed (offline methods: 0).\n\n\
-         | trajectories | task | method | seeds | final normalised | env steps to 90 | env steps used |\n\
-         |---|---|---|---|---|---|---|\n",
+         the seeds that reached it (how many did, in brackets); env steps used: per seed (offline methods: 0); \
+         core-hours: mean per seed, from the jobs' `timings.json` (wall time × threads of the stages that made \
+         the method's result).\n\n\
+         | trajectories | task | method | seeds | final normalised | env steps to 90 | env steps used | core-hours per seed |\n\
+         |---|---|---|---|---|---|---|---|\n",
     );
+    let (mut sweep_hours, mut timed, mut all) = (0.0, 0, 0);
     for (trajectories, tasks) in grid {
         for (task, methods) in tasks {
             for (method, seeds) in methods {
@@ -302,13 +338,25 @@ fn table(grid: &BTreeMap<usize, BTreeMap<&str, Methods<'_>>>) -> String {
                     format!("{} ({}/{})", reached[reached.len() / 2], reached.len(), seeds.len())
                 };
                 let used = seeds.iter().map(|s| s.env_steps).max().unwrap_or(0);
+                let hours: Vec<f64> = seeds.iter().filter_map(|s| s.core_hours).collect();
+                (sweep_hours, timed, all) =
+                    (sweep_hours + hours.iter().sum::<f64>(), timed + hours.len(), all + seeds.len());
+                let per_seed = if hours.is_empty() {
+                    "-".to_string()
+                } else {
+                    format!("{:.2}", hours.iter().sum::<f64>() / hours.len() as f64)
+                };
                 let _ = writeln!(
                     m,
-                    "| {trajectories} | {task} | {method} | {} | {mean:.1} ± {sd:.1} | {to_90} | {used} |",
+                    "| {trajectories} | {task} | {method} | {} | {mean:.1} ± {sd:.1} | {to_90} | {used} | {per_seed} |",
                     seeds.len()
                 );
             }
         }
+    }
+    if timed > 0 {
+        let _ =
+            writeln!(m, "\nThe sweep took **{sweep_hours:.1} core-hours** ({timed} of its {all} method runs timed).");
     }
     m
 }
@@ -454,6 +502,7 @@ mod tests {
             final_return,
             expert_return: 110.0,
             random_return: 10.0,
+            core_hours: Some(0.5),
         }
     }
 
@@ -469,7 +518,7 @@ mod tests {
             run("BiCQL-ML (gated)", "hopper", 1, vec![(1000, 40.0), (2000, 60.0)], 60.0),
             run("BC", "hopper", 0, Vec::new(), 30.0),
             run("BC", "hopper", 1, Vec::new(), 50.0),
-            run("BiCQL-ML (gated)", "ant", 0, vec![(1000, 10.0), (2000, 20.0)], 20.0),
+            SeedRun { core_hours: None, ..run("BiCQL-ML (gated)", "ant", 0, vec![(1000, 10.0), (2000, 20.0)], 20.0) },
         ];
         let out = std::env::temp_dir().join(format!("bicql-reproduce-test-{}", std::process::id()));
         let written = write_all(&runs, &out).unwrap();
@@ -487,16 +536,18 @@ mod tests {
         assert!(csv.contains("BiCQL-ML (gated),hopper,1,1,2000,60,50\n"), "{csv}");
         // Hopper's learner: normalised 90 and 50 → 70 ± 28.3; seed 0 reached 90 at 2000 env steps.
         assert!(
-            written.table.contains("| 1 | hopper | BiCQL-ML (gated) | 2 | 70.0 ± 28.3 | 2000 (1/2) | 2000 |"),
+            written.table.contains("| 1 | hopper | BiCQL-ML (gated) | 2 | 70.0 ± 28.3 | 2000 (1/2) | 2000 | 0.50 |"),
             "{}",
             written.table
         );
         assert!(written.table.contains("| 1 | hopper | BC | 2 | 30.0 ± 14.1 | - (offline) | 0 |"), "{}", written.table);
         assert!(
-            written.table.contains("| 1 | ant | BiCQL-ML (gated) | 1 | 10.0 ± 0.0 | not reached (0/1) |"),
+            written.table.contains("| 1 | ant | BiCQL-ML (gated) | 1 | 10.0 ± 0.0 | not reached (0/1) | 2000 | - |"),
             "{}",
             written.table
         );
+        // Four of the five method runs carry their timings (0.5 core-hours each).
+        assert!(written.table.contains("The sweep took **2.0 core-hours** (4 of its 5 method runs timed)."));
         std::fs::remove_dir_all(&out).unwrap();
     }
 }

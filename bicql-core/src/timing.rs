@@ -1,0 +1,192 @@
+//! Where a run's time goes: the wall-clock and core seconds of each stage of a [`bicql
+//! run`](crate::pipeline::run), in the run folder's `timings.json`, so that what a grid cell or a
+//! sweep costs is read off the runs that made it rather than estimated.
+//!
+//! A [`StageClock`] takes laps: each lap's time goes to the stage that just ended, and the file is
+//! rewritten (atomically) after every lap. A resumed run adds its laps to the file's, so the
+//! totals are those of the whole run; the part of a stage that a kill threw away (the steps after
+//! its last checkpoint) is not counted, and a stage found finished adds only the seconds it took
+//! to load it. Core seconds are wall seconds × the thread count of the pool: what the run held,
+//! which on two threads is more than it kept busy. `timings.json` measures the machine, not the
+//! result, so it is the one file of a run folder that differs between two runs of the same seed.
+//!
+//! ```
+//! use bicql_core::timing::StageClock;
+//! let dir = std::env::temp_dir().join(format!("bicql-timing-doc-{}", std::process::id()));
+//! std::fs::create_dir_all(&dir)?;
+//! let mut clock = StageClock::start(&dir);
+//! clock.lap("irl")?;
+//! clock.lap("sac")?;
+//! let again = StageClock::start(&dir); // a resumed run keeps the earlier laps
+//! assert_eq!(again.timings().stages.len(), 2);
+//! assert!(again.timings().total().core_s >= 0.0);
+//! # std::fs::remove_dir_all(&dir)?;
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use crate::store::{self, StoreError};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The file's name in a run folder.
+pub const TIMINGS_FILE: &str = "timings.json";
+
+/// One stage's time, summed over every invocation that worked on it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageTime {
+    /// Wall-clock seconds.
+    pub wall_s: f64,
+    /// Wall-clock seconds × the pool's thread count in each lap.
+    pub core_s: f64,
+}
+
+/// `timings.json`: each stage's time, in the order the stages first ran.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    /// Stage name (the stage's folder: `irl`, `sac`, `dac`, `iqlearn/sac`, …) → its time.
+    pub stages: Vec<(String, StageTime)>,
+}
+
+impl Timings {
+    /// Reads a run folder's `timings.json`; `None` when there is none or it cannot be read (runs
+    /// from before the file existed).
+    pub fn read(run: &Path) -> Option<Timings> {
+        store::read_json(&run.join(TIMINGS_FILE)).ok()
+    }
+
+    /// The sum over the stages.
+    pub fn total(&self) -> StageTime {
+        self.stages.iter().fold(StageTime::default(), |t, (_, s)| StageTime {
+            wall_s: t.wall_s + s.wall_s,
+            core_s: t.core_s + s.core_s,
+        })
+    }
+
+    /// The stages' times by name (a stage listed twice is summed).
+    pub fn by_stage(&self) -> BTreeMap<&str, StageTime> {
+        let mut out = BTreeMap::<&str, StageTime>::new();
+        for (name, t) in &self.stages {
+            let e = out.entry(name.as_str()).or_default();
+            e.wall_s += t.wall_s;
+            e.core_s += t.core_s;
+        }
+        out
+    }
+
+    /// A markdown table: each stage's wall time, its share and its core-hours, and the total.
+    pub fn markdown(&self) -> String {
+        let total = self.total();
+        let mut m = String::from("| stage | wall time | share | core-hours |\n|---|---|---|---|\n");
+        for (name, t) in &self.stages {
+            let share = if total.wall_s > 0.0 { 100.0 * t.wall_s / total.wall_s } else { 0.0 };
+            let _ = writeln!(m, "| `{name}` | {} | {share:.0} % | {:.2} |", clock_text(t.wall_s), t.core_s / 3600.0);
+        }
+        let _ = writeln!(m, "| **in all** | **{}** | | **{:.2}** |", clock_text(total.wall_s), total.core_s / 3600.0);
+        m
+    }
+}
+
+/// `1 h 02 min`, `12 min 05 s` or `42 s`.
+pub fn clock_text(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match (s / 3600, (s % 3600) / 60, s % 60) {
+        (0, 0, sec) => format!("{sec} s"),
+        (0, min, sec) => format!("{min} min {sec:02} s"),
+        (h, min, _) => format!("{h} h {min:02} min"),
+    }
+}
+
+/// Laps of a run's stages, written to `timings.json` after each one.
+#[derive(Debug)]
+pub struct StageClock {
+    path: PathBuf,
+    timings: Timings,
+    since: Instant,
+}
+
+impl StageClock {
+    /// Starts the clock for the run folder `out`, keeping the laps of earlier invocations. A
+    /// `timings.json` that cannot be read is set aside as `timings.json.unreadable` (with a
+    /// warning) and the count starts again: it is a measurement, never a reason to stop a run.
+    pub fn start(out: &Path) -> StageClock {
+        let path = out.join(TIMINGS_FILE);
+        let timings = match std::fs::read(&path) {
+            Err(_) => Timings::default(),
+            Ok(bytes) => serde_json::from_slice(&bytes).unwrap_or_else(|e| {
+                let aside = out.join(format!("{TIMINGS_FILE}.unreadable"));
+                log::warn!("{} is not a timings file ({e}); set aside as {}", path.display(), aside.display());
+                let _ = std::fs::rename(&path, &aside);
+                Timings::default()
+            }),
+        };
+        StageClock { path, timings, since: Instant::now() }
+    }
+
+    /// Gives the time since the last lap (or the start) to `stage` and rewrites the file.
+    pub fn lap(&mut self, stage: &str) -> Result<(), StoreError> {
+        let wall_s = self.since.elapsed().as_secs_f64();
+        let core_s = wall_s * rayon::current_num_threads() as f64;
+        match self.timings.stages.iter_mut().find(|(name, _)| name == stage) {
+            Some((_, t)) => {
+                t.wall_s += wall_s;
+                t.core_s += core_s;
+            }
+            None => self.timings.stages.push((stage.to_string(), StageTime { wall_s, core_s })),
+        }
+        store::write_json(&self.path, &self.timings)?;
+        self.since = Instant::now();
+        Ok(())
+    }
+
+    /// The laps so far, earlier invocations' included.
+    pub fn timings(&self) -> &Timings {
+        &self.timings
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn laps_add_up_over_resumes_and_a_broken_file_is_set_aside() {
+        let dir = std::env::temp_dir().join(format!("bicql-timing-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut clock = StageClock::start(&dir);
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        clock.lap("irl").unwrap();
+        clock.lap("sac").unwrap();
+        let first = clock.timings().clone();
+        assert_eq!(first.stages.iter().map(|s| s.0.as_str()).collect::<Vec<_>>(), ["irl", "sac"]);
+        assert!(first.stages[0].1.wall_s >= 0.02);
+        assert!(first.stages[0].1.core_s >= first.stages[0].1.wall_s);
+
+        // A second invocation adds to the same stages, in the same order.
+        let mut again = StageClock::start(&dir);
+        assert_eq!(again.timings(), &first);
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        again.lap("sac").unwrap();
+        let read = Timings::read(&dir).unwrap();
+        assert_eq!(read.stages.len(), 2);
+        assert!(read.stages[1].1.wall_s >= first.stages[1].1.wall_s + 0.02);
+        let total = read.total();
+        assert!((total.wall_s - read.stages[0].1.wall_s - read.stages[1].1.wall_s).abs() < 1e-9);
+        assert!(read.markdown().contains("| `sac` |") && read.markdown().contains("**in all**"));
+
+        std::fs::write(dir.join(TIMINGS_FILE), b"{ not json").unwrap();
+        let fresh = StageClock::start(&dir);
+        assert!(fresh.timings().stages.is_empty());
+        assert_eq!(std::fs::read(dir.join("timings.json.unreadable")).unwrap(), b"{ not json");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn clock_text_reads_like_a_clock() {
+        assert_eq!(clock_text(42.4), "42 s");
+        assert_eq!(clock_text(725.0), "12 min 05 s");
+        assert_eq!(clock_text(3720.0), "1 h 02 min");
+    }
+}
