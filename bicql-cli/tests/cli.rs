@@ -828,7 +828,12 @@ fn run_with_true_reward_trains_the_control_as_bicql_sac_on_the_true_reward_would
     assert!(report.contains("this run's SAC seed and env steps (`true-reward/`, the control)"), "{report}");
     let control = result["true_reward_control_normalised_score"].as_f64().unwrap();
     let out = bicql(&["results", &p(&run)]);
-    assert!(stdout(&out).contains(&format!(" | {control:.1} | `")), "the control's column: {}", stdout(&out));
+    let core_hours = bicql_core::timing::Timings::read(&run).unwrap().total().core_s / 3600.0;
+    assert!(
+        stdout(&out).contains(&format!(" | {control:.1} | {core_hours:.2} | `")),
+        "the control's column, then the run's core-hours: {}",
+        stdout(&out)
+    );
     // Resumed, the finished control is found finished (the same numbers, nothing trained again).
     let out = bicql(&["--threads", "1"].iter().chain(&args).chain(&config).copied().collect::<Vec<_>>());
     assert!(out.status.success(), "{}", stderr(&out));
