@@ -4,6 +4,7 @@
 
 use crate::run::Printer;
 use bicql_core::sweep::{self, JobState, LocalEvent, LocalOptions, SlurmOptions, SweepDir, SweepSpec, Tally};
+use bicql_core::timing::Timings;
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -193,14 +194,29 @@ fn status(dir: &Path) -> anyhow::Result<ExitCode> {
 fn print_status(dir: &SweepDir) -> anyhow::Result<usize> {
     let states = sweep::status(dir)?;
     let tally = Tally::of(states.iter().map(|(_, s)| s));
-    println!("{}: {tally}", dir.root.display());
-    for (job, state) in &states {
+    // What the jobs cost so far, from their run folders' timings.json (done and started ones).
+    let hours: Vec<Option<f64>> =
+        states.iter().map(|(job, _)| Timings::read(&dir.job(&job.id)).map(|t| t.total().core_s / 3600.0)).collect();
+    let spent: f64 = hours.iter().flatten().sum();
+    let done: Vec<f64> = states
+        .iter()
+        .zip(&hours)
+        .filter_map(|((_, state), h)| matches!(state, JobState::Done(_)).then_some(*h).flatten())
+        .collect();
+    let per_job = if done.is_empty() {
+        String::new()
+    } else {
+        format!(", {:.2} per finished job", done.iter().sum::<f64>() / done.len() as f64)
+    };
+    println!("{}: {tally}; {spent:.2} core-hours so far{per_job}", dir.root.display());
+    for ((job, state), h) in states.iter().zip(&hours) {
         let detail = match state {
             JobState::Done(r) => format!(
-                "normalised score {:.1}, {} env steps{}",
+                "normalised score {:.1}, {} env steps{}{}",
                 r.normalised_score,
                 r.env_steps,
-                r.bc_normalised_score.map_or(String::new(), |b| format!(", BC {b:.1}"))
+                r.bc_normalised_score.map_or(String::new(), |b| format!(", BC {b:.1}")),
+                h.map_or(String::new(), |h| format!(", {h:.2} core-hours"))
             ),
             JobState::Running(how) | JobState::Queued(how) => how.clone(),
             JobState::Failed(f) => format!("{} (log {})", first_line(&f.message), f.log.display()),

@@ -99,6 +99,9 @@ fn a_local_sweep_killed_at_a_worker_and_at_the_coordinator_resumes_to_the_same_r
     assert!(text(&out).contains("[3/3 done, 0 running, 0 failed, 0 pending]"), "{}", text(&out));
     let s = status(&whole);
     assert!(s.contains("3/3 done") && s.matches("\ndone ").count() == 3, "{s}");
+    // What they cost, from each job's timings.json: per job and in all.
+    assert!(s.contains("core-hours so far, ") && s.contains(" per finished job"), "{s}");
+    assert_eq!(s.matches(" core-hours\n").count(), 3, "{s}");
 
     // One worker at a time. SIGKILL the first job's worker after its first SAC checkpoint: the
     // job is reported failed with its log, and the sweep goes on to the next.
