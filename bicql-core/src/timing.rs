@@ -7,8 +7,10 @@
 //! totals are those of the whole run; the part of a stage that a kill threw away (the steps after
 //! its last checkpoint) is not counted, and a stage found finished adds only the seconds it took
 //! to load it. Core seconds are wall seconds × the thread count of the pool: what the run held,
-//! which on two threads is more than it kept busy. `timings.json` measures the machine, not the
-//! result, so it is the one file of a run folder that differs between two runs of the same seed.
+//! which on two threads is more than it kept busy. A run folder begun by a bicql from before this
+//! file existed counts only what ran since (its SAC stages' own `summary.json` `wall_s` has the
+//! whole). `timings.json` measures the machine, not the result, so it is the one file of a run
+//! folder that differs between two runs of the same seed.
 //!
 //! ```
 //! use bicql_core::timing::StageClock;
