@@ -222,6 +222,9 @@ fn reproduce_runs_a_grid_and_writes_its_figures_curves_and_table() {
     let table = std::fs::read_to_string(figures.join("results.md")).unwrap();
     assert!(table.contains("| 1 | hopper | BiCQL-ML (gated) | 2 |") && table.contains("| 2000 |"), "{table}");
     assert!(table.contains("| 1 | hopper | BC | 2 |"), "{table}");
+    // Every job wrote its timings.json: each method's core-hours per seed, and the sweep's in all.
+    assert!(table.contains("core-hours per seed |") && table.contains(" method runs timed)."), "{table}");
+    assert!(!table.contains("| 2000 | - |"), "every online row has its core-hours: {table}");
     // The budget and seeds replace the spec's (the paper's grid at the quick budget, in a dry run).
     let dry = bicql()
         .args(["reproduce", "--budget", "quick", "--seeds", "2", "--out", dir.join("paper").to_str().unwrap()])

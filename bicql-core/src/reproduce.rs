@@ -100,10 +100,11 @@ pub fn collect(dir: &SweepDir) -> Result<Vec<SeedRun>, ReproduceError> {
     for job in spec.jobs() {
         let folder = dir.job(&job.id);
         let Ok(r) = store::read_json::<RunResult>(&folder.join("result.json")) else { continue };
-        let timings = Timings::read(&folder)
-            .map(|t| t.by_stage().into_iter().map(|(k, v)| (k.to_string(), v.core_s)).collect::<BTreeMap<_, _>>());
-        let hours =
-            |stages: &[&str]| timings.as_ref().map(|t| stages.iter().filter_map(|s| t.get(*s)).sum::<f64>() / 3600.0);
+        let timings = Timings::read(&folder);
+        let by_stage = timings.as_ref().map(Timings::by_stage);
+        let hours = |stages: &[&str]| {
+            by_stage.as_ref().map(|t| stages.iter().filter_map(|s| t.get(s)).map(|t| t.core_s).sum::<f64>() / 3600.0)
+        };
         let curve = |stage: &str| {
             parse_eval_curve(&std::fs::read_to_string(folder.join(stage).join("evals.csv")).unwrap_or_default())
         };
