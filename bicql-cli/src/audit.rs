@@ -56,6 +56,11 @@ pub fn run(args: AuditArgs) -> anyhow::Result<ExitCode> {
     for dir in &args.reward {
         models.push(RewardModel::load_for(dir, task)?.scaled(args.reward_scaling));
     }
+    if models.iter().any(|m| m.shaping.is_some()) {
+        // The shaping is paid beside the reward while an agent trains; it moves every policy's
+        // discounted return by the same −E Φ(s₀), so it cannot change how the bank is ranked.
+        eprintln!("bicql audit: the reward's potential shaping is left out (it changes no policy's rank)");
+    }
     let reward = LowestReward::new(models).expect("models of the task's sizes");
     let mut extra = Vec::new();
     for spec in &args.policies {

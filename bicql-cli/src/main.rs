@@ -30,6 +30,7 @@ mod results;
 mod rollout;
 mod run;
 mod sac;
+mod shape;
 mod sweep;
 mod valuedice;
 
@@ -80,6 +81,9 @@ enum Command {
     /// Gate a saved reward by the support of its demonstrations: paid in full near them,
     /// falling toward 0 (the value of ending an episode) away from them.
     Gate(gate::GateArgs),
+    /// Shape a saved reward toward its demonstrations' states: the agent is paid
+    /// γΦ(s') − Φ(s) on top of it while it trains (a slope toward them, the same optimum).
+    Shape(shape::ShapeArgs),
     /// The behavioural-cloning baseline: regress a dataset's expert actions, measure the true return.
     Bc(bc::BcArgs),
     /// The offline ValueDICE baseline: match the expert's state-action distribution, measure the true return.
@@ -135,6 +139,7 @@ fn main() -> ExitCode {
         Command::Irl(args) => irl::run(args),
         Command::Audit(args) => audit::run(args),
         Command::Gate(args) => gate::run(args),
+        Command::Shape(args) => shape::run(args),
         Command::Bc(args) => bc::run(args),
         Command::Valuedice(args) => valuedice::run(args),
         Command::Dac(args) => dac::run(args),

@@ -692,6 +692,40 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
     }
     // The table on the terminal has the same rows.
     assert_eq!(stdout(&out).lines().filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit())).count(), 2);
+
+    // `bicql shape` writes the same reward with the potential beside it; SAC reads it and says so.
+    let shaped = dir.join("shaped");
+    let reward = p(&run.join("reward"));
+    let out = bicql(&["shape", "--reward", &reward, "--data", &p(&data), "--scale", "5", "--out", &p(&shaped)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("potential of scale 5 on 1000 expert states"), "{}", stdout(&out));
+    let card: serde_json::Value = serde_json::from_slice(&std::fs::read(shaped.join("reward.json")).unwrap()).unwrap();
+    assert_eq!(card["shaping"]["scale"], 5.0);
+    assert!(shaped.join("shaping.safetensors").exists());
+    let (sac, sac_config) = (dir.join("sac"), dir.join("sac.json"));
+    let tiny_sac =
+        r#"{"total_steps": 300, "learning_starts": 200, "batch_size": 32, "hidden": [16, 16], "eval_every": 0}"#;
+    std::fs::write(&sac_config, tiny_sac).unwrap();
+    let out = bicql(&[
+        "sac",
+        "--task",
+        "hopper",
+        "--quiet",
+        "--config",
+        &p(&sac_config),
+        "--reward",
+        &p(&shaped),
+        "--out",
+        &p(&sac),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(std::fs::read_to_string(sac.join("config.json")).unwrap().contains("shaped toward the demonstrations"));
+    for (bad, says) in [("0", "--scale must be a positive number"), ("nan", "--scale must be a positive number")] {
+        let out = bicql(&["shape", "--reward", &reward, "--data", &p(&data), "--scale", bad, "--out", &p(&shaped)]);
+        assert!(!out.status.success() && stderr(&out).contains(says), "{}", stderr(&out));
+    }
+    let out = bicql(&["shape", "--reward", &reward, "--data", &p(&data), "--scale", "1", "--out", &reward]);
+    assert!(!out.status.success() && stderr(&out).contains("write the shaped reward to a new folder"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -7,7 +7,9 @@
 //! at once), the expert with Gaussian action noise, and policies that exploited earlier rewards —
 //! and measures each episode twice: by the task's true return and by the learned return under
 //! exactly the convention the agent sees (the same [`RewardSource`], with its scaling, summed
-//! until the episode terminates or times out; a terminated episode earns nothing after).
+//! until the episode terminates or times out; a terminated episode earns nothing after). A
+//! reward's potential shaping ([`crate::shaping`]) is left out: it moves every policy's
+//! discounted return by the same −E Φ(s₀), so it cannot change the ranking the audit measures.
 //!
 //! For each set it reports the true and learned returns, the learned reward per step and the
 //! expert's **margin** over the set:

@@ -23,6 +23,7 @@ use crate::nn::{
     InputGrad, Mlp, MlpGrads, MlpTape, NamedTensor, NnError,
 };
 use crate::reward::{BoundedMlp, RewardModel, RewardNets};
+use crate::shaping::PotentialShaping;
 use crate::soft_value::{self, Proposal};
 use crate::stats::{mean_std, pearson, spearman};
 use crate::store::{self, CheckpointKind, OpenError, RunFolder, Start, StoreError};
@@ -219,6 +220,19 @@ pub struct SupportGate {
     pub occupancy: bool,
 }
 
+/// Potential-based shaping toward the demonstrations' states, put on the saved reward
+/// ([`crate::shaping`]): Φ(s) = β · g(d(s)) with the gate's Cauchy kernel on states, and the agent
+/// is paid F = γ Φ(s') − Φ(s) on top of the reward while it trains (no change of its optimum).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PotentialShapingConfig {
+    /// β, the potential on a demonstration state, in units of the non-negatively scaled reward
+    /// (whose std on the data is 1).
+    pub scale: f64,
+    /// d₀ of the kernel as a multiple of the median distance between demonstration states.
+    pub width: f64,
+}
+
 /// The episodes an occupancy gate is sized for: the tasks' time limit (Gymnasium's 1000 steps).
 pub const EPISODE_STEPS: usize = 1000;
 
@@ -363,6 +377,10 @@ pub struct BiCqlConfig {
     /// The support gate of every saved reward (none: the paper's reward as learned; the
     /// learner itself is the same either way).
     pub support_gate: Option<SupportGate>,
+    /// Potential-based shaping on every saved reward (none: the agent is paid the reward alone).
+    /// Left out of a config file when none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub potential_shaping: Option<PotentialShapingConfig>,
 }
 
 impl Default for BiCqlConfig {
@@ -397,6 +415,7 @@ impl Default for BiCqlConfig {
             probe_size: 1024,
             seed: 0,
             support_gate: None,
+            potential_shaping: None,
         }
     }
 }
@@ -455,6 +474,14 @@ impl BiCqlConfig {
         if let Some(gate) = self.support_gate {
             if !(gate.width.is_finite() && gate.width > 0.0) {
                 return bad("support_gate.width", "must be a positive number");
+            }
+        }
+        if let Some(shaping) = self.potential_shaping {
+            if !(shaping.scale.is_finite() && shaping.scale > 0.0) {
+                return bad("potential_shaping.scale", "must be a positive number");
+            }
+            if !(shaping.width.is_finite() && shaping.width > 0.0) {
+                return bad("potential_shaping.width", "must be a positive number");
             }
         }
         if let Some(bound) = self.reward_bound {
@@ -1260,6 +1287,18 @@ pub fn learn(
             })?,
         ),
     };
+    let shaping = match config.potential_shaping {
+        None => None,
+        Some(c) => Some(
+            RewardModel::demonstration_shaping(data, c.scale, c.width)
+                .map_err(|e| BiCqlError::Config(format!("potential_shaping: {e}")))?
+                .ok_or_else(|| {
+                    BiCqlError::Data(
+                        "potential_shaping: fewer than two distinct expert transitions to fit its states to".into(),
+                    )
+                })?,
+        ),
+    };
     let reward_rows = match config.reward_data {
         RewardData::Expert => &splits.train_expert,
         RewardData::All => &splits.train,
@@ -1308,7 +1347,7 @@ pub fn learn(
         state.history.push(stats.clone());
         // Every iteration's reward, for choosing or ablating the outer loop's length afterwards
         // (written before the checkpoint: a kill in between redoes the iteration identically).
-        reward_model(&learner, data, task_name, config, &support)
+        reward_model(&learner, data, task_name, config, &support, &shaping)
             .save(&out.join("rewards").join(format!("iteration_{:03}", state.iteration)))?;
         match config.reward_selection {
             RewardSelection::Last => state.selected = state.iteration,
@@ -1335,7 +1374,7 @@ pub fn learn(
         let q_meta = BTreeMap::from([("format".to_string(), "bicql critic".to_string())]);
         let q_path = out.join("q").join("q.safetensors");
         if state.selected == state.iteration {
-            reward_model(&learner, data, task_name, config, &support).save(&dir)?;
+            reward_model(&learner, data, task_name, config, &support, &shaping).save(&dir)?;
             store::save_tensors(&q_path, &with_prefix("q", learner.q.named_tensors()), &q_meta)?;
         } else {
             // An earlier iteration's reward and critic, as kept when it was the best.
@@ -1358,20 +1397,21 @@ pub fn learn(
 }
 
 /// The learner's current reward as a saved-reward model, its statistics measured on `data`,
-/// gated by `support` when the configuration asks for it.
+/// gated by `support` and shaped by `shaping` when the configuration asks for them.
 fn reward_model(
     learner: &BiCqlLearner,
     data: &Dataset,
     task: Option<&str>,
     config: &BiCqlConfig,
     support: &Option<Support>,
+    shaping: &Option<PotentialShaping>,
 ) -> RewardModel {
     let json = serde_json::to_value(config).expect("a configuration serialises");
     let nets = match config.reward_bound {
         None => RewardNets::Mlp(learner.reward.clone()),
         Some(bound) => RewardNets::BoundedMlp(BoundedMlp { net: learner.reward.clone(), bound: bound as f32 }),
     };
-    RewardModel::fitted_nets(nets, task, json, data).with_support(support.clone())
+    RewardModel::fitted_nets(nets, task, json, data).with_support(support.clone()).with_shaping(shaping.clone())
 }
 
 fn diverged(folder: &RunFolder<BiCqlConfig>, iteration: usize, what: &str) -> BiCqlError {
@@ -1576,7 +1616,7 @@ mod tests {
         }
         let dir = std::env::temp_dir().join(format!("bicql-bounded-{}", std::process::id()));
         let data = crate::dataset::random_transitions(o, a, 20, &mut ChaCha8Rng::seed_from_u64(4));
-        let model = reward_model(&learner, &data, None, &config, &None);
+        let model = reward_model(&learner, &data, None, &config, &None, &None);
         model.save(&dir).unwrap();
         let mut loaded = RewardModel::load(&dir).unwrap();
         assert_eq!(loaded.card.kind, "bicql_reward_bounded_mlp");

@@ -19,6 +19,7 @@
 //! * [`render`]: clips of episodes (animated GIF) from MuJoCo's renderer, off every training path.
 //! * [`stats`]: means, standard deviations (both conventions, stated), rank correlations.
 //! * [`replay_buffer`]: the ring of transitions off-policy learners sample from.
+//! * [`shaping`]: potential-based shaping toward the demonstrations' states (a slope, no new optimum).
 //! * [`support`]: the distance to the demonstrations, and the gate that pays a reward only near them.
 //! * [`tensorboard`]: every learner's scalars as TensorBoard event files (written and read by hand).
 //! * [`timing`]: each stage's wall and core seconds in a run folder's `timings.json`, over resumes.
@@ -90,6 +91,7 @@ pub mod replay_buffer;
 pub mod reproduce;
 pub mod reward;
 pub mod sac;
+pub mod shaping;
 pub mod soft_value;
 pub mod stats;
 pub mod store;

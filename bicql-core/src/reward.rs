@@ -27,6 +27,7 @@ pub use forms::{BoundedMlp, RewardForm, RewardNets, SoftQReward, StationaryPolic
 use crate::dataset::Dataset;
 use crate::nn::{strip_prefix, with_prefix, Activation, Init, Mlp, MlpTape, NamedTensor, NnError, SquashedGaussian};
 use crate::replay_buffer::{Batch, ReplayBuffer};
+use crate::shaping::{PotentialShaping, ShapingCard};
 use crate::stats::mean_std;
 use crate::store::{self, StoreError};
 use crate::support::{Support, SupportCard, SupportFeatures};
@@ -75,6 +76,14 @@ pub trait RewardSource: Send {
     /// depends on what happened earlier in the episode (the occupancy gate of
     /// [`crate::support`]) starts afresh. Most rewards keep the default, which does nothing.
     fn episode_start(&mut self) {}
+
+    /// Potential-based shaping F = γ Φ(s') − Φ(s) ([`crate::shaping`]) that an agent of
+    /// discount `discount` is paid on top of [`RewardSource::reward`] while it trains, with
+    /// Φ(s') = 0 when the step `terminated`. It changes no policy's rank, so the audit and the
+    /// evaluations leave it out. 0 for a reward without shaping (the default).
+    fn shaping(&mut self, _obs: &[f64], _next_obs: &[f64], _terminated: bool, _discount: f64) -> f64 {
+        0.0
+    }
 
     /// Restores what [`RewardSource::checkpoint`] returned; the error says what does not fit.
     fn restore(&mut self, _tensors: &[NamedTensor], _state: &serde_json::Value) -> Result<(), String> {
@@ -137,6 +146,13 @@ impl RewardSource for LowestReward {
         self.models.iter_mut().for_each(|m| m.episode_start());
     }
 
+    /// The mean of the models' shaping terms: a mean of potentials is a potential, so the
+    /// invariance of [`crate::shaping`] holds for it too.
+    fn shaping(&mut self, obs: &[f64], next_obs: &[f64], terminated: bool, discount: f64) -> f64 {
+        let n = self.models.len() as f64;
+        self.models.iter_mut().map(|m| m.shaping(obs, next_obs, terminated, discount)).sum::<f64>() / n
+    }
+
     fn checkpoint(&self) -> Option<(Vec<NamedTensor>, serde_json::Value)> {
         let parts: Vec<_> = self.models.iter().map(|m| m.checkpoint()).collect();
         parts.iter().any(Option::is_some).then(|| {
@@ -194,6 +210,10 @@ pub struct RewardCard {
     /// points are in `support.safetensors` beside this card.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub support: Option<SupportCard>,
+    /// The potential-based shaping an agent is paid on top of the reward ([`crate::shaping`]),
+    /// when the reward has one; its support's points are in `shaping.safetensors`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shaping: Option<ShapingCard>,
 }
 
 fn is_mlp(form: &RewardForm) -> bool {
@@ -278,6 +298,9 @@ pub struct RewardModel {
     /// g(d) ∈ (0, 1] (meant for [`RewardScaling::NonNegative`], where 0 is the value of ending an
     /// episode).
     pub support: Option<Support>,
+    /// When set, the shaping toward the demonstrations' states that [`RewardSource::shaping`]
+    /// pays an agent while it trains ([`crate::shaping`]).
+    pub shaping: Option<PotentialShaping>,
     /// The occupancy gate's state in the current episode: each point's remaining capacity
     /// (empty until the first step of an episode), and scratch.
     occupancy: Vec<f32>,
@@ -352,9 +375,11 @@ impl RewardModel {
                 min_on_data: 0.0,
                 config,
                 support: None,
+                shaping: None,
             },
             nets,
             support: None,
+            shaping: None,
             occupancy: Vec::new(),
             occupancy_scratch: Vec::new(),
             scaling: RewardScaling::Raw,
@@ -426,6 +451,30 @@ impl RewardModel {
         self
     }
 
+    /// The same model with `shaping` (or none).
+    pub fn with_shaping(mut self, shaping: Option<PotentialShaping>) -> RewardModel {
+        self.card.shaping = shaping.as_ref().map(|s| s.to_parts().0);
+        self.shaping = shaping;
+        self
+    }
+
+    /// The shaping of potential scale `scale` on the states of the expert transitions of `data`,
+    /// its width `width_scale` × their median neighbour distance ([`crate::support`]); `None` with
+    /// fewer than two expert transitions. The error says what is out of range.
+    pub fn demonstration_shaping(
+        data: &Dataset,
+        scale: f64,
+        width_scale: f64,
+    ) -> Result<Option<PotentialShaping>, String> {
+        if !(width_scale.is_finite() && width_scale > 0.0) {
+            return Err(format!("the shaping's width is {width_scale}; it must be a positive number"));
+        }
+        match RewardModel::demonstration_support(data, SupportFeatures::States, width_scale, None) {
+            None => Ok(None),
+            Some(support) => PotentialShaping::new(scale, support).map(Some),
+        }
+    }
+
     /// The support of the expert transitions of `data` (each expert episode a range), with the
     /// features and width scale given; `None` with fewer than two expert transitions.
     /// With `episode_steps`, the occupancy gate for episodes of that many steps.
@@ -476,6 +525,10 @@ impl RewardModel {
         if let Some(support) = &self.support {
             let meta = BTreeMap::from([("format".to_string(), "bicql support".to_string())]);
             store::save_tensors(&dir.join("support.safetensors"), &[support.to_parts().1], &meta)?;
+        }
+        if let Some(shaping) = &self.shaping {
+            let meta = BTreeMap::from([("format".to_string(), "bicql shaping".to_string())]);
+            store::save_tensors(&dir.join("shaping.safetensors"), &[shaping.to_parts().1], &meta)?;
         }
         store::write_json(&dir.join("reward.json"), &self.card)
     }
@@ -639,11 +692,28 @@ impl RewardModel {
                 Some(support)
             }
         };
+        let shaping = match &card.shaping {
+            None => None,
+            Some(shaping_card) => {
+                let path = dir.join("shaping.safetensors");
+                let (tensors, _) = store::load_tensors(&path)?;
+                let shaping = PotentialShaping::from_parts(shaping_card, &tensors)
+                    .map_err(|message| RewardError::Invalid { path: path.clone(), message })?;
+                if shaping.support.dim != card.obs_dim {
+                    return Err(invalid(format!(
+                        "field `shaping` has {} features, the reward's states {}",
+                        shaping.support.dim, card.obs_dim
+                    )));
+                }
+                Some(shaping)
+            }
+        };
         Ok(RewardModel {
             nets,
             card,
             scaling: RewardScaling::Raw,
             support,
+            shaping,
             occupancy: Vec::new(),
             occupancy_scratch: Vec::new(),
             tape: MlpTape::default(),
@@ -699,6 +769,11 @@ impl RewardSource for RewardModel {
                 s.features,
                 s.width
             )
+        }) + &self.shaping.as_ref().map_or(String::new(), |s| {
+            format!(
+                ", shaped toward the demonstrations' states by a potential of scale {} (width {:.3})",
+                s.scale, s.support.width
+            )
         })
     }
 
@@ -721,6 +796,10 @@ impl RewardSource for RewardModel {
             }
             Some(support) => r * support.gate(&support.features_of(obs, action)),
         }
+    }
+
+    fn shaping(&mut self, obs: &[f64], next_obs: &[f64], terminated: bool, discount: f64) -> f64 {
+        self.shaping.as_mut().map_or(0.0, |s| s.shaping(obs, next_obs, terminated, discount))
     }
 
     fn episode_start(&mut self) {

@@ -810,8 +810,9 @@ impl DemonstrationRows {
                     started = true;
                 }
                 let (obs, action, next) = (widen(data.obs(i)), widen(data.action(i)), widen(data.next_obs(i)));
-                let r = reward.reward(&obs, &action, &next, 0.0);
-                buffer.push(&obs, &action, r, &next, data.terminals[i]);
+                let terminal = data.terminals[i];
+                let r = reward.reward(&obs, &action, &next, 0.0) + reward.shaping(&obs, &next, terminal, config.gamma);
+                buffer.push(&obs, &action, r, &next, terminal);
                 data.obs(i).iter().chain(data.action(i)).chain(data.next_obs(i)).for_each(|x| mix(x.to_bits()));
                 mix(data.terminals[i] as u32);
             }
@@ -1278,7 +1279,10 @@ pub fn train_with_demonstrations(
                 explore_sample.action.iter().map(|&a| a as f64).collect()
             };
             let step = env.step(&action)?;
-            let r = reward.reward(&state.obs, &action, &step.obs, step.reward);
+            // What the agent is paid: the reward, and the shaping F = γΦ(s') − Φ(s) of a shaped
+            // reward (crate::shaping); the learned return logged per episode is what was paid.
+            let r = reward.reward(&state.obs, &action, &step.obs, step.reward)
+                + reward.shaping(&state.obs, &step.obs, step.terminated, config.gamma);
 
             // Store: time-outs are not terminal, the target bootstraps through them (and, with
             // absorbing states, through terminal transitions too).

@@ -316,3 +316,46 @@ fn the_gated_preset_saves_a_reward_that_pays_in_full_on_the_demonstrations_and_l
     assert!(err.contains("support.safetensors") || err.contains("support"), "{err}");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn potential_shaping_is_saved_with_the_reward_and_paid_beside_it_not_in_it() {
+    use bicql_core::bicql::{PotentialShapingConfig, Preset};
+    let task = Task::Hopper;
+    let d = data(task);
+    let out = scratch("shaped");
+    let base = BiCqlConfig { outer_iterations: 1, q_steps: 50, reward_steps: 20, ..config() };
+    let shaped = BiCqlConfig {
+        potential_shaping: Some(PotentialShapingConfig { scale: 4.0, width: 3.0 }),
+        ..Preset::Gated.apply(Some(task), base.clone())
+    };
+    learn(&d, Some(task), &shaped, &out.join("shaped"), &LearnOptions::default(), &mut |_| {}).unwrap();
+    let gated = Preset::Gated.apply(Some(task), base);
+    learn(&d, Some(task), &gated, &out.join("gated"), &LearnOptions::default(), &mut |_| {}).unwrap();
+    let load =
+        |name: &str| RewardModel::load(&out.join(name).join("reward")).unwrap().scaled(RewardScaling::NonNegative);
+    let (mut with, mut without) = (load("shaped"), load("gated"));
+    assert!(with.describe().contains("shaped toward the demonstrations' states by a potential of scale 4"));
+    assert_eq!(without.shaping(&[0.0; 11], &[0.0; 11], false, 0.99), 0.0, "no shaping, nothing paid beside");
+    let potential = with.shaping.clone().expect("the shaping is saved");
+    assert_eq!(potential.support.len(), d.expert_indices().len());
+    let f64s = |xs: &[f32]| xs.iter().map(|&v| v as f64).collect::<Vec<f64>>();
+    let i = d.expert_indices()[3];
+    let (s, a, s2) = (f64s(d.obs(i)), f64s(d.action(i)), f64s(d.next_obs(i)));
+    // The reward itself is the gated one (shaping is learned nothing from: same learner, same bits).
+    assert_eq!(with.reward(&s, &a, &s2, 0.0), without.reward(&s, &a, &s2, 0.0));
+    // Beside it: γΦ(s') − Φ(s), with Φ = β on a demonstration state and Φ(terminal) = 0.
+    let mut phi = potential.clone();
+    let (here, next) = (phi.potential(&s), phi.potential(&s2));
+    assert!((here - 4.0).abs() < 1e-4 && (next - 4.0).abs() < 1e-4, "{here} {next}");
+    assert_eq!(with.shaping(&s, &s2, false, 0.9), 0.9 * next - here);
+    assert_eq!(with.shaping(&s, &s2, true, 0.9), -here);
+    // A shaping whose points are missing is refused by the file's name.
+    std::fs::remove_file(out.join("shaped/reward/shaping.safetensors")).unwrap();
+    let err = RewardModel::load(&out.join("shaped/reward")).unwrap_err().to_string();
+    assert!(err.contains("shaping.safetensors"), "{err}");
+    // A shaping scale out of range is refused by the config's field name.
+    let bad = BiCqlConfig { potential_shaping: Some(PotentialShapingConfig { scale: -1.0, width: 3.0 }), ..config() };
+    let err = learn(&d, Some(task), &bad, &out.join("bad"), &LearnOptions::default(), &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("potential_shaping.scale"), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
+}
