@@ -22,6 +22,8 @@ for baseline in bc valuedice dac; do
   if [ -f "$run/$baseline/evals.csv" ]; then cp "$run/$baseline/evals.csv" "$dest/${baseline}_evals.csv"; fi
 done
 rm -rf "$dest/reward" "$dest/policy" "$dest/dac_policy" "$dest/bc_policy"
+# A bank.json names the earlier expert of a run made before it was re-chosen; a run kept now is of the current one.
+rm -f "$dest/bank.json"
 cp -r "$run/irl/reward" "$dest/reward"
 cp -r "$run/sac/policy" "$dest/policy"
 # BC's policy too when the run audited its reward: it is in the audit's bank, so the audit can be re-run.
