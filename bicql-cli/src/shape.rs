@@ -1,5 +1,6 @@
-//! `bicql shape`: a saved reward with potential-based shaping toward its demonstrations' states
-//! (bicql_core::shaping); its gate and networks are kept as they are.
+//! `bicql shape`: a saved reward with potential-based shaping (bicql_core::shaping) — toward its
+//! demonstrations' states (`--data`), or by the soft value of the critic learned with it
+//! (`--critic`); its gate and networks are kept as they are.
 
 use bicql_core::dataset::Dataset;
 use bicql_core::reward::RewardModel;
@@ -12,9 +13,17 @@ pub struct ShapeArgs {
     /// The reward folder to shape.
     #[arg(long)]
     reward: PathBuf,
-    /// The dataset whose expert states (of D_E) the potential is measured to (e.g. RUN/demonstrations.hdf5).
+    /// The dataset whose expert states (of D_E) the distance potential is measured to (e.g.
+    /// RUN/demonstrations.hdf5).
+    #[arg(long, conflicts_with = "critic", required_unless_present = "critic")]
+    data: Option<PathBuf>,
+    /// The critic learned with the reward (RUN/irl/q/q.safetensors): Φ = β × its soft value, in the
+    /// scaled reward's units, instead of the distance potential.
     #[arg(long)]
-    data: PathBuf,
+    critic: Option<PathBuf>,
+    /// The fixed uniform actions of the critic's soft value.
+    #[arg(long, default_value_t = 64)]
+    samples: usize,
     /// Where to write the shaped reward (a new reward folder).
     #[arg(long)]
     out: PathBuf,
@@ -35,11 +44,22 @@ pub fn run(args: ShapeArgs) -> anyhow::Result<ExitCode> {
         args.out.display()
     );
     let model = RewardModel::load(&args.reward)?;
-    let data = Dataset::read_hdf5(&args.data)?;
+    if let Some(critic) = &args.critic {
+        anyhow::ensure!(args.samples >= 1, "--samples must be at least 1");
+        let shaping = model.critic_shaping(critic, args.scale, args.samples)?;
+        println!("potential of {} × the soft value of the critic {}", shaping.scale, critic.display());
+        model.with_shaping(Some(shaping)).save(&args.out)?;
+        println!("shaped reward written to {}", args.out.display());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let Some(data_path) = args.data.as_ref() else {
+        anyhow::bail!("pass --data DEMOS.hdf5 (the distance potential) or --critic Q.safetensors");
+    };
+    let data = Dataset::read_hdf5(data_path)?;
     anyhow::ensure!(
         (data.obs_dim, data.act_dim) == (model.card.obs_dim, model.card.act_dim),
         "{}: the data has {} + {} dimensions, the reward {} takes {} + {}",
-        args.data.display(),
+        data_path.display(),
         data.obs_dim,
         data.act_dim,
         args.reward.display(),
@@ -51,15 +71,17 @@ pub fn run(args: ShapeArgs) -> anyhow::Result<ExitCode> {
         .ok_or_else(|| {
             anyhow::anyhow!(
                 "{}: fewer than two distinct expert transitions to fit the potential to",
-                args.data.display()
+                data_path.display()
             )
         })?;
-    println!(
-        "potential of scale {} on {} expert states, width {:.3} standardised units",
-        shaping.scale,
-        shaping.support.len(),
-        shaping.support.width
-    );
+    if let Some(support) = shaping.support() {
+        println!(
+            "potential of scale {} on {} expert states, width {:.3} standardised units",
+            shaping.scale,
+            support.len(),
+            support.width
+        );
+    }
     let shaped = model.with_shaping(Some(shaping));
     shaped.save(&args.out)?;
     println!("shaped reward written to {}", args.out.display());

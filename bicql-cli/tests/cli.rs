@@ -726,6 +726,35 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
     }
     let out = bicql(&["shape", "--reward", &reward, "--data", &p(&data), "--scale", "1", "--out", &reward]);
     assert!(!out.status.success() && stderr(&out).contains("write the shaped reward to a new folder"));
+    // By the critic learned with the reward: its card names the critic's constants, SAC reads it.
+    let by_critic = dir.join("by-critic");
+    let q = p(&run.join("q/q.safetensors"));
+    let out = bicql(&["shape", "--reward", &reward, "--critic", &q, "--scale", "1", "--out", &p(&by_critic)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let card: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(by_critic.join("reward.json")).unwrap()).unwrap();
+    assert_eq!(card["shaping"]["critic"]["sizes"], serde_json::json!([14, 16, 16, 1]));
+    assert_eq!(card["shaping"]["critic"]["samples"], 64);
+    let sac = dir.join("sac-critic");
+    let out = bicql(&[
+        "sac",
+        "--task",
+        "hopper",
+        "--quiet",
+        "--config",
+        &p(&sac_config),
+        "--reward",
+        &p(&by_critic),
+        "--out",
+        &p(&sac),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(std::fs::read_to_string(sac.join("config.json")).unwrap().contains("its critic's soft value"));
+    // A file that is no critic of this reward is refused by its name.
+    let out = bicql(&["shape", "--reward", &reward, "--critic", &p(&data), "--scale", "1", "--out", &p(&by_critic)]);
+    assert!(!out.status.success() && stderr(&out).contains("demos.hdf5"), "{}", stderr(&out));
+    let out = bicql(&["shape", "--reward", &reward, "--scale", "1", "--out", &p(&by_critic)]);
+    assert!(!out.status.success() && stderr(&out).contains("--data"), "{}", stderr(&out));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -475,6 +475,42 @@ impl RewardModel {
         }
     }
 
+    /// The shaping Φ = β · (V̂_φ(s) − r_min/(1 − γ)) / σ_r with the BiCQL-ML critic φ saved at
+    /// `critic` (a run's `irl/q/q.safetensors`, learned with this reward), V̂ over `samples` fixed
+    /// uniform actions ([`crate::shaping::CriticValue`]); γ, τ and the critic's widths come from the
+    /// card's learner configuration, r_min and σ_r from its statistics on the data.
+    pub fn critic_shaping(&self, critic: &Path, scale: f64, samples: usize) -> Result<PotentialShaping, RewardError> {
+        let invalid = |message: String| RewardError::Invalid { path: critic.to_path_buf(), message };
+        let config = &self.card.config;
+        let (gamma, temperature) = (config["gamma"].as_f64(), config["temperature"].as_f64());
+        let hidden: Option<Vec<usize>> =
+            config["hidden"].as_array().map(|h| h.iter().filter_map(|w| w.as_u64().map(|w| w as usize)).collect());
+        let (Some(gamma), Some(temperature), Some(hidden)) = (gamma, temperature, hidden) else {
+            return Err(invalid(
+                "the reward's card has no BiCQL-ML configuration (gamma, temperature, hidden): a critic potential \
+                 needs the critic learned with a BiCQL-ML reward"
+                    .into(),
+            ));
+        };
+        if !(0.0..1.0).contains(&gamma) {
+            return Err(invalid(format!("the reward's card has gamma {gamma}; the potential needs one in [0, 1)")));
+        }
+        let (o, a) = (self.card.obs_dim, self.card.act_dim);
+        let sizes: Vec<usize> = std::iter::once(o + a).chain(hidden).chain([1]).collect();
+        let card = crate::shaping::CriticCard {
+            sizes,
+            samples,
+            seed: 0,
+            temperature,
+            offset: self.card.min_on_data / (1.0 - gamma),
+            unit: self.card.std_on_data,
+        };
+        let (tensors, _) = store::load_tensors(critic)?;
+        let value =
+            crate::shaping::CriticValue::from_tensors(&strip_prefix("q", &tensors), card, a).map_err(invalid)?;
+        PotentialShaping::from_critic(scale, value).map_err(invalid)
+    }
+
     /// The support of the expert transitions of `data` (each expert episode a range), with the
     /// features and width scale given; `None` with fewer than two expert transitions.
     /// With `episode_steps`, the occupancy gate for episodes of that many steps.
@@ -528,7 +564,7 @@ impl RewardModel {
         }
         if let Some(shaping) = &self.shaping {
             let meta = BTreeMap::from([("format".to_string(), "bicql shaping".to_string())]);
-            store::save_tensors(&dir.join("shaping.safetensors"), &[shaping.to_parts().1], &meta)?;
+            store::save_tensors(&dir.join("shaping.safetensors"), &shaping.to_parts().1, &meta)?;
         }
         store::write_json(&dir.join("reward.json"), &self.card)
     }
@@ -697,12 +733,13 @@ impl RewardModel {
             Some(shaping_card) => {
                 let path = dir.join("shaping.safetensors");
                 let (tensors, _) = store::load_tensors(&path)?;
-                let shaping = PotentialShaping::from_parts(shaping_card, &tensors)
+                let shaping = PotentialShaping::from_parts(shaping_card, &tensors, card.act_dim)
                     .map_err(|message| RewardError::Invalid { path: path.clone(), message })?;
-                if shaping.support.dim != card.obs_dim {
+                if shaping.obs_dim() != card.obs_dim {
                     return Err(invalid(format!(
-                        "field `shaping` has {} features, the reward's states {}",
-                        shaping.support.dim, card.obs_dim
+                        "field `shaping` has {} state features, the reward's states {}",
+                        shaping.obs_dim(),
+                        card.obs_dim
                     )));
                 }
                 Some(shaping)
@@ -769,12 +806,7 @@ impl RewardSource for RewardModel {
                 s.features,
                 s.width
             )
-        }) + &self.shaping.as_ref().map_or(String::new(), |s| {
-            format!(
-                ", shaped toward the demonstrations' states by a potential of scale {} (width {:.3})",
-                s.scale, s.support.width
-            )
-        })
+        }) + &self.shaping.as_ref().map_or(String::new(), |s| format!(", {}", s.describe()))
     }
 
     fn reward(&mut self, obs: &[f64], action: &[f64], next_obs: &[f64], _env_reward: f64) -> f64 {

@@ -337,7 +337,7 @@ fn potential_shaping_is_saved_with_the_reward_and_paid_beside_it_not_in_it() {
     assert!(with.describe().contains("shaped toward the demonstrations' states by a potential of scale 4"));
     assert_eq!(without.shaping(&[0.0; 11], &[0.0; 11], false, 0.99), 0.0, "no shaping, nothing paid beside");
     let potential = with.shaping.clone().expect("the shaping is saved");
-    assert_eq!(potential.support.len(), d.expert_indices().len());
+    assert_eq!(potential.support().unwrap().len(), d.expert_indices().len());
     let f64s = |xs: &[f32]| xs.iter().map(|&v| v as f64).collect::<Vec<f64>>();
     let i = d.expert_indices()[3];
     let (s, a, s2) = (f64s(d.obs(i)), f64s(d.action(i)), f64s(d.next_obs(i)));
