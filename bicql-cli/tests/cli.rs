@@ -706,20 +706,24 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
     let tiny_sac =
         r#"{"total_steps": 300, "learning_starts": 200, "batch_size": 32, "hidden": [16, 16], "eval_every": 0}"#;
     std::fs::write(&sac_config, tiny_sac).unwrap();
-    let out = bicql(&[
-        "sac",
-        "--task",
-        "hopper",
-        "--quiet",
-        "--config",
-        &p(&sac_config),
-        "--reward",
-        &p(&shaped),
-        "--out",
-        &p(&sac),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    assert!(std::fs::read_to_string(sac.join("config.json")).unwrap().contains("shaped toward the demonstrations"));
+    // A short SAC run on a reward folder; what its config.json says of the reward.
+    let sac_on = |reward: &PathBuf, out: &PathBuf| -> String {
+        let run = bicql(&[
+            "sac",
+            "--task",
+            "hopper",
+            "--quiet",
+            "--config",
+            &p(&sac_config),
+            "--reward",
+            &p(reward),
+            "--out",
+            &p(out),
+        ]);
+        assert!(run.status.success(), "{}", stderr(&run));
+        std::fs::read_to_string(out.join("config.json")).unwrap()
+    };
+    assert!(sac_on(&shaped, &sac).contains("shaped toward the demonstrations"));
     for (bad, says) in [("0", "--scale must be a positive number"), ("nan", "--scale must be a positive number")] {
         let out = bicql(&["shape", "--reward", &reward, "--data", &p(&data), "--scale", bad, "--out", &p(&shaped)]);
         assert!(!out.status.success() && stderr(&out).contains(says), "{}", stderr(&out));
@@ -735,21 +739,7 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
         serde_json::from_slice(&std::fs::read(by_critic.join("reward.json")).unwrap()).unwrap();
     assert_eq!(card["shaping"]["critic"]["sizes"], serde_json::json!([14, 16, 16, 1]));
     assert_eq!(card["shaping"]["critic"]["samples"], 64);
-    let sac = dir.join("sac-critic");
-    let out = bicql(&[
-        "sac",
-        "--task",
-        "hopper",
-        "--quiet",
-        "--config",
-        &p(&sac_config),
-        "--reward",
-        &p(&by_critic),
-        "--out",
-        &p(&sac),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    assert!(std::fs::read_to_string(sac.join("config.json")).unwrap().contains("its critic's soft value"));
+    assert!(sac_on(&by_critic, &dir.join("sac-critic")).contains("its critic's soft value"));
     // A file that is no critic of this reward is refused by its name.
     let out = bicql(&["shape", "--reward", &reward, "--critic", &p(&data), "--scale", "1", "--out", &p(&by_critic)]);
     assert!(!out.status.success() && stderr(&out).contains("demos.hdf5"), "{}", stderr(&out));
