@@ -23,6 +23,7 @@ mod gate;
 mod iqlearn;
 mod irl;
 mod offline;
+mod paid;
 mod progress;
 mod render;
 mod reproduce;
@@ -84,6 +85,9 @@ enum Command {
     /// Shape a saved reward toward its demonstrations' states: the agent is paid
     /// γΦ(s') − Φ(s) on top of it while it trains (a slope toward them, the same optimum).
     Shape(shape::ShapeArgs),
+    /// What a saved reward pays per step on a dataset: with its actions, zero or uniform ones,
+    /// gated and ungated (and its shaping's mean potential).
+    Paid(paid::PaidArgs),
     /// The behavioural-cloning baseline: regress a dataset's expert actions, measure the true return.
     Bc(bc::BcArgs),
     /// The offline ValueDICE baseline: match the expert's state-action distribution, measure the true return.
@@ -140,6 +144,7 @@ fn main() -> ExitCode {
         Command::Audit(args) => audit::run(args),
         Command::Gate(args) => gate::run(args),
         Command::Shape(args) => shape::run(args),
+        Command::Paid(args) => paid::run(args),
         Command::Bc(args) => bc::run(args),
         Command::Valuedice(args) => valuedice::run(args),
         Command::Dac(args) => dac::run(args),

@@ -745,6 +745,18 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
     assert!(!out.status.success() && stderr(&out).contains("demos.hdf5"), "{}", stderr(&out));
     let out = bicql(&["shape", "--reward", &reward, "--scale", "1", "--out", &p(&by_critic)]);
     assert!(!out.status.success() && stderr(&out).contains("--data"), "{}", stderr(&out));
+    // `bicql paid`: a row per action choice, and the shaping's potential when there is one.
+    let out = bicql(&["paid", "--reward", &p(&by_critic), "--data", &p(&data)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    for row in ["| the data's | ", "| zero | ", "| uniform | "] {
+        let line = text.lines().find(|l| l.starts_with(row)).unwrap_or_else(|| panic!("no row {row}: {text}"));
+        let cells: Vec<f64> = line.split('|').filter_map(|c| c.trim().parse().ok()).collect();
+        assert!(cells.len() == 2 && cells.iter().all(|x| x.is_finite()), "{line}");
+    }
+    assert!(text.contains("the shaping's potential Φ(s) over the data's states: mean"), "{text}");
+    let out = bicql(&["paid", "--reward", &reward, "--data", &p(&data)]);
+    assert!(out.status.success() && !stdout(&out).contains("potential"), "{}", stdout(&out));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
