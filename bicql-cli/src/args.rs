@@ -18,3 +18,24 @@ pub struct RunControl {
     #[arg(long)]
     pub quiet: bool,
 }
+
+/// A saved reward and a dataset of the same sizes (for `gate`, `shape`, `paid`); the error names
+/// both files and their sizes.
+pub fn reward_and_data(
+    reward: &std::path::Path,
+    data: &std::path::Path,
+) -> anyhow::Result<(bicql_core::reward::RewardModel, bicql_core::dataset::Dataset)> {
+    let model = bicql_core::reward::RewardModel::load(reward)?;
+    let dataset = bicql_core::dataset::Dataset::read_hdf5(data)?;
+    anyhow::ensure!(
+        (dataset.obs_dim, dataset.act_dim) == (model.card.obs_dim, model.card.act_dim),
+        "{}: the data has {} + {} dimensions, the reward {} takes {} + {}",
+        data.display(),
+        dataset.obs_dim,
+        dataset.act_dim,
+        reward.display(),
+        model.card.obs_dim,
+        model.card.act_dim
+    );
+    Ok((model, dataset))
+}

@@ -1,6 +1,5 @@
 //! `bicql gate`: a saved reward gated by the support of its demonstrations (bicql_core::support).
 
-use bicql_core::dataset::Dataset;
 use bicql_core::reward::RewardModel;
 use bicql_core::support::SupportFeatures;
 use clap::{Args, ValueEnum};
@@ -40,18 +39,7 @@ pub struct GateArgs {
 
 pub fn run(args: GateArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.width.is_finite() && args.width > 0.0, "--width must be a positive number");
-    let model = RewardModel::load(&args.reward)?;
-    let data = Dataset::read_hdf5(&args.data)?;
-    anyhow::ensure!(
-        (data.obs_dim, data.act_dim) == (model.card.obs_dim, model.card.act_dim),
-        "{}: the data has {} + {} dimensions, the reward {} takes {} + {}",
-        args.data.display(),
-        data.obs_dim,
-        data.act_dim,
-        args.reward.display(),
-        model.card.obs_dim,
-        model.card.act_dim
-    );
+    let (model, data) = crate::args::reward_and_data(&args.reward, &args.data)?;
     let features = match args.features {
         Features::States => SupportFeatures::States,
         Features::StateActions => SupportFeatures::StateActions,

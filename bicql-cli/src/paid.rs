@@ -3,8 +3,7 @@
 //! and the mean potential Φ(s) of its shaping: the numbers behind a diagnosis like "the reward
 //! barely depends on the action where the demonstrations are".
 
-use bicql_core::dataset::Dataset;
-use bicql_core::reward::{RewardModel, RewardScaling, RewardSource};
+use bicql_core::reward::{RewardScaling, RewardSource};
 use clap::Args;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -28,18 +27,8 @@ pub struct PaidArgs {
 }
 
 pub fn run(args: PaidArgs) -> anyhow::Result<ExitCode> {
-    let model = RewardModel::load(&args.reward)?.scaled(args.reward_scaling);
-    let data = Dataset::read_hdf5(&args.data)?;
-    anyhow::ensure!(
-        (data.obs_dim, data.act_dim) == (model.card.obs_dim, model.card.act_dim),
-        "{}: the data has {} + {} dimensions, the reward {} takes {} + {}",
-        args.data.display(),
-        data.obs_dim,
-        data.act_dim,
-        args.reward.display(),
-        model.card.obs_dim,
-        model.card.act_dim
-    );
+    let (model, data) = crate::args::reward_and_data(&args.reward, &args.data)?;
+    let model = model.scaled(args.reward_scaling);
     anyhow::ensure!(!data.is_empty(), "{}: the dataset holds no transitions", args.data.display());
     let widen = |xs: &[f32]| xs.iter().map(|&x| x as f64).collect::<Vec<f64>>();
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);

@@ -2,7 +2,6 @@
 //! demonstrations' states (`--data`), or by the soft value of the critic learned with it
 //! (`--critic`); its gate and networks are kept as they are.
 
-use bicql_core::dataset::Dataset;
 use bicql_core::reward::RewardModel;
 use clap::Args;
 use std::path::PathBuf;
@@ -43,9 +42,9 @@ pub fn run(args: ShapeArgs) -> anyhow::Result<ExitCode> {
         "--out {} is the reward folder itself; write the shaped reward to a new folder",
         args.out.display()
     );
-    let model = RewardModel::load(&args.reward)?;
     if let Some(critic) = &args.critic {
         anyhow::ensure!(args.samples >= 1, "--samples must be at least 1");
+        let model = RewardModel::load(&args.reward)?;
         let shaping = model.critic_shaping(critic, args.scale, args.samples)?;
         println!("potential of {} × the soft value of the critic {}", shaping.scale, critic.display());
         model.with_shaping(Some(shaping)).save(&args.out)?;
@@ -55,17 +54,7 @@ pub fn run(args: ShapeArgs) -> anyhow::Result<ExitCode> {
     let Some(data_path) = args.data.as_ref() else {
         anyhow::bail!("pass --data DEMOS.hdf5 (the distance potential) or --critic Q.safetensors");
     };
-    let data = Dataset::read_hdf5(data_path)?;
-    anyhow::ensure!(
-        (data.obs_dim, data.act_dim) == (model.card.obs_dim, model.card.act_dim),
-        "{}: the data has {} + {} dimensions, the reward {} takes {} + {}",
-        data_path.display(),
-        data.obs_dim,
-        data.act_dim,
-        args.reward.display(),
-        model.card.obs_dim,
-        model.card.act_dim
-    );
+    let (model, data) = crate::args::reward_and_data(&args.reward, data_path)?;
     let shaping = RewardModel::demonstration_shaping(&data, args.scale, args.width)
         .map_err(anyhow::Error::msg)?
         .ok_or_else(|| {
