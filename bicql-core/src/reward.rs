@@ -146,7 +146,8 @@ impl RewardSource for LowestReward {
         self.models.iter_mut().for_each(|m| m.episode_start());
     }
 
-    /// The mean of the models' shaping terms: a mean of potentials is a potential, so the
+    /// The mean of the models' shaping terms (a model without shaping counts as Φ = 0, so mixing
+    /// shaped and unshaped models scales β down): a mean of potentials is a potential, so the
     /// invariance of [`crate::shaping`] holds for it too.
     fn shaping(&mut self, obs: &[f64], next_obs: &[f64], terminated: bool, discount: f64) -> f64 {
         let n = self.models.len() as f64;
