@@ -80,8 +80,8 @@ fn every_kept_result_reproduces() {
 }
 
 /// The reward audit of every kept run that has one reproduces: the same bank as `bicql run` used (the
-/// kept exploit policies, the run's BC and SAC policies) gives the same learned returns, margins and
-/// verdict as its `audit.json`. (The verdict itself is reported in docs/results.md, failures included:
+/// kept exploit policies, the run's BC and SAC policies) gives the same true returns and verdict as its
+/// `audit.json`, and the same learned returns (to rounding on a CPU other than the one that made them). (The verdict itself is reported in docs/results.md, failures included:
 /// issue 13's bar is that every kept reward passes.)
 #[test]
 fn every_kept_reward_audit_reproduces() {
@@ -118,12 +118,17 @@ fn every_kept_reward_audit_reproduces() {
         assert_eq!(again.sets.len(), sets.len(), "{}", dir.display());
         for (set, kept_set) in again.sets.iter().zip(sets) {
             assert_eq!(set.name, kept_set["name"].as_str().unwrap(), "{}", dir.display());
-            assert_eq!(
-                set.learned_return,
-                kept_set["learned_return"].as_f64().unwrap(),
-                "{}: {}",
+            // The episodes are the same to the last bit on any CPU (their true returns are compared exactly);
+            // the reward network sums them over batches, whose GEMM kernels and blocking the `gemm` crate picks
+            // from the CPU at run time (AVX-512 or AVX2, the cache sizes), so the learned return is the kept one
+            // to the last bit on the CPU that made it and to rounding (relative 1e-7) on another.
+            let kept_learned = kept_set["learned_return"].as_f64().unwrap();
+            assert!(
+                (set.learned_return - kept_learned).abs() <= 1e-7 * kept_learned.abs().max(1.0),
+                "{}: {}: learned return {} against the kept {kept_learned}",
                 dir.display(),
-                set.name
+                set.name,
+                set.learned_return
             );
             assert_eq!(set.true_return, kept_set["true_return"].as_f64().unwrap(), "{}: {}", dir.display(), set.name);
         }

@@ -104,7 +104,10 @@ impl RewardTarget {
 /// learner makes without any environment step: each transition's state with uniform actions
 /// (the actions CQL pushes Q down at, whose rewards the regression never sees) and the
 /// transition's action at its state perturbed by N(0, σ²) in units of each observation
-/// dimension's std on D (the states just off the demonstrations). The L2 term keeps the scale:
+/// dimension's std on D (the states just off the demonstrations); and, with a mixed D (`bicql
+/// dataset --kind mixed`), transitions of D's non-expert part as they are (`data_negatives`: the
+/// random and medium episodes, which differ from the expert's where the task's progress is, e.g.
+/// forward velocity, a feature expert-only data never varies). The L2 term keeps the scale:
 /// without it the contrast is unbounded below at N; with free values it puts a negative at
 /// `−λ_c (|D_E| + |N|) / (2 λ_2 |N|)` (tested). CLARE (ICLR 2023) and Offline ML-IRL (NeurIPS
 /// 2023) fit their rewards with such a term; here without a learned model.
@@ -121,11 +124,26 @@ pub struct Contrast {
     pub state_negatives: usize,
     /// σ of the state perturbation, in units of each observation dimension's std on D.
     pub state_noise: f64,
+    /// Negatives per transition drawn from D's non-expert training transitions, with their own
+    /// actions (needs a mixed D). Left out of a config file when 0, so earlier files read and
+    /// compare as they were.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub data_negatives: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Contrast {
-    fn negatives(&self) -> usize {
+    /// Negatives the reward step makes from each transition of its batch (uniform actions, then
+    /// perturbed states).
+    fn made_negatives(&self) -> usize {
         self.action_negatives + self.state_negatives
+    }
+
+    fn negatives(&self) -> usize {
+        self.made_negatives() + self.data_negatives
     }
 }
 
@@ -497,7 +515,10 @@ impl BiCqlConfig {
                 return bad("contrast.l2", "must be a positive number (without it the contrast has no minimum)");
             }
             if c.negatives() == 0 {
-                return bad("contrast.action_negatives/state_negatives", "at least one negative per transition");
+                return bad(
+                    "contrast.action_negatives/state_negatives/data_negatives",
+                    "at least one negative per transition",
+                );
             }
             if !(c.state_noise.is_finite() && c.state_noise >= 0.0) {
                 return bad("contrast.state_noise", "must be a number ≥ 0");
@@ -599,6 +620,8 @@ impl Batch {
 struct Splits {
     train: Vec<usize>,
     train_expert: Vec<usize>,
+    /// The training transitions of D's non-expert part (a mixed D), the contrast's data negatives.
+    train_other: Vec<usize>,
     held_out: Vec<usize>,
     probe: Vec<usize>,
 }
@@ -615,9 +638,18 @@ fn splits(data: &Dataset, config: &BiCqlConfig) -> Result<Splits, BiCqlError> {
     if train_expert.is_empty() {
         return Err(BiCqlError::Data("no expert transition is left for training (infos/is_expert)".into()));
     }
+    let train_other: Vec<usize> = train.iter().copied().filter(|&i| !data.is_expert[i]).collect();
+    if config.contrast.is_some_and(|c| c.data_negatives > 0) && train_other.is_empty() {
+        return Err(BiCqlError::Data(
+            "contrast.data_negatives needs non-expert transitions in the dataset, and every training transition is \
+             marked expert (infos/is_expert): make a mixed D with `bicql dataset --kind mixed`, or set data_negatives \
+             to 0"
+                .into(),
+        ));
+    }
     let probe: Vec<usize> =
         (0..config.probe_size.min(data.len())).map(|_| rows[rng.gen_range(0..rows.len())]).collect();
-    Ok(Splits { train, train_expert, held_out, probe })
+    Ok(Splits { train, train_expert, train_other, held_out, probe })
 }
 
 fn batch_of(data: &Dataset, rows: &[usize]) -> Batch {
@@ -937,10 +969,27 @@ impl BiCqlLearner {
     ///
     /// The pool's other workers wait for its joins spinning, not parked ([`keep_workers_awake`]).
     pub(crate) fn reward_step(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<f64, NnError> {
-        keep_workers_awake(|| self.reward_step_awake(batch, rng))
+        self.reward_step_with(batch, None, rng)
     }
 
-    fn reward_step_awake(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<f64, NnError> {
+    /// [`BiCqlLearner::reward_step`] with the contrast's negatives from D's non-expert part:
+    /// `data_negatives` holds their state-action columns (`contrast.data_negatives` per
+    /// transition of the batch), appended after the negatives the step makes itself.
+    pub(crate) fn reward_step_with(
+        &mut self,
+        batch: &Batch,
+        data_negatives: Option<&DMatrix<f32>>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<f64, NnError> {
+        keep_workers_awake(|| self.reward_step_awake(batch, data_negatives, rng))
+    }
+
+    fn reward_step_awake(
+        &mut self,
+        batch: &Batch,
+        data_negatives: Option<&DMatrix<f32>>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<f64, NnError> {
         let (m, n, k) = (self.config.num_samples, batch.state_actions.ncols(), self.config.reward_alternatives);
         let (o, d) = (self.obs_dim, batch.state_actions.nrows() - self.obs_dim);
         let gamma = self.config.gamma as f32;
@@ -953,12 +1002,18 @@ impl BiCqlLearner {
             RewardTarget::SoftAdvantage => self.soft_value(Critic::Online, &batch.states(o), &batch.actions(o), m, rng),
         };
         // Columns 0..n: the data; then K alternatives per transition, transition-major; then the
-        // contrast's negatives, transition-major (uniform actions first, then perturbed states).
+        // contrast's negatives, transition-major (uniform actions first, then perturbed states);
+        // then the negatives from D's non-expert part, as given.
         let regressed = n * (1 + k);
         let contrast = self.config.contrast;
         let (action_negatives, state_negatives) = contrast.map_or((0, 0), |c| (c.action_negatives, c.state_negatives));
         let per_transition = action_negatives + state_negatives;
-        let mut inputs = DMatrix::zeros(o + d, regressed + n * per_transition);
+        let made = regressed + n * per_transition;
+        let from_data = data_negatives.map_or(0, |x| x.ncols());
+        let mut inputs = DMatrix::zeros(o + d, made + from_data);
+        if let Some(x) = data_negatives {
+            inputs.columns_mut(made, from_data).copy_from(x);
+        }
         inputs.columns_mut(0, n).copy_from(&batch.state_actions);
         for j in 0..n {
             for i in 0..k {
@@ -987,7 +1042,7 @@ impl BiCqlLearner {
                 }
             }
         }
-        let q_values = if per_transition == 0 {
+        let q_values = if per_transition + from_data == 0 {
             self.q.forward(&inputs, &mut self.tapes.q_data).clone()
         } else {
             self.q.forward(&inputs.columns(0, regressed).into_owned(), &mut self.tapes.q_data).clone()
@@ -1315,9 +1370,14 @@ pub fn learn(
                 q_stats = learner.q_step(&batch, rng)?;
             }
             let mut reward_loss = None;
+            let data_negatives = config.contrast.map_or(0, |c| c.data_negatives);
             for _ in 0..config.reward_steps {
                 let batch = batch_of(data, &sample_rows(reward_rows, config.batch_size, rng));
-                reward_loss = Some(learner.reward_step(&batch, rng)?);
+                let negatives = (data_negatives > 0).then(|| {
+                    let rows = sample_rows(&splits.train_other, config.batch_size * data_negatives, rng);
+                    data.state_actions(&rows)
+                });
+                reward_loss = Some(learner.reward_step_with(&batch, negatives.as_ref(), rng)?);
             }
             Ok((q_stats, reward_loss))
         })?;
@@ -1476,7 +1536,7 @@ mod tests {
     }
 
     fn contrast(weight: f64, l2: f64) -> Contrast {
-        Contrast { weight, l2, action_negatives: 2, state_negatives: 1, state_noise: 0.3 }
+        Contrast { weight, l2, action_negatives: 2, state_negatives: 1, state_noise: 0.3, data_negatives: 0 }
     }
 
     /// The contrast's loss has the gradient it reports (central differences), and minimised over free values it
