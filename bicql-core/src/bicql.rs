@@ -136,14 +136,10 @@ fn is_zero(n: &usize) -> bool {
 }
 
 impl Contrast {
-    /// Negatives the reward step makes from each transition of its batch (uniform actions, then
-    /// perturbed states).
-    fn made_negatives(&self) -> usize {
-        self.action_negatives + self.state_negatives
-    }
-
+    /// Negatives per transition of the reward batch: made from it (uniform actions, perturbed
+    /// states) and drawn from D's non-expert part.
     fn negatives(&self) -> usize {
-        self.made_negatives() + self.data_negatives
+        self.action_negatives + self.state_negatives + self.data_negatives
     }
 }
 
