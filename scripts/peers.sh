@@ -15,11 +15,7 @@ task=${2:?task} n=${3:?trajectories} seed=${4:?seed} out=${5:?out} bc=${6:-}
 case "$method" in iqlearn|csil) ;; *) echo "peers.sh: method is iqlearn or csil, not '$method'" >&2; exit 2 ;; esac
 root="$(cd "$(dirname "$0")/.." && pwd)"
 bicql=${BICQL:-"$root/scripts/bicql"}
-# SAC's default budget for the task (`bicql_core::sac::default_env_steps`, as `bicql run --budget default`).
-case "$task" in
-  hopper) steps=300000 ;; walker2d|halfcheetah) steps=400000 ;; ant) steps=900000 ;;
-  *) echo "peers.sh: unknown task '$task'" >&2; exit 2 ;;
-esac
+case "$task" in hopper|walker2d|halfcheetah|ant) ;; *) echo "peers.sh: unknown task '$task'" >&2; exit 2 ;; esac
 mkdir -p "$out"
 data="$out/demonstrations.hdf5"
 [ -f "$data" ] || "$bicql" --threads 1 dataset --task "$task" --episodes "$n" --seed "$seed" --out "$data"
@@ -27,7 +23,8 @@ dir="$out/$method"
 resume=(); [ -d "$dir/checkpoints" ] && resume=(--resume)
 [ -f "$dir/summary.json" ] || "$bicql" --threads 1 "$method" --quiet --data "$data" --seed "$seed" --out "$dir" "${resume[@]}"
 resume=(); [ -d "$dir/sac/checkpoints" ] && resume=(--resume)
-"$bicql" --threads 1 sac --quiet --task "$task" --steps "$steps" --eval-every 10000 --checkpoint-every 50000 \
+# `--budget default`: SAC's settings in `bicql run --budget default` (the task's env steps, evaluations every 10k).
+"$bicql" --threads 1 sac --quiet --task "$task" --budget default \
   --seed "$seed" --reward "$dir/reward" --reward-scaling non-negative --out "$dir/sac" "${resume[@]}"
 # The bank in `bicql run`'s order: BC, SAC on this reward, IQ-Learn's own policy.
 bank=()

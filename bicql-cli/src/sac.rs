@@ -2,6 +2,7 @@
 //! learned rewards, and with demonstrations mixed into its batches as an evaluator option).
 
 use anyhow::Context;
+use bicql_core::budget::Budget;
 use bicql_core::dataset::Dataset;
 use bicql_core::eval::{normalized_score, steps_to_reach};
 use bicql_core::experts::load_returns;
@@ -19,9 +20,14 @@ pub struct SacArgs {
     /// The task: halfcheetah, hopper, walker2d or ant.
     #[arg(long, default_value = "hopper")]
     task: Task,
-    /// Env steps to train for (default: the preset's 1,000,000).
+    /// Env steps to train for (default: the preset's 1,000,000, or the budget's).
     #[arg(long)]
     steps: Option<u64>,
+    /// SAC's settings as `bicql run --budget` gives them to SAC on a learned reward: quick 30k
+    /// env steps, default the task's (Hopper 300k, Walker2d and HalfCheetah 400k, Ant 900k;
+    /// evaluations every 10k, checkpoints every 50k), full 1M. Without it, the task's preset.
+    #[arg(long, value_enum, conflicts_with = "config")]
+    budget: Option<Budget>,
     /// Seed of every random stream.
     #[arg(long)]
     seed: Option<u64>,
@@ -71,9 +77,20 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
     } else {
         match &args.config {
             Some(path) => store::read_json::<SacConfig>(path)?,
-            None => SacConfig::preset(args.task),
+            None => match args.budget {
+                Some(budget) => SacConfig::for_budget(budget, args.task),
+                None => SacConfig::preset(args.task),
+            },
         }
     };
+    // On --resume the budget must name the run's own settings (--steps alone may change them).
+    let budget_differs = args.control.resume
+        && args.budget.is_some_and(|budget| {
+            let mut expected = SacConfig::for_budget(budget, args.task);
+            expected.seed = config.seed;
+            expected.demonstration_share = config.demonstration_share;
+            expected != config
+        });
     if let Some(steps) = args.steps {
         config.total_steps = steps;
     }
@@ -98,6 +115,7 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
             || differs(args.checkpoint_every, config.checkpoint_every)
             || args.demonstration_share.is_some_and(|s| s != config.demonstration_share)
             || args.config.is_some()
+            || budget_differs
         {
             anyhow::bail!(
                 "--resume continues the run's own configuration ({}); only --steps may change it",
@@ -195,4 +213,52 @@ pub fn show_progress(bar: &indicatif::ProgressBar, p: &bicql_core::sac::Progress
         p.updates_per_s,
         p.stats.alpha
     ));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        sac: SacArgs,
+    }
+
+    fn config(args: &[&str]) -> anyhow::Result<SacConfig> {
+        let cli = Cli::try_parse_from(std::iter::once("sac").chain(args.iter().copied()))?;
+        config_for(&cli.sac)
+    }
+
+    #[test]
+    fn the_budget_gives_the_settings_bicql_run_gives_sac() {
+        let walker = config(&["--task", "walker2d", "--budget", "default", "--seed", "4", "--out", "x"]).unwrap();
+        assert_eq!(walker, SacConfig { seed: 4, ..SacConfig::for_budget(Budget::Default, Task::Walker2d) });
+        assert_eq!(walker.total_steps, 400_000);
+        assert_eq!((walker.eval_every, walker.checkpoint_every), (10_000, 50_000));
+        let quick = config(&["--task", "ant", "--budget", "quick", "--steps", "12000", "--out", "x"]).unwrap();
+        assert_eq!(quick.total_steps, 12_000);
+        assert_eq!(quick.learning_starts, SacConfig::for_budget(Budget::Quick, Task::Ant).learning_starts);
+        // Without a budget, the task's preset (1M env steps), as before.
+        assert_eq!(config(&["--task", "hopper", "--out", "x"]).unwrap(), SacConfig::preset(Task::Hopper));
+        let err = config(&["--budget", "default", "--config", "c.json", "--out", "x"]).err().unwrap();
+        assert!(err.to_string().contains("--config"), "{err}");
+    }
+
+    #[test]
+    fn a_resumed_run_keeps_its_budget() {
+        let dir = std::env::temp_dir().join(format!("bicql-sac-budget-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let saved = SacConfig { seed: 7, ..SacConfig::for_budget(Budget::Default, Task::Hopper) };
+        store::write_json(&dir.join("config.json"), &serde_json::json!({ "config": saved })).unwrap();
+        let out = dir.to_str().unwrap();
+        let same = config(&["--task", "hopper", "--budget", "default", "--resume", "--out", out]).unwrap();
+        assert_eq!(same, saved);
+        let longer = config(&["--task", "hopper", "--budget", "default", "--steps", "500000", "--resume", "--out", out]);
+        assert_eq!(longer.unwrap().total_steps, 500_000);
+        let err = config(&["--task", "hopper", "--budget", "quick", "--resume", "--out", out]).err().unwrap();
+        assert!(err.to_string().contains("only --steps"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
