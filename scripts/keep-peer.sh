@@ -1,16 +1,20 @@
 #!/usr/bin/env bash
-# Copies the small artifacts of a finished scripts/peers.sh stage into docs/results/peers/<name>/<method>/: the
-# learner's config and (IQ-Learn) evaluations and own policy, its reward, SAC's config, evaluations and final
-# policy, and the audit (so the audit can be re-run on the kept files); not the demonstrations or checkpoints.
+# Copies the small artifacts of a finished peer stage into docs/results/peers/<name>/<method>/: the learner's
+# config and (IQ-Learn) evaluations and own policy, its reward, SAC's config, evaluations and final policy, and
+# the audit, with the cell's BC policy beside them (<name>/bc_policy) when it was in the audit's bank, so
+# tests/shipped.rs re-runs the audit on the kept files; not the demonstrations or checkpoints. OUT is a
+# scripts/peers.sh folder or a `bicql run --iqlearn --csil` folder (the same layout); scripts/keep-result.sh
+# keeps a run's peer stages through this script, into docs/results/<name>/<method>/.
 #
-#   scripts/keep-peer.sh OUT METHOD [NAME]      (NAME defaults to OUT's folder name)
+#   scripts/keep-peer.sh OUT METHOD [NAME [DEST]]   (NAME: OUT's folder name; DEST: docs/results/peers)
 set -euo pipefail
-out=${1:?usage: scripts/keep-peer.sh OUT iqlearn|csil [NAME]} method=${2:?method}
+out=${1:?usage: scripts/keep-peer.sh OUT iqlearn|csil [NAME [DEST]]} method=${2:?method}
 root="$(cd "$(dirname "$0")/.." && pwd)"
 name=${3:-$(basename "$out")}
 src="$out/$method"
 [ -f "$src/audit.json" ] || { echo "keep-peer.sh: $src has no audit.json (run scripts/peers.sh to the end)" >&2; exit 1; }
-dest="$root/docs/results/peers/$name/$method"
+cell="${4:-$root/docs/results/peers}/$name"
+dest="$cell/$method"
 rm -rf "$dest"
 mkdir -p "$dest"
 cp "$src/config.json" "$src/audit.json" "$dest/"
@@ -20,5 +24,6 @@ cp -r "$src/reward" "$dest/reward"
 cp -r "$src/sac/policy" "$dest/sac_policy"
 if [ -d "$src/policy" ]; then cp -r "$src/policy" "$dest/policy"; fi
 if [ -f "$src/evals.csv" ]; then cp "$src/evals.csv" "$dest/evals.csv"; fi
-rm -f "$dest"/*/.bicql.lock
+if [ -d "$out/bc/policy" ]; then rm -rf "$cell/bc_policy"; cp -r "$out/bc/policy" "$cell/bc_policy"; fi
+rm -f "$dest"/*/.bicql.lock "$cell"/bc_policy/.bicql.lock
 echo "kept $src in $dest"

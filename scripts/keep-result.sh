@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Copies the small artifacts of a finished `bicql run` folder into docs/results/<name>/ (what the repo keeps of
 # a result: report, plot, result.json, the reward audit, both configs, the per-iteration and evaluation logs, the learned reward and
-# the final SAC policy, and DAC's when it ran; not the demonstrations, checkpoints or policy snapshots). `bicql figures docs/results`
-# reads the kept folders.
+# the final SAC policy, DAC's when it ran, the peers' stages (IQ-Learn, CSIL: through scripts/keep-peer.sh) and the
+# true-reward control's evaluations; not the demonstrations, checkpoints or policy snapshots). `bicql figures
+# docs/results` reads the kept folders.
 #
 #   scripts/keep-result.sh RUN [NAME]     (NAME defaults to the run folder's name)
 set -euo pipefail
@@ -32,6 +33,15 @@ if [ -d "$run/dac/policy" ]; then
   cp "$run/dac/config.json" "$dest/dac_sac_config.json"
   cp "$run/dac/dac.json" "$dest/dac_config.json"
   cp -r "$run/dac/policy" "$dest/dac_policy"
+fi
+rm -rf "$dest/iqlearn" "$dest/csil"
+for peer in iqlearn csil; do
+  if [ -f "$run/$peer/audit.json" ]; then "$root/scripts/keep-peer.sh" "$run" "$peer" "$name" "$root/docs/results" >/dev/null; fi
+done
+rm -f "$dest/true_reward_sac_config.json" "$dest/true_reward_evals.csv"
+if [ -f "$run/true-reward/evals.csv" ]; then
+  cp "$run/true-reward/config.json" "$dest/true_reward_sac_config.json"
+  cp "$run/true-reward/evals.csv" "$dest/true_reward_evals.csv"
 fi
 rm -f "$dest"/*/.bicql.lock
 echo "kept $run in $dest"

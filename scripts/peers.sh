@@ -8,7 +8,8 @@
 # Writes OUT/demonstrations.hdf5 (`bicql dataset --episodes N --seed S`, the run's own), OUT/<method>/ (the
 # learner: reward/, and IQ-Learn's own policy/ and evals.csv), OUT/<method>/sac/ (SAC on that reward, the task's
 # default budget, non-negative scaling) and OUT/<method>/audit.json (the reward as SAC saw it, with SAC's policy,
-# IQ-Learn's own and BC_POLICY, e.g. the kept cell's bc_policy, in the bank). BICQL: the binary (default scripts/bicql).
+# IQ-Learn's own and BC_POLICY, e.g. the kept cell's bc_policy, copied to OUT/bc/policy as in a run's folder, in
+# the bank). BICQL: the binary (default scripts/bicql).
 set -euo pipefail
 method=${1:?usage: scripts/peers.sh iqlearn|csil TASK TRAJECTORIES SEED OUT [BC_POLICY]}
 task=${2:?task} n=${3:?trajectories} seed=${4:?seed} out=${5:?out} bc=${6:-}
@@ -28,7 +29,10 @@ resume=(); [ -d "$dir/sac/checkpoints" ] && resume=(--resume)
   --seed "$seed" --reward "$dir/reward" --reward-scaling non-negative --out "$dir/sac" "${resume[@]}"
 # The bank in `bicql run`'s order: BC, SAC on this reward, IQ-Learn's own policy.
 bank=()
-[ -n "$bc" ] && bank+=(--policy "bc=$bc")
+if [ -n "$bc" ]; then
+  [ "$bc" -ef "$out/bc/policy" ] || { rm -rf "$out/bc/policy"; mkdir -p "$out/bc"; cp -r "$bc" "$out/bc/policy"; }
+  bank+=(--policy "bc=$out/bc/policy")
+fi
 bank+=(--policy "sac-on-this-reward=$dir/sac/policy")
 [ "$method" = iqlearn ] && bank+=(--policy "iqlearn-policy=$dir/policy")
 "$bicql" --threads 1 audit --reward "$dir/reward" --task "$task" "${bank[@]}" --json >"$dir/audit.json.tmp"

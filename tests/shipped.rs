@@ -114,27 +114,92 @@ fn every_kept_reward_audit_reproduces() {
         };
         let bank = standard_bank(task, &policies, &extra).unwrap();
         let again = audit(task, &reward, &bank, &AuditOptions::default()).unwrap();
-        let sets = kept["sets"].as_array().unwrap();
-        assert_eq!(again.sets.len(), sets.len(), "{}", dir.display());
-        for (set, kept_set) in again.sets.iter().zip(sets) {
-            assert_eq!(set.name, kept_set["name"].as_str().unwrap(), "{}", dir.display());
-            // The episodes are the same to the last bit on any CPU (their true returns are compared exactly);
-            // the reward network sums them over batches, whose GEMM kernels and blocking the `gemm` crate picks
-            // from the CPU at run time (AVX-512 or AVX2, the cache sizes), so the learned return is the kept one
-            // to the last bit on the CPU that made it and to rounding (relative 1e-7) on another.
-            let kept_learned = kept_set["learned_return"].as_f64().unwrap();
-            assert!(
-                (set.learned_return - kept_learned).abs() <= 1e-7 * kept_learned.abs().max(1.0),
-                "{}: {}: learned return {} against the kept {kept_learned}",
-                dir.display(),
-                set.name,
-                set.learned_return
-            );
-            assert_eq!(set.true_return, kept_set["true_return"].as_f64().unwrap(), "{}: {}", dir.display(), set.name);
-        }
-        assert_eq!(again.expert_paid_most, kept["expert_paid_most"].as_bool().unwrap(), "{}", dir.display());
+        assert_audit_reproduces(&dir, &kept, &again);
         assert_eq!(result["audit_expert_paid_most"].as_bool(), Some(again.expert_paid_most), "{}", dir.display());
         checked += 1;
     }
     assert!(checked >= 3, "expected the audits of three kept runs at least, found {checked}");
+}
+
+/// A re-run audit against the kept `audit.json`: the same sets in the same order, the same true returns to
+/// the last bit and verdict, and the same learned returns — to the last bit on the CPU that made them and to
+/// rounding (relative 1e-7) on another: the episodes are the same on any CPU, but the reward network sums them
+/// over batches whose GEMM kernels and blocking the `gemm` crate picks from the CPU at run time (AVX-512 or
+/// AVX2, the cache sizes).
+fn assert_audit_reproduces(dir: &std::path::Path, kept: &serde_json::Value, again: &bicql_core::audit::AuditReport) {
+    let sets = kept["sets"].as_array().unwrap();
+    assert_eq!(again.sets.len(), sets.len(), "{}", dir.display());
+    for (set, kept_set) in again.sets.iter().zip(sets) {
+        assert_eq!(set.name, kept_set["name"].as_str().unwrap(), "{}", dir.display());
+        let kept_learned = kept_set["learned_return"].as_f64().unwrap();
+        assert!(
+            (set.learned_return - kept_learned).abs() <= 1e-7 * kept_learned.abs().max(1.0),
+            "{}: {}: learned return {} against the kept {kept_learned}",
+            dir.display(),
+            set.name,
+            set.learned_return
+        );
+        assert_eq!(set.true_return, kept_set["true_return"].as_f64().unwrap(), "{}: {}", dir.display(), set.name);
+    }
+    assert_eq!(again.expert_paid_most, kept["expert_paid_most"].as_bool().unwrap(), "{}", dir.display());
+}
+
+/// The last evaluation's mean return in an `evals.csv` (SAC's or IQ-Learn's: a `mean_return` column).
+fn last_mean_return(path: &std::path::Path) -> f64 {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let column = lines.next().unwrap().split(',').position(|c| c == "mean_return").expect("a mean_return column");
+    lines.last().unwrap().split(',').nth(column).unwrap().parse().unwrap()
+}
+
+/// Every kept peer reward learner (`docs/results/peers/<cell>/<method>/` from scripts/keep-peer.sh, and a kept
+/// run's `iqlearn/` and `csil/` stages): SAC's final policy on its reward re-evaluates to the last row of its
+/// evaluations, IQ-Learn's own policy likewise, and the reward's audit reproduces with the same bank (the
+/// shipped sets, the kept exploits, the cell's BC policy when it was in the bank, SAC's policy, IQ-Learn's).
+/// The peers' numbers in docs/results.md are these files'.
+#[test]
+fn every_kept_peer_reproduces() {
+    use bicql_core::audit::{audit, shipped_bank, AuditOptions};
+    use bicql_core::reward::{RewardModel, RewardScaling};
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results");
+    let cells = |dir: PathBuf| std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect::<Vec<_>>();
+    let mut checked = 0;
+    for cell in cells(root.join("peers")).into_iter().chain(cells(root.clone())) {
+        for method in ["iqlearn", "csil"] {
+            let dir = cell.join(method);
+            let Ok(kept) = std::fs::read_to_string(dir.join("audit.json")) else { continue };
+            let kept: serde_json::Value = serde_json::from_str(&kept).unwrap();
+            let task: Task = kept["task"].as_str().unwrap().parse().unwrap();
+            let sac = Policy::load(&dir.join("sac_policy")).unwrap();
+            let again = evaluate_summary(&sac, task, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();
+            assert_eq!(again.mean_return, last_mean_return(&dir.join("sac_evals.csv")), "{}: SAC", dir.display());
+            let mut extra = Vec::new();
+            let names: Vec<&str> =
+                kept["sets"].as_array().unwrap().iter().map(|s| s["name"].as_str().unwrap()).collect();
+            if names.contains(&"bc") {
+                extra.push(("bc".to_string(), cell.join("bc_policy")));
+            }
+            extra.push(("sac-on-this-reward".to_string(), dir.join("sac_policy")));
+            if method == "iqlearn" {
+                let own = Policy::load(&dir.join("policy")).unwrap();
+                let again = evaluate_summary(&own, task, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();
+                assert_eq!(
+                    again.mean_return,
+                    last_mean_return(&dir.join("evals.csv")),
+                    "{}: own policy",
+                    dir.display()
+                );
+                extra.push(("iqlearn-policy".to_string(), dir.join("policy")));
+            }
+            // SAC saw the reward with non-negative scaling (scripts/peers.sh, `bicql run`); its config says so.
+            let sac_config = std::fs::read_to_string(dir.join("sac_config.json")).unwrap();
+            assert!(sac_config.contains("non-negative"), "{}: SAC did not see the non-negative scaling", dir.display());
+            let reward = RewardModel::load_for(&dir.join("reward"), task).unwrap().scaled(RewardScaling::NonNegative);
+            let bank = shipped_bank(task, true, extra).unwrap();
+            let report = audit(task, &reward, &bank, &AuditOptions::default()).unwrap();
+            assert_audit_reproduces(&dir, &kept, &report);
+            checked += 1;
+        }
+    }
+    assert!(checked >= 3, "expected the kept peers of two cells at least, found {checked}");
 }

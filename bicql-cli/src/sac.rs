@@ -255,7 +255,8 @@ mod tests {
         let out = dir.to_str().unwrap();
         let same = config(&["--task", "hopper", "--budget", "default", "--resume", "--out", out]).unwrap();
         assert_eq!(same, saved);
-        let longer = config(&["--task", "hopper", "--budget", "default", "--steps", "500000", "--resume", "--out", out]);
+        let longer =
+            config(&["--task", "hopper", "--budget", "default", "--steps", "500000", "--resume", "--out", out]);
         assert_eq!(longer.unwrap().total_steps, 500_000);
         let err = config(&["--task", "hopper", "--budget", "quick", "--resume", "--out", out]).err().unwrap();
         assert!(err.to_string().contains("only --steps"), "{err}");
