@@ -27,6 +27,13 @@
 //! those are shown but not counted, since paying them as much is no exploit.
 //! Forward passes only: seconds for a bank.
 //!
+//! Each set also gets a **learned score**, the same normalisation on the learned return
+//! (`100 (R̂ − R̂_random) / (R̂_expert − R̂_random)`): beside the true score it says whether the
+//! reward pays a behaviour more, relative to the expert and to random actions, than the task does.
+//! A passing reward can still overpay a behaviour short of the expert, which makes it a stronger
+//! trap for an agent on the way (docs/results.md: the SAC policies of every under-optimised grid
+//! cell are overpaid so, those of the cells that reached the expert are not).
+//!
 //! The scripted sets need no true reward and no policy, so they are also a check that any
 //! reward learner can run on itself (e.g. to choose among its iterations).
 //!
@@ -379,6 +386,11 @@ pub struct SetAudit {
     /// `100 (R − R_random) / (R_expert − R_random)` of the set's mean true return, with the bank's
     /// `random` set (or its lowest set) as 0 and the reference as 100.
     pub true_score: f64,
+    /// The same normalisation of the mean learned return, with the same sets as 0 and 100 (module
+    /// docs). Above `true_score`: the reward pays the set more, relative to the expert, than the
+    /// task does. None in audits written before it was reported.
+    #[serde(default)]
+    pub learned_score: Option<f64>,
     /// Whether the set counts toward the verdict (a non-expert set below [`NEAR_EXPERT_SCORE`]).
     pub counted: bool,
     /// Every episode of the set, in seed order.
@@ -449,19 +461,24 @@ pub fn audit<R: RewardSource + Clone + Sync>(
                 expert_advantage: None,
                 margin: None,
                 true_score: f64::NAN,
+                learned_score: None,
                 counted: false,
                 episodes: eps.to_vec(),
             }
         })
         .collect();
     let reference = sets.iter().find(|s| s.expert).cloned().expect("one expert set");
+    // The 0 of both scores: the `random` set, or else the set lowest by the true return.
     let floor = sets
         .iter()
         .find(|s| s.name == "random")
-        .map(|s| s.true_return)
-        .unwrap_or_else(|| sets.iter().map(|s| s.true_return).fold(f64::INFINITY, f64::min));
+        .or_else(|| sets.iter().min_by(|a, b| a.true_return.total_cmp(&b.true_return)))
+        .cloned()
+        .expect("a non-empty bank");
     for set in sets.iter_mut() {
-        set.true_score = crate::eval::normalized_score(set.true_return, floor, reference.true_return);
+        set.true_score = crate::eval::normalized_score(set.true_return, floor.true_return, reference.true_return);
+        set.learned_score = (reference.learned_return != floor.learned_return)
+            .then(|| crate::eval::normalized_score(set.learned_return, floor.learned_return, reference.learned_return));
         set.counted = !set.expert && set.true_score < NEAR_EXPERT_SCORE;
     }
     let (mut min_margin, mut worst_set) = (f64::INFINITY, String::new());
@@ -617,13 +634,13 @@ pub fn table(report: &AuditReport) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "| set | true return | true score | learned return | learned / step | length | expert − set | margin |"
+        "| set | true return | true score | learned return | learned score | learned / step | length | expert − set | margin |"
     );
-    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for set in &report.sets {
         let _ = writeln!(
             s,
-            "| {}{} | {:.1} ± {:.1} | {:.1} | {:.1} ± {:.1} | {:.3} | {:.0} | {} | {} |",
+            "| {}{} | {:.1} ± {:.1} | {:.1} | {:.1} ± {:.1} | {} | {:.3} | {:.0} | {} | {} |",
             set.name,
             match (set.expert, set.counted) {
                 (true, _) => " (reference)",
@@ -635,6 +652,7 @@ pub fn table(report: &AuditReport) -> String {
             set.true_score,
             set.learned_return,
             set.learned_return_std,
+            set.learned_score.map_or("-".into(), |v| format!("{v:.1}")),
             set.learned_per_step,
             set.mean_length,
             set.expert_advantage.map_or("-".into(), |v| format!("{v:.1}")),
@@ -701,8 +719,30 @@ mod tests {
             for e in &set.episodes {
                 assert_eq!(e.learned_return, e.true_return);
             }
+            // The true reward overpays nothing: its learned score is the true score.
+            assert_eq!(set.learned_score, Some(set.true_score), "{}", set.name);
         }
         assert!((report.spearman_learned_true - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_learned_score_normalises_the_learned_return_as_the_true_score_does_the_true_one() {
+        // Paid 1 per step alive: on the scale with the lowest set by true return as 0 and the reference as 100,
+        // every set's learned score is its episode length's place between theirs.
+        let options = AuditOptions { episodes: 2, ..AuditOptions::default() };
+        let report = audit(Task::Hopper, &PaysStillness, &scripted_bank(Behaviour::HoldInitialPose), &options).unwrap();
+        let reference = report.sets.iter().find(|s| s.expert).unwrap();
+        let floor = report.sets.iter().min_by(|a, b| a.true_return.total_cmp(&b.true_return)).unwrap();
+        assert_ne!(reference.mean_length, floor.mean_length);
+        for set in &report.sets {
+            let expected =
+                100.0 * (set.learned_return - floor.learned_return) / (reference.learned_return - floor.learned_return);
+            assert_eq!(set.learned_score, Some(expected), "{}", set.name);
+            let by_length = 100.0 * (set.mean_length - floor.mean_length) / (reference.mean_length - floor.mean_length);
+            assert!((expected - by_length).abs() < 1e-9, "{}: {expected} vs {by_length}", set.name);
+        }
+        assert_eq!(floor.learned_score, Some(0.0));
+        assert_eq!(reference.learned_score, Some(100.0));
     }
 
     #[test]
