@@ -469,16 +469,16 @@ pub fn audit<R: RewardSource + Clone + Sync>(
         .collect();
     let reference = sets.iter().find(|s| s.expert).cloned().expect("one expert set");
     // The 0 of both scores: the `random` set, or else the set lowest by the true return.
-    let floor = sets
+    let (floor_true, floor_learned) = sets
         .iter()
         .find(|s| s.name == "random")
         .or_else(|| sets.iter().min_by(|a, b| a.true_return.total_cmp(&b.true_return)))
-        .cloned()
+        .map(|s| (s.true_return, s.learned_return))
         .expect("a non-empty bank");
     for set in sets.iter_mut() {
-        set.true_score = crate::eval::normalized_score(set.true_return, floor.true_return, reference.true_return);
-        set.learned_score = (reference.learned_return != floor.learned_return)
-            .then(|| crate::eval::normalized_score(set.learned_return, floor.learned_return, reference.learned_return));
+        set.true_score = crate::eval::normalized_score(set.true_return, floor_true, reference.true_return);
+        set.learned_score = (reference.learned_return != floor_learned)
+            .then(|| crate::eval::normalized_score(set.learned_return, floor_learned, reference.learned_return));
         set.counted = !set.expert && set.true_score < NEAR_EXPERT_SCORE;
     }
     let (mut min_margin, mut worst_set) = (f64::INFINITY, String::new());
