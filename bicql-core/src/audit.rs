@@ -71,6 +71,25 @@ pub const AUDIT_SEED_BASE: u64 = 2_000_000_000;
 /// toward the verdict (module docs). The project's bar for reaching the expert is 90.
 pub const NEAR_EXPERT_SCORE: f64 = 95.0;
 
+/// A set whose learned score exceeds its true score by at least this many points is named as
+/// overpaid under the audit's table: a trap an agent can settle in even when the audit passes
+/// (docs/results.md: 12–40 points for the SAC policies of the under-optimised grid cells).
+pub const OVERPAID_POINTS: f64 = 10.0;
+
+/// The sets paid more, relative to the expert, than the task pays them: `(name, learned − true
+/// score)` for every non-expert set at least [`OVERPAID_POINTS`] over, most overpaid first.
+pub fn overpaid(report: &AuditReport) -> Vec<(&str, f64)> {
+    let mut sets: Vec<(&str, f64)> = report
+        .sets
+        .iter()
+        .filter(|s| !s.expert)
+        .filter_map(|s| s.learned_score.map(|l| (s.name.as_str(), l - s.true_score)))
+        .filter(|&(_, gap)| gap >= OVERPAID_POINTS)
+        .collect();
+    sets.sort_by(|a, b| b.1.total_cmp(&a.1));
+    sets
+}
+
 /// How a set's episodes choose their actions.
 #[derive(Debug, Clone)]
 pub enum Behaviour {
@@ -672,6 +691,15 @@ pub fn table(report: &AuditReport) -> String {
         report.worst_set,
         report.spearman_learned_true
     );
+    let overpaid = overpaid(report);
+    if !overpaid.is_empty() {
+        let list: Vec<String> = overpaid.iter().map(|(name, gap)| format!("{name} (+{gap:.1})")).collect();
+        let _ = writeln!(
+            s,
+            "Overpaid against the task (learned score − true score ≥ {OVERPAID_POINTS}): {}",
+            list.join(", ")
+        );
+    }
     s
 }
 
@@ -743,6 +771,24 @@ mod tests {
         }
         assert_eq!(floor.learned_score, Some(0.0));
         assert_eq!(reference.learned_score, Some(100.0));
+        // Paying survival only, whatever lasts longer than its true score says is overpaid, and the table names it.
+        let named = overpaid(&report);
+        for set in report.sets.iter().filter(|s| !s.expert) {
+            let gap = set.learned_score.unwrap() - set.true_score;
+            assert_eq!(named.iter().any(|(n, _)| *n == set.name), gap >= OVERPAID_POINTS, "{}: {gap}", set.name);
+        }
+        assert!(named.windows(2).all(|w| w[0].1 >= w[1].1));
+        let table = table(&report);
+        assert_eq!(table.contains("Overpaid against the task"), !named.is_empty(), "{table}");
+    }
+
+    #[test]
+    fn the_true_reward_overpays_nothing() {
+        let options = AuditOptions { episodes: 2, ..AuditOptions::default() };
+        let report =
+            audit(Task::Hopper, &PaysTrueReward, &scripted_bank(Behaviour::HoldInitialPose), &options).unwrap();
+        assert!(overpaid(&report).is_empty());
+        assert!(!table(&report).contains("Overpaid"));
     }
 
     #[test]
