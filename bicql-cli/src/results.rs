@@ -49,12 +49,12 @@ pub fn run(args: ResultsArgs) -> anyhow::Result<ExitCode> {
 /// has one).
 pub fn table(rows: &[(String, &RunResult, Option<f64>)]) -> String {
     let mut m = String::new();
-    let _ = writeln!(m, "| task | trajectories | seed | budget | demos in SAC's batches | reward learner | reward audit (smallest margin) | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | IQ-Learn policy normalised | SAC on IQ-Learn r normalised | SAC on CSIL r normalised | SAC on the true r, same seed (control) normalised | core-hours | run |");
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(m, "| task | trajectories | seed | budget | demos in SAC's batches | reward learner | reward audit (smallest margin) | SAC's policy overpaid (learned − true score) | final return | normalised | best return | steps to 90 | env steps | BC normalised | ValueDICE normalised | DAC normalised | IQ-Learn policy normalised | SAC on IQ-Learn r normalised | SAC on CSIL r normalised | SAC on the true r, same seed (control) normalised | core-hours | run |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (dir, r, core_hours) in rows {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | `{}` |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | `{}` |",
             r.task,
             r.trajectories,
             r.seed,
@@ -66,6 +66,7 @@ pub fn table(rows: &[(String, &RunResult, Option<f64>)]) -> String {
                 (Some(false), Some(m)) => format!("fail, {m:.2}"),
                 _ => "-".into(),
             },
+            r.audit_sac_overpaid.map_or("-".into(), |v| format!("{v:+.1}")),
             r.final_return,
             r.final_return_std,
             r.normalised_score,

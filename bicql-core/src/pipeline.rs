@@ -737,6 +737,11 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         preset: preset_of(task, &plan.irl),
         audit_min_margin: Some(audit_report.min_margin),
         audit_expert_paid_most: Some(audit_report.expert_paid_most),
+        audit_sac_overpaid: audit_report
+            .sets
+            .iter()
+            .find(|s| s.name == "sac-on-this-reward")
+            .and_then(|s| s.learned_score.map(|learned| learned - s.true_score)),
         proposal: serde_json::to_value(plan.irl.proposal).map_err(|e| PipelineError::Plan(e.to_string()))?,
         demonstrations: data.len(),
         demonstration_return: demo_return,
@@ -1018,6 +1023,12 @@ pub struct RunResult {
     /// Whether the audit paid the expert more than every counted set.
     #[serde(default)]
     pub audit_expert_paid_most: Option<bool>,
+    /// Learned score − true score of this run's SAC policy in the audit (`sac-on-this-reward`,
+    /// [`audit::SetAudit::learned_score`]): above 0 the reward pays what SAC learned more, relative
+    /// to the expert, than the task does — +13 to +40 in every cell where SAC stopped far from the
+    /// expert with a passing audit (docs/results.md). Absent in runs from before it was reported.
+    #[serde(default)]
+    pub audit_sac_overpaid: Option<f64>,
     /// The soft value's proposal distribution of the reward learner (its JSON form).
     pub proposal: serde_json::Value,
     /// Transitions in the demonstrations.
