@@ -24,6 +24,10 @@ cp -r "$src/reward" "$dest/reward"
 cp -r "$src/sac/policy" "$dest/sac_policy"
 if [ -d "$src/policy" ]; then cp -r "$src/policy" "$dest/policy"; fi
 if [ -f "$src/evals.csv" ]; then cp "$src/evals.csv" "$dest/evals.csv"; fi
-if [ -d "$out/bc/policy" ]; then rm -rf "$cell/bc_policy"; cp -r "$out/bc/policy" "$cell/bc_policy"; fi
+# (keep-result.sh has kept the run's BC policy already when it calls this: copied once, not twice)
+if [ -d "$out/bc/policy" ] && ! diff -rq --exclude=.bicql.lock "$out/bc/policy" "$cell/bc_policy" >/dev/null 2>&1; then
+  rm -rf "$cell/bc_policy"
+  cp -r "$out/bc/policy" "$cell/bc_policy"
+fi
 rm -f "$dest"/*/.bicql.lock "$cell"/bc_policy/.bicql.lock
 echo "kept $src in $dest"

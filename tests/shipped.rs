@@ -1,6 +1,7 @@
 //! The shipped policies (`assets/policies/<task>/`) are what their `returns.json` says:
 //! re-evaluating them on the same seeds gives the same numbers, to the last bit.
 
+use bicql_core::audit::OWN_SAC_SET;
 use bicql_core::eval::evaluate_summary;
 use bicql_core::experts::load_returns;
 use bicql_core::policy::Policy;
@@ -102,7 +103,7 @@ fn every_kept_reward_audit_reproduces() {
         if dir.join("bc_policy").is_dir() {
             extra.push(("bc".into(), dir.join("bc_policy")));
         }
-        extra.push(("sac-on-this-reward".into(), dir.join("policy")));
+        extra.push((OWN_SAC_SET.into(), dir.join("policy")));
         // A run made with an earlier shipped expert names that expert's folder in its bank.json (the
         // bank's expert, noisy-expert and medium sets are that expert's), else the current one.
         let policies = match std::fs::read_to_string(dir.join("bank.json")) {
@@ -147,9 +148,8 @@ fn assert_audit_reproduces(dir: &std::path::Path, kept: &serde_json::Value, agai
 /// The last evaluation's mean return in an `evals.csv` (SAC's or IQ-Learn's: a `mean_return` column).
 fn last_mean_return(path: &std::path::Path) -> f64 {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let column = lines.next().unwrap().split(',').position(|c| c == "mean_return").expect("a mean_return column");
-    lines.last().unwrap().split(',').nth(column).unwrap().parse().unwrap()
+    let curve = bicql_core::pipeline::parse_eval_curve(&text);
+    curve.last().unwrap_or_else(|| panic!("{}: no evaluation rows", path.display())).1
 }
 
 /// Every kept peer reward learner (`docs/results/peers/<cell>/<method>/` from scripts/keep-peer.sh, and a kept
@@ -179,7 +179,7 @@ fn every_kept_peer_reproduces() {
             if names.contains(&"bc") {
                 extra.push(("bc".to_string(), cell.join("bc_policy")));
             }
-            extra.push(("sac-on-this-reward".to_string(), dir.join("sac_policy")));
+            extra.push((OWN_SAC_SET.to_string(), dir.join("sac_policy")));
             if method == "iqlearn" {
                 let own = Policy::load(&dir.join("policy")).unwrap();
                 let again = evaluate_summary(&own, task, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();

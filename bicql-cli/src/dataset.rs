@@ -13,10 +13,12 @@ pub struct DatasetArgs {
     #[arg(long, default_value = "hopper")]
     task: Task,
     /// `expert`: expert episodes only (D = D_E); `mixed`: random, medium and expert episodes,
-    /// the expert ones marked as D_E.
+    /// the expert ones marked as D_E; `scripted`: the expert episodes of `expert` (the same rows)
+    /// and, as non-expert data made without any policy or reward, the audit's scripted sets
+    /// (uniform random actions, the zero action, a PD hold of the initial pose).
     #[arg(long, default_value = "expert")]
     kind: DatasetKind,
-    /// Episodes (of each policy, for `mixed`).
+    /// Episodes (of each behaviour, for `mixed` and `scripted`).
     #[arg(long, default_value_t = 10)]
     episodes: usize,
     /// Seed of the episodes' resets and action noise.
@@ -39,16 +41,22 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
     let expert = Policy::load(&dir.join("expert"))?;
     let medium = match args.kind {
         DatasetKind::Mixed => Some(Policy::load(&dir.join("medium"))?),
-        DatasetKind::Expert => None,
+        DatasetKind::Expert | DatasetKind::Scripted => None,
     };
+    let scripted = DatasetKind::scripted_behaviours();
     let mut behaviours = vec![(Behaviour::Policy { name: "expert", policy: &expert }, true)];
     if let Some(medium) = &medium {
         behaviours.insert(0, (Behaviour::Policy { name: "medium", policy: medium }, false));
         behaviours.insert(0, (Behaviour::Random, false));
     }
+    if args.kind == DatasetKind::Scripted {
+        // After the expert's episodes, so that those are the rows `--kind expert` gives.
+        behaviours.extend(scripted.iter().map(|(name, b)| (Behaviour::Audit { name, behaviour: b }, false)));
+    }
     let kind = match args.kind {
         DatasetKind::Expert => "expert",
         DatasetKind::Mixed => "mixed",
+        DatasetKind::Scripted => "scripted",
     };
     let mut data = generate(args.task, &behaviours, args.episodes, args.seed, kind)?;
     // The shipped policies are named as the repository holds them, not by the cache folder.
@@ -69,7 +77,7 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
     // The rows' episodes are the metadata's, in order; one that ends in a terminal transition fell
     // (or otherwise left the healthy range) before the time limit.
     let ended_by_termination: Vec<bool> = data.episodes().iter().map(|rows| data.terminals[rows.end - 1]).collect();
-    for who in ["random", "medium", "expert"] {
+    for who in ["random", "medium", "zero-action", "hold-initial-pose", "expert"] {
         let episodes: Vec<(f64, bool)> = data
             .metadata
             .episodes
@@ -82,7 +90,7 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
             let mean = episodes.iter().map(|e| e.0).sum::<f64>() / episodes.len() as f64;
             let terminated = episodes.iter().filter(|e| e.1).count();
             println!(
-                "  {who:<7} {} episodes, mean true return {mean:.1}, {terminated} ended by termination (a fall) before the time limit",
+                "  {who:<17} {} episodes, mean true return {mean:.1}, {terminated} ended by termination (a fall) before the time limit",
                 episodes.len()
             );
         }

@@ -76,6 +76,11 @@ pub const NEAR_EXPERT_SCORE: f64 = 95.0;
 /// (docs/results.md: 12–40 points for the SAC policies of the under-optimised grid cells).
 pub const OVERPAID_POINTS: f64 = 10.0;
 
+/// The bank name `bicql run` gives the final policy of SAC trained on the audited reward: the
+/// set whose learned − true score says whether the reward pays SAC's own plateau more than the
+/// task does (`RunResult::audit_sac_overpaid`).
+pub const OWN_SAC_SET: &str = "sac-on-this-reward";
+
 /// The sets paid more, relative to the expert, than the task pays them: `(name, learned − true
 /// score)` for every non-expert set at least [`OVERPAID_POINTS`] over, most overpaid first.
 pub fn overpaid(report: &AuditReport) -> Vec<(&str, f64)> {
@@ -547,8 +552,9 @@ fn hold_pose(joints: &[(usize, usize)], pose: &[f64], qpos: &[f64], qvel: &[f64]
 }
 
 /// How one episode of a set chooses its actions: the behaviour with its own random stream
-/// (seeded from the episode's seed) and scratch space.
-struct Actor<'a> {
+/// (seeded from the episode's seed) and scratch space. Also how `bicql dataset --kind scripted`
+/// records the scripted sets.
+pub(crate) struct Actor<'a> {
     behaviour: &'a Behaviour,
     rng: ChaCha8Rng,
     tape: MlpTape,
@@ -559,7 +565,7 @@ struct Actor<'a> {
 }
 
 impl<'a> Actor<'a> {
-    fn new(task: Task, behaviour: &'a Behaviour, seed: u64, env: &LocomotionEnv) -> Actor<'a> {
+    pub(crate) fn new(task: Task, behaviour: &'a Behaviour, seed: u64, env: &LocomotionEnv) -> Actor<'a> {
         Actor {
             behaviour,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xa0d1_7000_0000_0000),
@@ -571,7 +577,7 @@ impl<'a> Actor<'a> {
         }
     }
 
-    fn act(&mut self, obs: &[f64], env: &LocomotionEnv) -> Vec<f64> {
+    pub(crate) fn act(&mut self, obs: &[f64], env: &LocomotionEnv) -> Vec<f64> {
         let (rng, tape) = (&mut self.rng, &mut self.tape);
         match self.behaviour {
             Behaviour::Sampled(policy) => {

@@ -390,6 +390,22 @@ pub enum DatasetKind {
     Expert,
     /// `episodes` each of random, medium and expert episodes; the expert ones are D_E.
     Mixed,
+    /// `episodes` expert episodes (D_E, the same rows as [`DatasetKind::Expert`] with the same
+    /// seed) and `episodes` each of three behaviours made without any policy or reward — the
+    /// reward audit's scripted sets: uniform random actions, the zero action and a PD hold of
+    /// the initial pose ([`crate::audit::Behaviour`]). The non-expert part a contrast can take
+    /// its negatives from (`contrast.data_negatives`) when no non-expert data was recorded:
+    /// standing, falling limp and flailing, the go-nowhere behaviours an agent settles in.
+    Scripted,
+}
+
+impl DatasetKind {
+    /// The scripted behaviours of [`DatasetKind::Scripted`] after its expert episodes, with the
+    /// names their episodes are recorded under (the audit's set names).
+    pub fn scripted_behaviours() -> [(&'static str, crate::audit::Behaviour); 3] {
+        use crate::audit::Behaviour as B;
+        [("random", B::UniformRandom), ("zero-action", B::ZeroAction), ("hold-initial-pose", B::HoldInitialPose)]
+    }
 }
 
 impl std::str::FromStr for DatasetKind {
@@ -398,7 +414,8 @@ impl std::str::FromStr for DatasetKind {
         match s {
             "expert" => Ok(DatasetKind::Expert),
             "mixed" => Ok(DatasetKind::Mixed),
-            other => Err(format!("unknown dataset kind {other:?}: expert or mixed")),
+            "scripted" => Ok(DatasetKind::Scripted),
+            other => Err(format!("unknown dataset kind {other:?}: expert, mixed or scripted")),
         }
     }
 }
@@ -414,6 +431,13 @@ pub enum Behaviour<'a> {
     },
     /// Uniform random actions.
     Random,
+    /// One of the reward audit's behaviours (scripted ones need no policy), recorded as `name`.
+    Audit {
+        /// Recorded as [`EpisodeInfo::policy`], e.g. `hold-initial-pose`.
+        name: &'a str,
+        /// How its actions are chosen, with its own random stream per episode.
+        behaviour: &'a crate::audit::Behaviour,
+    },
 }
 
 /// One episode's transitions.
@@ -444,11 +468,16 @@ fn run_episode(task: Task, behaviour: &Behaviour<'_>, seed: u64) -> Result<Episo
         info: EpisodeInfo { policy: String::new(), episode_return: 0.0, length: 0 },
     };
     ep.info.policy = match behaviour {
-        Behaviour::Policy { name, .. } => name.to_string(),
+        Behaviour::Policy { name, .. } | Behaviour::Audit { name, .. } => name.to_string(),
         Behaviour::Random => "random".into(),
+    };
+    let mut actor = match behaviour {
+        Behaviour::Audit { behaviour, .. } => Some(crate::audit::Actor::new(task, behaviour, seed, &env)),
+        _ => None,
     };
     loop {
         let action: Vec<f64> = match behaviour {
+            Behaviour::Audit { .. } => actor.as_mut().expect("an actor for an audit behaviour").act(&obs, &env),
             Behaviour::Policy { policy, .. } => crate::nn::serial(|| {
                 let x = DMatrix::from_iterator(obs.len(), 1, obs.iter().map(|&v| v as f32));
                 let head = policy.net.forward(&x, &mut tape);
@@ -565,6 +594,43 @@ mod tests {
         std::fs::remove_file(&path).unwrap();
         // Generation is seeded.
         assert_eq!(small(Task::Hopper), d);
+    }
+
+    /// `--kind scripted`: its expert rows are those of the expert-only dataset of the same seed
+    /// (the demonstrations every other method of a cell sees), and its scripted episodes do what
+    /// they are named for: the pose hold stands for the whole episode with the actions its PD law
+    /// gives, the zero action sends the joints nowhere, random actions are spread over the box.
+    #[test]
+    fn scripted_negatives_keep_the_expert_rows_and_behave_as_named() {
+        let task = Task::Hopper;
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let policy = Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[16], &mut rng).unwrap();
+        let expert_only = generate(task, &[(Behaviour::Policy { name: "expert", policy: &policy }, true)], 2, 7, "expert")
+            .unwrap();
+        let scripted = DatasetKind::scripted_behaviours();
+        let mut behaviours = vec![(Behaviour::Policy { name: "expert", policy: &policy }, true)];
+        behaviours.extend(scripted.iter().map(|(name, b)| (Behaviour::Audit { name, behaviour: b }, false)));
+        let d = generate(task, &behaviours, 2, 7, "scripted").unwrap();
+        let expert = d.expert_indices();
+        assert_eq!(expert.len(), expert_only.len());
+        for (k, &i) in expert.iter().enumerate() {
+            assert_eq!(d.obs(i), expert_only.obs(k));
+            assert_eq!(d.action(i), expert_only.action(k));
+        }
+        let names: Vec<&str> = d.metadata.episodes.iter().map(|e| e.policy.as_str()).collect();
+        assert_eq!(names, ["expert", "expert", "random", "random", "zero-action", "zero-action", "hold-initial-pose", "hold-initial-pose"]);
+        let rows = d.episodes();
+        // The pose hold keeps Hopper up to the time limit; the zero action's actions are all 0.
+        for r in &rows[6..8] {
+            assert_eq!(r.len(), 1000, "the held pose stands for the whole episode");
+            assert!(d.timeouts[r.end - 1]);
+        }
+        for r in &rows[4..6] {
+            assert!(r.clone().all(|i| d.action(i).iter().all(|&a| a == 0.0)));
+        }
+        let spread: f32 = rows[2..4].iter().flat_map(|r| r.clone()).flat_map(|i| d.action(i).to_vec()).map(f32::abs).fold(0.0, f32::max);
+        assert!(spread > 0.5, "uniform actions reach far into the box: {spread}");
+        assert!(!d.is_expert[rows[2].start] && d.is_expert[rows[0].start]);
     }
 
     #[test]

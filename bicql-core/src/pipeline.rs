@@ -621,7 +621,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     // policy trained on it (and IQ-Learn's own policy) in the bank; `<stage>/audit.json`.
     let audit_peer = |reward_dir: &Path, dir: &Path, own: &[(&str, PathBuf)]| {
         let reward = RewardModel::load(reward_dir)?.scaled(plan.reward_scaling);
-        let extra = [("bc", bc_dir.join("policy")), ("sac-on-this-reward", dir.join("sac/policy"))]
+        let extra = [("bc", bc_dir.join("policy")), (audit::OWN_SAC_SET, dir.join("sac/policy"))]
             .iter()
             .chain(own)
             .filter(|(_, d)| d.join("policy.json").exists())
@@ -664,7 +664,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     // and SAC policies in it (forward passes: seconds).
     let audit_report = {
         let reward = RewardModel::load(&reward_dir)?.scaled(plan.reward_scaling);
-        let extra = [("bc", bc_dir.join("policy")), ("sac-on-this-reward", sac_dir.join("policy"))]
+        let extra = [("bc", bc_dir.join("policy")), (audit::OWN_SAC_SET, sac_dir.join("policy"))]
             .into_iter()
             .filter(|(_, dir)| dir.join("policy.json").exists())
             .map(|(name, dir)| (name.to_string(), dir))
@@ -740,7 +740,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         audit_sac_overpaid: audit_report
             .sets
             .iter()
-            .find(|s| s.name == "sac-on-this-reward")
+            .find(|s| s.name == audit::OWN_SAC_SET)
             .and_then(|s| s.learned_score.map(|learned| learned - s.true_score)),
         proposal: serde_json::to_value(plan.irl.proposal).map_err(|e| PipelineError::Plan(e.to_string()))?,
         demonstrations: data.len(),
@@ -967,20 +967,25 @@ pub fn eval_curve(run: &Path) -> Vec<(u64, f64)> {
     parse_eval_curve(&std::fs::read_to_string(run.join("evals.csv")).unwrap_or_default())
 }
 
-/// `(env step, mean true return)` rows of an `evals.csv` text (header skipped, malformed rows
-/// left out).
+/// `(env step, mean true return)` rows of an `evals.csv` text: the step is the first column, the
+/// return the column named `mean_return` in the header (SAC's and DAC's second column, BC's third,
+/// IQ-Learn's sixth), or the second column when no header names one. The header is skipped and
+/// malformed rows are left out.
 ///
 /// ```
-/// let curve = bicql_core::pipeline::parse_eval_curve("step,mean_return,std\n10000,12.5,1\nbad\n20000,30,2\n");
-/// assert_eq!(curve, vec![(10_000, 12.5), (20_000, 30.0)]);
+/// use bicql_core::pipeline::parse_eval_curve;
+/// let sac = parse_eval_curve("step,mean_return,std\n10000,12.5,1\nbad\n20000,30,2\n");
+/// assert_eq!(sac, vec![(10_000, 12.5), (20_000, 30.0)]);
+/// let bc = parse_eval_curve("step,loss,mean_return,std_return\n2000,0.4,812.5,3\n");
+/// assert_eq!(bc, vec![(2_000, 812.5)]);
 /// ```
 pub fn parse_eval_curve(evals: &str) -> Vec<(u64, f64)> {
-    evals
-        .lines()
-        .skip(1)
+    let mut lines = evals.lines();
+    let column = lines.next().and_then(|h| h.split(',').position(|c| c.trim() == "mean_return")).unwrap_or(1);
+    lines
         .filter_map(|l| {
-            let mut f = l.split(',');
-            Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
+            let fields: Vec<&str> = l.split(',').collect();
+            Some((fields.first()?.parse().ok()?, fields.get(column)?.parse().ok()?))
         })
         .collect()
 }
