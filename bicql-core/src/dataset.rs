@@ -605,8 +605,8 @@ mod tests {
         let task = Task::Hopper;
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let policy = Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[16], &mut rng).unwrap();
-        let expert_only = generate(task, &[(Behaviour::Policy { name: "expert", policy: &policy }, true)], 2, 7, "expert")
-            .unwrap();
+        let expert_only =
+            generate(task, &[(Behaviour::Policy { name: "expert", policy: &policy }, true)], 2, 7, "expert").unwrap();
         let scripted = DatasetKind::scripted_behaviours();
         let mut behaviours = vec![(Behaviour::Policy { name: "expert", policy: &policy }, true)];
         behaviours.extend(scripted.iter().map(|(name, b)| (Behaviour::Audit { name, behaviour: b }, false)));
@@ -618,7 +618,9 @@ mod tests {
             assert_eq!(d.action(i), expert_only.action(k));
         }
         let names: Vec<&str> = d.metadata.episodes.iter().map(|e| e.policy.as_str()).collect();
-        assert_eq!(names, ["expert", "expert", "random", "random", "zero-action", "zero-action", "hold-initial-pose", "hold-initial-pose"]);
+        let named: Vec<&str> =
+            ["expert", "random", "zero-action", "hold-initial-pose"].iter().flat_map(|&n| [n, n]).collect();
+        assert_eq!(names, named, "two episodes of each, the expert's first");
         let rows = d.episodes();
         // The pose hold keeps Hopper up to the time limit; the zero action's actions are all 0.
         for r in &rows[6..8] {
@@ -628,7 +630,12 @@ mod tests {
         for r in &rows[4..6] {
             assert!(r.clone().all(|i| d.action(i).iter().all(|&a| a == 0.0)));
         }
-        let spread: f32 = rows[2..4].iter().flat_map(|r| r.clone()).flat_map(|i| d.action(i).to_vec()).map(f32::abs).fold(0.0, f32::max);
+        let spread: f32 = rows[2..4]
+            .iter()
+            .flat_map(|r| r.clone())
+            .flat_map(|i| d.action(i).to_vec())
+            .map(f32::abs)
+            .fold(0.0, f32::max);
         assert!(spread > 0.5, "uniform actions reach far into the box: {spread}");
         assert!(!d.is_expert[rows[2].start] && d.is_expert[rows[0].start]);
     }
