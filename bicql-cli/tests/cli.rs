@@ -1038,3 +1038,52 @@ fn a_run_whose_sac_stage_finished_shorter_than_the_plan_continues_it_to_the_same
     assert_eq!(weights(&grown), before);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `bicql dataset --kind scripted`: the demonstrations beside the audit's reward-free scripted episodes, which
+/// the contrast takes as negatives (`data_negatives` is refused on expert-only data, accepted here).
+#[test]
+fn scripted_dataset_feeds_the_contrast_its_negatives() {
+    let dir = scratch("scripted");
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    let data = dir.join("scripted.hdf5");
+    let out = bicql(&["dataset", "--task", "hopper", "--kind", "scripted", "--episodes", "1", "--out", &p(&data)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    let line = |who: &str| text.lines().find(|l| l.trim_start().starts_with(who)).map(str::to_string);
+    // The pose hold stands to the time limit; the zero action and random actions fall.
+    assert!(
+        line("hold-initial-pose")
+            .is_some_and(|l| l.ends_with(", 0 ended by termination (a fall) before the time limit")),
+        "{text}"
+    );
+    assert!(
+        line("zero-action").is_some_and(|l| l.ends_with(", 1 ended by termination (a fall) before the time limit")),
+        "{text}"
+    );
+    assert!(line("random").is_some() && line("expert").is_some(), "{text}");
+    let expert_only = dir.join("expert.hdf5");
+    let out = bicql(&["dataset", "--task", "hopper", "--episodes", "1", "--out", &p(&expert_only)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let tiny = dir.join("irl.json");
+    std::fs::write(
+        &tiny,
+        r#"{"outer_iterations": 1, "q_steps": 20, "reward_steps": 10, "hidden": [16, 16], "batch_size": 32,
+            "reward_selection": {"kind": "last"},
+            "contrast": {"weight": 1.0, "l2": 0.05, "action_negatives": 0, "state_negatives": 0, "state_noise": 0.0, "data_negatives": 2}}"#,
+    )
+    .unwrap();
+    let out = bicql(&[
+        "irl",
+        "--quiet",
+        "--data",
+        &p(&expert_only),
+        "--config",
+        &p(&tiny),
+        "--out",
+        &p(&dir.join("refused")),
+    ]);
+    assert!(!out.status.success() && stderr(&out).contains("data_negatives"), "{}", stderr(&out));
+    let out = bicql(&["irl", "--quiet", "--data", &p(&data), "--config", &p(&tiny), "--out", &p(&dir.join("irl"))]);
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    assert!(dir.join("irl/reward/reward.json").exists());
+}
