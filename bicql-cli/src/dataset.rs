@@ -1,6 +1,6 @@
 //! `bicql dataset`: generate a dataset (D4RL's HDF5 layout) from the shipped policies.
 
-use bicql_core::dataset::{generate, Behaviour, DatasetKind};
+use bicql_core::dataset::{generate, DatasetKind};
 use bicql_core::policy::Policy;
 use bicql_envs::Task;
 use clap::Args;
@@ -43,16 +43,7 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
         DatasetKind::Mixed => Some(Policy::load(&dir.join("medium"))?),
         DatasetKind::Expert | DatasetKind::Scripted => None,
     };
-    let scripted = DatasetKind::scripted_behaviours();
-    let mut behaviours = vec![(Behaviour::Policy { name: "expert", policy: &expert }, true)];
-    if let Some(medium) = &medium {
-        behaviours.insert(0, (Behaviour::Policy { name: "medium", policy: medium }, false));
-        behaviours.insert(0, (Behaviour::Random, false));
-    }
-    if args.kind == DatasetKind::Scripted {
-        // After the expert's episodes, so that those are the rows `--kind expert` gives.
-        behaviours.extend(scripted.iter().map(|(name, b)| (Behaviour::Audit { name, behaviour: b }, false)));
-    }
+    let behaviours = args.kind.behaviours(&expert, medium.as_ref()).map_err(anyhow::Error::msg)?;
     let kind = match args.kind {
         DatasetKind::Expert => "expert",
         DatasetKind::Mixed => "mixed",

@@ -399,12 +399,45 @@ pub enum DatasetKind {
     Scripted,
 }
 
+/// The scripted behaviours of [`DatasetKind::Scripted`] after its expert episodes, with the names
+/// their episodes are recorded under (the audit's set names).
+static SCRIPTED_BEHAVIOURS: [(&str, crate::audit::Behaviour); 3] = [
+    ("random", crate::audit::Behaviour::UniformRandom),
+    ("zero-action", crate::audit::Behaviour::ZeroAction),
+    ("hold-initial-pose", crate::audit::Behaviour::HoldInitialPose),
+];
+
 impl DatasetKind {
-    /// The scripted behaviours of [`DatasetKind::Scripted`] after its expert episodes, with the
-    /// names their episodes are recorded under (the audit's set names).
-    pub fn scripted_behaviours() -> [(&'static str, crate::audit::Behaviour); 3] {
-        use crate::audit::Behaviour as B;
-        [("random", B::UniformRandom), ("zero-action", B::ZeroAction), ("hold-initial-pose", B::HoldInitialPose)]
+    /// The behaviours a dataset of this kind is generated from, in order, each with whether it
+    /// belongs to D_E: the expert's always (last for `mixed`, first otherwise, so that the
+    /// expert rows of `scripted` are those of `expert` with the same seed). `medium` is needed
+    /// for [`DatasetKind::Mixed`] only.
+    ///
+    /// ```
+    /// # use bicql_core::dataset::DatasetKind;
+    /// # use bicql_core::policy::Policy;
+    /// # use rand::SeedableRng;
+    /// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    /// let expert = Policy::new("hopper", 11, 3, &[8], &mut rng).unwrap();
+    /// assert_eq!(DatasetKind::Scripted.behaviours(&expert, None).unwrap().len(), 4);
+    /// assert!(DatasetKind::Mixed.behaviours(&expert, None).is_err());
+    /// ```
+    pub fn behaviours<'a>(
+        self,
+        expert: &'a Policy,
+        medium: Option<&'a Policy>,
+    ) -> Result<Vec<(Behaviour<'a>, bool)>, String> {
+        let expert = (Behaviour::Policy { name: "expert", policy: expert }, true);
+        Ok(match self {
+            DatasetKind::Expert => vec![expert],
+            DatasetKind::Mixed => {
+                let medium = medium.ok_or("a mixed dataset needs a medium policy")?;
+                vec![(Behaviour::Random, false), (Behaviour::Policy { name: "medium", policy: medium }, false), expert]
+            }
+            DatasetKind::Scripted => std::iter::once(expert)
+                .chain(SCRIPTED_BEHAVIOURS.iter().map(|(name, b)| (Behaviour::Audit { name, behaviour: b }, false)))
+                .collect(),
+        })
     }
 }
 
@@ -471,13 +504,12 @@ fn run_episode(task: Task, behaviour: &Behaviour<'_>, seed: u64) -> Result<Episo
         Behaviour::Policy { name, .. } | Behaviour::Audit { name, .. } => name.to_string(),
         Behaviour::Random => "random".into(),
     };
-    let mut actor = match behaviour {
-        Behaviour::Audit { behaviour, .. } => Some(crate::audit::Actor::new(task, behaviour, seed, &env)),
-        _ => None,
-    };
+    let mut actor = None;
     loop {
         let action: Vec<f64> = match behaviour {
-            Behaviour::Audit { .. } => actor.as_mut().expect("an actor for an audit behaviour").act(&obs, &env),
+            Behaviour::Audit { behaviour, .. } => {
+                actor.get_or_insert_with(|| crate::audit::Actor::new(task, behaviour, seed, &env)).act(&obs, &env)
+            }
             Behaviour::Policy { policy, .. } => crate::nn::serial(|| {
                 let x = DMatrix::from_iterator(obs.len(), 1, obs.iter().map(|&v| v as f32));
                 let head = policy.net.forward(&x, &mut tape);
@@ -606,11 +638,8 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let policy = Policy::new(task.name(), task.observation_dim(), task.action_dim(), &[16], &mut rng).unwrap();
         let expert_only =
-            generate(task, &[(Behaviour::Policy { name: "expert", policy: &policy }, true)], 2, 7, "expert").unwrap();
-        let scripted = DatasetKind::scripted_behaviours();
-        let mut behaviours = vec![(Behaviour::Policy { name: "expert", policy: &policy }, true)];
-        behaviours.extend(scripted.iter().map(|(name, b)| (Behaviour::Audit { name, behaviour: b }, false)));
-        let d = generate(task, &behaviours, 2, 7, "scripted").unwrap();
+            generate(task, &DatasetKind::Expert.behaviours(&policy, None).unwrap(), 2, 7, "expert").unwrap();
+        let d = generate(task, &DatasetKind::Scripted.behaviours(&policy, None).unwrap(), 2, 7, "scripted").unwrap();
         let expert = d.expert_indices();
         assert_eq!(expert.len(), expert_only.len());
         for (k, &i) in expert.iter().enumerate() {
