@@ -50,16 +50,17 @@ pub struct DacArgs {
 pub fn run(args: DacArgs) -> anyhow::Result<ExitCode> {
     let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
     let (mut sac_config, config): (SacConfig, DacConfig) = if args.control.resume {
-        anyhow::ensure!(
-            args.config.is_none() && args.sac_config.is_none() && args.seed.is_none(),
-            "--resume continues the run's own configuration ({} and {}); only --steps may change it",
-            args.out.join("config.json").display(),
-            args.out.join("dac.json").display()
-        );
         let path = args.out.join("config.json");
         let saved: serde_json::Value = store::read_json(&path)?;
-        let sac = serde_json::from_value(saved["config"].clone())
+        let sac: SacConfig = serde_json::from_value(saved["config"].clone())
             .map_err(|e| anyhow::anyhow!("{}: field `config`: {e}", path.display()))?;
+        // Giving the run's own command again (its seed included) resumes it; changing it does not.
+        anyhow::ensure!(
+            args.config.is_none() && args.sac_config.is_none() && args.seed.is_none_or(|s| s == sac.seed),
+            "--resume continues the run's own configuration ({} and {}); only --steps may change it",
+            path.display(),
+            args.out.join("dac.json").display()
+        );
         (sac, store::read_json(&args.out.join("dac.json"))?)
     } else {
         let seed = args.seed.unwrap_or(0);

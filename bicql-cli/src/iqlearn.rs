@@ -35,7 +35,7 @@ pub struct IqLearnArgs {
 pub fn run(args: IqLearnArgs) -> anyhow::Result<ExitCode> {
     let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
     let mut config: IqLearnConfig =
-        crate::offline::config_of(&args.out, args.control.resume, args.config.as_deref(), args.seed.is_some())?;
+        crate::offline::config_of(&args.out, args.control.resume, args.config.as_deref(), args.seed)?;
     if let Some(steps) = args.steps {
         config.steps = steps;
     }

@@ -30,19 +30,21 @@ pub fn print_normalised_score(task: Task, mean_return: f64) {
 }
 
 /// The configuration of an offline learner's run in `out`: with `resume`, the run's own
-/// (`config.json`, which neither `--config` nor `--seed` may change); else `--config`'s fields
-/// over the defaults.
+/// (`config.json`, which `--config` may not change and `--seed` may only repeat, so the command
+/// that started a run resumes it when given again with `--resume`); else `--config`'s fields over
+/// the defaults.
 pub fn config_of<C: serde::de::DeserializeOwned + Default>(
     out: &Path,
     resume: bool,
     config: Option<&Path>,
-    seed_given: bool,
+    seed: Option<u64>,
 ) -> anyhow::Result<C> {
     if resume {
         let path = out.join("config.json");
         let saved: serde_json::Value = bicql_core::store::read_json(&path)?;
+        let own_seed = saved["config"]["seed"].as_u64();
         anyhow::ensure!(
-            config.is_none() && !seed_given,
+            config.is_none() && seed.is_none_or(|s| Some(s) == own_seed),
             "--resume continues the run's own configuration ({}); only --steps may change it",
             path.display()
         );

@@ -83,12 +83,14 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
             },
         }
     };
-    // On --resume the budget must name the run's own settings (--steps alone may change them).
+    // On --resume the budget must name the run's own settings (--steps alone may change them, so the
+    // command that started a run with `--budget B --steps N` resumes it when given again).
     let budget_differs = args.control.resume
         && args.budget.is_some_and(|budget| {
             let mut expected = SacConfig::for_budget(budget, args.task);
             expected.seed = config.seed;
             expected.demonstration_share = config.demonstration_share;
+            expected.total_steps = config.total_steps;
             expected != config
         });
     if let Some(steps) = args.steps {
@@ -260,6 +262,14 @@ mod tests {
         assert_eq!(longer.unwrap().total_steps, 500_000);
         let err = config(&["--task", "hopper", "--budget", "quick", "--resume", "--out", out]).err().unwrap();
         assert!(err.to_string().contains("only --steps"), "{err}");
+        // A run started as `--budget default --steps 1000000` resumes when its own command is given again.
+        let extended = SacConfig { total_steps: 1_000_000, ..saved };
+        store::write_json(&dir.join("config.json"), &serde_json::json!({ "config": extended })).unwrap();
+        let again =
+            config(&["--task", "hopper", "--budget", "default", "--steps", "1000000", "--resume", "--out", out]);
+        assert_eq!(again.unwrap(), extended);
+        let same_budget = config(&["--task", "hopper", "--budget", "default", "--resume", "--out", out]);
+        assert_eq!(same_budget.unwrap(), extended, "the budget's other settings match; its length is the run's");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

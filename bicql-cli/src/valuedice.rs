@@ -1,6 +1,5 @@
 //! `bicql valuedice`: the offline ValueDICE baseline on a dataset's expert transitions.
 
-use bicql_core::store;
 use bicql_core::valuedice::{train, ValueDiceConfig, ValueDiceOptions};
 use bicql_envs::Task;
 use clap::Args;
@@ -33,22 +32,8 @@ pub struct ValueDiceArgs {
 
 pub fn run(args: ValueDiceArgs) -> anyhow::Result<ExitCode> {
     let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
-    let mut config = if args.control.resume {
-        let path = args.out.join("config.json");
-        let saved: serde_json::Value = store::read_json(&path)?;
-        anyhow::ensure!(
-            args.config.is_none() && args.seed.is_none(),
-            "--resume continues the run's own configuration ({}); only --steps may change it",
-            path.display()
-        );
-        serde_json::from_value(saved["config"].clone())
-            .map_err(|e| anyhow::anyhow!("{}: field `config`: {e}", path.display()))?
-    } else {
-        match &args.config {
-            Some(path) => store::read_json::<ValueDiceConfig>(path)?,
-            None => ValueDiceConfig::default(),
-        }
-    };
+    let mut config: ValueDiceConfig =
+        crate::offline::config_of(&args.out, args.control.resume, args.config.as_deref(), args.seed)?;
     if let Some(steps) = args.steps {
         config.steps = steps;
     }

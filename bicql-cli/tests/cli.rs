@@ -527,7 +527,9 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     let out = dac(&["--resume", "--config", &p(&tiny_dac)]);
     assert_eq!(out.status.code(), Some(1));
     assert!(stderr(&out).contains("only --steps may change"), "{}", stderr(&out));
-    let out = dac(&["--resume"]);
+    let out = dac(&["--resume", "--seed", "5"]);
+    assert_eq!(out.status.code(), Some(1), "another seed is another run");
+    let out = dac(&["--resume", "--seed", "0"]); // the run's own seed (tiny_sac has the default, 0)
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("finished DAC") && stdout(&out).contains("at step 3000"), "{}", stdout(&out));
     assert!(stdout(&out).contains("normalised score"), "{}", stdout(&out));
@@ -932,13 +934,17 @@ fn iqlearn_and_csil_write_rewards_that_sac_and_eval_read() {
     let iq_dir = dir.join("iqlearn");
     let iq =
         |extra: &[&str]| bicql(&[&["iqlearn", "--quiet", "--data", &p(&demos), "--out", &p(&iq_dir)], extra].concat());
-    let out = iq(&["--config", &p(&tiny_iq), "--stop-at", "100"]);
+    let out = iq(&["--config", &p(&tiny_iq), "--seed", "3", "--stop-at", "100"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("stopped before the first evaluation"), "{}", stdout(&out));
     let out = iq(&["--config", &p(&tiny_iq)]);
     assert_eq!(out.status.code(), Some(1));
     assert!(stderr(&out).contains("--resume"), "{}", stderr(&out));
-    let out = iq(&["--resume"]);
+    let out = iq(&["--resume", "--seed", "4"]);
+    assert_eq!(out.status.code(), Some(1), "another seed is another run");
+    assert!(stderr(&out).contains("only --steps may change"), "{}", stderr(&out));
+    // The run's own seed given again (as scripts/peers.sh does) resumes it.
+    let out = iq(&["--resume", "--seed", "3"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
     assert!(text.contains("at step 200") && text.contains("implicit reward written"), "{text}");
