@@ -25,6 +25,7 @@ mod irl;
 mod offline;
 mod paid;
 mod progress;
+mod reach;
 mod render;
 mod reproduce;
 mod results;
@@ -72,6 +73,9 @@ enum Command {
     Render(render::RenderArgs),
     /// Choose, measure and ship the expert and medium policies of a SAC run.
     Experts(experts::ExpertsArgs),
+    /// How far SAC gets on a task's true reward by each 100k env steps, over one or more runs
+    /// (default: the shipped expert's own), and the default budget its rule reads off them.
+    Reach(reach::ReachArgs),
     /// Generate a dataset (D4RL's HDF5 layout) from the shipped policies.
     Dataset(dataset::DatasetArgs),
     /// Learn a reward from a dataset with BiCQL-ML.
@@ -139,6 +143,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::run(args),
         Command::Render(args) => render::run(args),
         Command::Experts(args) => experts::run(args),
+        Command::Reach(args) => reach::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::Irl(args) => irl::run(args),
         Command::Audit(args) => audit::run(args),

@@ -1093,3 +1093,42 @@ fn scripted_dataset_feeds_the_contrast_its_negatives() {
     assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
     assert!(dir.join("irl/reward/reward.json").exists());
 }
+
+#[test]
+fn reach_reads_the_budget_rule_off_true_reward_runs() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    // The shipped expert's own run alone gives the shipped default.
+    let out = bicql(&["reach", "--task", "walker2d"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("budget by the rule") && stdout(&out).contains(": 400000 (the shipped default: 400000)"),
+        "{}",
+        stdout(&out)
+    );
+    // The kept controls (seeds 1 and 2, session 11) beside it: at 400k their mean is 82.7, short of 90.
+    let kept =
+        |seed: u32| root.join(format!("docs/results/screening/truesac/walker2d-seed{seed}")).display().to_string();
+    let out =
+        bicql(&["reach", "--task", "walker2d", "--run", &kept(1), "--run", &kept(2), "--with-expert-run", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 4, "100k to 400k, where the controls end: {json}");
+    let last = &rows[3];
+    assert_eq!(last["steps"], 400_000);
+    let scores: Vec<f64> = last["scores"].as_array().unwrap().iter().map(|s| s.as_f64().unwrap()).collect();
+    assert_eq!(scores.iter().map(|s| format!("{s:.1}")).collect::<Vec<_>>(), ["97.5", "85.6", "64.9"]);
+    assert!((last["mean"].as_f64().unwrap() - 82.7).abs() < 0.05, "{last}");
+    assert!(json["budget"].is_null(), "the mean never holds 90 within these runs: {json}");
+    // A run on a learned reward is not the evaluator's reach: refused, naming the field.
+    let dir = scratch("reach");
+    std::fs::write(dir.join("config.json"), r#"{"task": "Walker2d-v4", "reward": "learned reward x", "config": {}}"#)
+        .unwrap();
+    let out = bicql(&["reach", "--task", "walker2d", "--run", dir.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("field `reward`") && stderr(&out).contains("config.json"), "{}", stderr(&out));
+    let out = bicql(&["reach", "--task", "hopper", "--run", &kept(1)]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("field `task`") && stderr(&out).contains("Walker2d-v4"), "{}", stderr(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

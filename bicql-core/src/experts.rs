@@ -346,6 +346,77 @@ pub fn return_at(curve: &[(u64, f64)], steps: u64) -> Option<f64> {
     curve.iter().take_while(|&&(s, _)| s <= steps).last().map(|&(_, r)| r)
 }
 
+/// The default budget's bar: SAC's mean normalised score on the task's true reward that the
+/// budget must give it time to reach ([`budget_rule`]).
+pub const BUDGET_BAR: f64 = 90.0;
+/// The default budget never gives SAC fewer env steps than this.
+pub const BUDGET_FLOOR: u64 = 300_000;
+/// The default budget is a multiple of this many env steps.
+pub const BUDGET_GRAIN: u64 = 100_000;
+
+/// One point of the evaluator's reach ([`reach`]): how far SAC runs on a task's true reward got
+/// by `steps` env steps.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReachRow {
+    /// Env steps, a multiple of the grain.
+    pub steps: u64,
+    /// Each run's normalised score there (its last evaluation at or before `steps`), in the
+    /// runs' order.
+    pub scores: Vec<f64>,
+    /// The runs' mean score.
+    pub mean: f64,
+}
+
+/// The evaluator's reach over SAC runs on a task's true reward (evaluation curves `(env step,
+/// mean return)`, e.g. [`true_reward_curve`] or a `bicql sac` folder's `evals.csv`): at every
+/// multiple of `grain` env steps up to the shortest run's last evaluation, each run's
+/// normalised score ([`crate::eval::normalized_score`] against `random` and `expert`) and their
+/// mean. Empty when there is no run or one has no evaluation.
+///
+/// ```
+/// use bicql_core::experts::reach;
+/// let a = [(50, 40.0), (100, 80.0), (150, 95.0), (200, 100.0)];
+/// let b = [(100, 60.0), (200, 90.0), (250, 99.0)];
+/// let rows = reach(&[a.to_vec(), b.to_vec()], 0.0, 100.0, 100);
+/// assert_eq!(rows.iter().map(|r| r.steps).collect::<Vec<_>>(), [100, 200]);
+/// assert_eq!((rows[0].scores.clone(), rows[0].mean), (vec![80.0, 60.0], 70.0));
+/// assert_eq!(rows[1].mean, 95.0);
+/// ```
+pub fn reach(curves: &[Vec<(u64, f64)>], random: f64, expert: f64, grain: u64) -> Vec<ReachRow> {
+    let Some(shortest) = curves.iter().map(|c| c.last().map_or(0, |&(s, _)| s)).min() else { return Vec::new() };
+    (1..=shortest / grain.max(1))
+        .map(|k| k * grain.max(1))
+        .filter_map(|steps| {
+            let scores = curves
+                .iter()
+                .map(|c| return_at(c, steps).map(|r| crate::eval::normalized_score(r, random, expert)))
+                .collect::<Option<Vec<f64>>>()?;
+            let mean = scores.iter().sum::<f64>() / scores.len() as f64;
+            Some(ReachRow { steps, scores, mean })
+        })
+        .collect()
+}
+
+/// The default budget's rule over the evaluator's reach: the first row at or above `floor` env
+/// steps from which on the runs' mean score is at least `bar` in every later row (a mean that
+/// touches the bar once and falls back does not count). None: not within the runs.
+///
+/// [`crate::sac::default_env_steps`] is this rule at [`BUDGET_FLOOR`], [`BUDGET_GRAIN`] and
+/// [`BUDGET_BAR`] over the shipped experts' training runs; `bicql reach` prints it over any runs.
+///
+/// ```
+/// use bicql_core::experts::{budget_rule, reach};
+/// let run = [(100, 50.0), (200, 92.0), (300, 85.0), (400, 91.0), (500, 97.0)];
+/// let rows = reach(&[run.to_vec()], 0.0, 100.0, 100);
+/// assert_eq!(budget_rule(&rows, 100, 90.0), Some(400), "200 touched the bar, 300 fell back");
+/// assert_eq!(budget_rule(&rows, 450, 90.0), Some(500), "the floor");
+/// assert_eq!(budget_rule(&rows, 100, 99.0), None);
+/// ```
+pub fn budget_rule(rows: &[ReachRow], floor: u64, bar: f64) -> Option<u64> {
+    let from = rows.iter().rposition(|r| r.mean < bar).map_or(0, |i| i + 1);
+    rows[from..].iter().find(|r| r.steps >= floor).map(|r| r.steps)
+}
+
 /// Reads a shipped task's `returns.json`.
 pub fn load_returns(dir: &Path) -> Result<ShippedReturns, StoreError> {
     store::read_json(&dir.join("returns.json"))
@@ -371,19 +442,15 @@ mod tests {
     #[test]
     fn the_default_budget_gives_sac_the_steps_it_needs_on_each_tasks_true_reward() {
         // The rule of `sac::default_env_steps`, recomputed from the shipped files: the first
-        // multiple of 100k env steps (at least 300k) whose last evaluation of the expert's own
-        // SAC run scored ≥ 90.
+        // multiple of 100k env steps (at least 300k) from which on the expert's own SAC run
+        // scored ≥ 90.
         for task in [Task::Hopper, Task::Walker2d, Task::HalfCheetah, Task::Ant] {
             let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/policies").join(task.name());
             let returns = load_returns(&dir).unwrap();
             let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
-            let curve = true_reward_curve(&dir);
-            let reach = (3..=10u64)
-                .map(|k| k * 100_000)
-                .find(|&steps| {
-                    return_at(&curve, steps).is_some_and(|r| crate::eval::normalized_score(r, random, expert) >= 90.0)
-                })
-                .unwrap_or_else(|| panic!("{}: SAC on the true reward never reached 90 by 1M", task.name()));
+            let rows = super::reach(&[true_reward_curve(&dir)], random, expert, BUDGET_GRAIN);
+            let reach = budget_rule(&rows, BUDGET_FLOOR, BUDGET_BAR)
+                .unwrap_or_else(|| panic!("{}: SAC on the true reward never held 90", task.name()));
             assert_eq!(crate::sac::default_env_steps(task), reach, "{}", task.name());
         }
     }

@@ -229,8 +229,9 @@ impl SacConfig {
 /// reward to reach the expert, so that a learned reward is measured by an evaluator that could
 /// reach the expert at all. The first multiple of 100k env steps at which the shipped expert's
 /// own SAC run (the same SAC, on the true reward; `assets/policies/<task>/training_evals.csv`,
-/// one seed) scored ≥ 90 % of the way from the random policy to the expert, and never fewer than
-/// 300k: Hopper 300k (≥ 90 from 150k), Walker2d 400k (first at 370k), HalfCheetah 400k (340k),
+/// one seed) scored ≥ 90 % of the way from the random policy to the expert and held it, and never
+/// fewer than 300k ([`crate::experts::budget_rule`] over that one run; `bicql reach --task T
+/// [--run DIR]...` prints the rule over other runs of SAC on the true reward): Hopper 300k (≥ 90 from 150k), Walker2d 400k (first at 370k), HalfCheetah 400k (340k),
 /// Ant 900k (first at 630k; its run wavers between 75 and 83 from 500k to 800k). Until session 10
 /// the default was 300k for every task, where SAC on the true reward scores 75.5 (Walker2d), 83.7
 /// (HalfCheetah) and 16.2 (Ant); Ant's was 500k in session 10, against the expert shipped then
