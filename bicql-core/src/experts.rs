@@ -384,8 +384,9 @@ pub struct ReachRow {
 /// ```
 pub fn reach(curves: &[Vec<(u64, f64)>], random: f64, expert: f64, grain: u64) -> Vec<ReachRow> {
     let Some(shortest) = curves.iter().map(|c| c.last().map_or(0, |&(s, _)| s)).min() else { return Vec::new() };
-    (1..=shortest / grain.max(1))
-        .map(|k| k * grain.max(1))
+    let grain = grain.max(1);
+    (1..=shortest / grain)
+        .map(|k| k * grain)
         .filter_map(|steps| {
             let scores = curves
                 .iter()
