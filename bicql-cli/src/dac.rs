@@ -54,14 +54,16 @@ pub fn run(args: DacArgs) -> anyhow::Result<ExitCode> {
         let saved: serde_json::Value = store::read_json(&path)?;
         let sac: SacConfig = serde_json::from_value(saved["config"].clone())
             .map_err(|e| anyhow::anyhow!("{}: field `config`: {e}", path.display()))?;
-        // Giving the run's own command again (its seed included) resumes it; changing it does not.
+        let dac: DacConfig = store::read_json(&args.out.join("dac.json"))?;
+        // Giving the run's own command again (its --seed, which is always the discriminator's,
+        // included) resumes it; changing it does not.
         anyhow::ensure!(
-            args.config.is_none() && args.sac_config.is_none() && args.seed.is_none_or(|s| s == sac.seed),
+            args.config.is_none() && args.sac_config.is_none() && args.seed.is_none_or(|s| s == dac.seed),
             "--resume continues the run's own configuration ({} and {}); only --steps may change it",
             path.display(),
             args.out.join("dac.json").display()
         );
-        (sac, store::read_json(&args.out.join("dac.json"))?)
+        (sac, dac)
     } else {
         let seed = args.seed.unwrap_or(0);
         let sac = match &args.sac_config {

@@ -529,7 +529,7 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     assert!(stderr(&out).contains("only --steps may change"), "{}", stderr(&out));
     let out = dac(&["--resume", "--seed", "5"]);
     assert_eq!(out.status.code(), Some(1), "another seed is another run");
-    let out = dac(&["--resume", "--seed", "0"]); // the run's own seed (tiny_sac has the default, 0)
+    let out = dac(&["--resume", "--seed", "0"]); // the run's own seed (DAC's default, 0)
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("finished DAC") && stdout(&out).contains("at step 3000"), "{}", stdout(&out));
     assert!(stdout(&out).contains("normalised score"), "{}", stdout(&out));
