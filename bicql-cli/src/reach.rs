@@ -108,13 +108,19 @@ fn table(task: Task, names: &[String], rows: &[ReachRow], (expert, random): (f64
         names.iter().enumerate().map(|(i, n)| format!("{} = {n}", i + 1)).collect::<Vec<_>>().join(", ")
     );
     t.push_str(&format!(
-        "| env steps | mean | {} |\n",
+        "each run: its evaluation at that step (in brackets: the mean of its evaluations over the {}k before)\n\n",
+        BUDGET_GRAIN / 1000
+    ));
+    t.push_str(&format!(
+        "| env steps | mean | mean over the {}k before | {} |\n",
+        BUDGET_GRAIN / 1000,
         (1..=names.len()).map(|i| i.to_string()).collect::<Vec<_>>().join(" | ")
     ));
-    t.push_str(&format!("|---|---|{}\n", "---|".repeat(names.len())));
+    t.push_str(&format!("|---|---|---|{}\n", "---|".repeat(names.len())));
     for r in rows {
-        let scores: Vec<String> = r.scores.iter().map(|s| format!("{s:.1}")).collect();
-        t.push_str(&format!("| {} | {:.1} | {} |\n", r.steps, r.mean, scores.join(" | ")));
+        let scores: Vec<String> =
+            r.scores.iter().zip(&r.window_scores).map(|(s, w)| format!("{s:.1} ({w:.1})")).collect();
+        t.push_str(&format!("| {} | {:.1} | {:.1} | {} |\n", r.steps, r.mean, r.window_mean, scores.join(" | ")));
     }
     t
 }

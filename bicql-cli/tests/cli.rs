@@ -1119,6 +1119,11 @@ fn reach_reads_the_budget_rule_off_true_reward_runs() {
     let scores: Vec<f64> = last["scores"].as_array().unwrap().iter().map(|s| s.as_f64().unwrap()).collect();
     assert_eq!(scores.iter().map(|s| format!("{s:.1}")).collect::<Vec<_>>(), ["97.5", "85.6", "64.9"]);
     assert!((last["mean"].as_f64().unwrap() - 82.7).abs() < 0.05, "{last}");
+    // Each run's mean over its ten evaluations in (300k, 400k]: 79.0, 89.9, 63.6.
+    let windows: Vec<String> =
+        last["window_scores"].as_array().unwrap().iter().map(|s| format!("{:.1}", s.as_f64().unwrap())).collect();
+    assert_eq!(windows, ["79.0", "89.9", "63.6"], "{last}");
+    assert!((last["window_mean"].as_f64().unwrap() - 77.5).abs() < 0.05, "{last}");
     assert!(json["budget"].is_null(), "the mean never holds 90 within these runs: {json}");
     // A run on a learned reward is not the evaluator's reach: refused, naming the field.
     let dir = scratch("reach");

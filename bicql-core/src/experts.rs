@@ -365,6 +365,14 @@ pub struct ReachRow {
     pub scores: Vec<f64>,
     /// The runs' mean score.
     pub mean: f64,
+    /// Each run's mean normalised score over its evaluations in the `grain` env steps up to
+    /// `steps` (the window `(steps − grain, steps]`; its score at `steps` when it has none
+    /// there): a reading past single evaluations, which move by ±10 on a gait that falls in
+    /// some episodes. The rule ([`budget_rule`]) reads `mean`, as a cell is scored on its last
+    /// evaluation.
+    pub window_scores: Vec<f64>,
+    /// The runs' mean of `window_scores`.
+    pub window_mean: f64,
 }
 
 /// The evaluator's reach over SAC runs on a task's true reward (evaluation curves `(env step,
@@ -381,6 +389,8 @@ pub struct ReachRow {
 /// assert_eq!(rows.iter().map(|r| r.steps).collect::<Vec<_>>(), [100, 200]);
 /// assert_eq!((rows[0].scores.clone(), rows[0].mean), (vec![80.0, 60.0], 70.0));
 /// assert_eq!(rows[1].mean, 95.0);
+/// // Over (100, 200]: a's 95 and 100, b's 90.
+/// assert_eq!((rows[1].window_scores.clone(), rows[1].window_mean), (vec![97.5, 90.0], 93.75));
 /// ```
 pub fn reach(curves: &[Vec<(u64, f64)>], random: f64, expert: f64, grain: u64) -> Vec<ReachRow> {
     let Some(shortest) = curves.iter().map(|c| c.last().map_or(0, |&(s, _)| s)).min() else { return Vec::new() };
@@ -393,7 +403,24 @@ pub fn reach(curves: &[Vec<(u64, f64)>], random: f64, expert: f64, grain: u64) -
                 .map(|c| return_at(c, steps).map(|r| crate::eval::normalized_score(r, random, expert)))
                 .collect::<Option<Vec<f64>>>()?;
             let mean = scores.iter().sum::<f64>() / scores.len() as f64;
-            Some(ReachRow { steps, scores, mean })
+            let window_scores: Vec<f64> = curves
+                .iter()
+                .zip(&scores)
+                .map(|(c, &at)| {
+                    let inside: Vec<f64> = c
+                        .iter()
+                        .filter(|&&(s, _)| s + grain > steps && s <= steps)
+                        .map(|&(_, r)| crate::eval::normalized_score(r, random, expert))
+                        .collect();
+                    if inside.is_empty() {
+                        at
+                    } else {
+                        inside.iter().sum::<f64>() / inside.len() as f64
+                    }
+                })
+                .collect();
+            let window_mean = window_scores.iter().sum::<f64>() / window_scores.len() as f64;
+            Some(ReachRow { steps, scores, mean, window_scores, window_mean })
         })
         .collect()
 }
