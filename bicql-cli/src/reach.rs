@@ -2,7 +2,7 @@
 //! more runs, and the default budget the rule of `sac::default_env_steps` reads off them.
 
 use bicql_core::experts::{
-    budget_rule, load_returns, reach, true_reward_curve, ReachRow, BUDGET_BAR, BUDGET_FLOOR, BUDGET_GRAIN,
+    budget_rule, budget_runs, load_returns, reach, true_reward_curve, ReachRow, BUDGET_BAR, BUDGET_FLOOR, BUDGET_GRAIN,
 };
 use bicql_core::reward::{EnvReward, RewardSource};
 use bicql_core::store;
@@ -17,7 +17,8 @@ pub struct ReachArgs {
     #[arg(long)]
     task: Task,
     /// A `bicql sac` folder trained on the task's true reward (its evals.csv); give it once per
-    /// run. Without any, the shipped expert's own training run.
+    /// run. Without any, the runs the shipped default was read off: the task's shipped controls
+    /// (`assets/policies/<task>/controls/`) when there are three or more, else the expert's own run.
     #[arg(long = "run")]
     runs: Vec<PathBuf>,
     /// Count the shipped expert's own training run too when --run is given.
@@ -34,7 +35,15 @@ pub fn run(args: ReachArgs) -> anyhow::Result<ExitCode> {
     let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
     let mut names = Vec::new();
     let mut curves = Vec::new();
-    if args.runs.is_empty() || args.with_expert_run {
+    if args.runs.is_empty() {
+        // The runs the shipped default was read off.
+        let runs = budget_runs(&dir);
+        anyhow::ensure!(!runs.is_empty(), "{}: no training_evals.csv (the expert's run)", dir.display());
+        for (name, curve) in runs {
+            names.push(name);
+            curves.push(curve);
+        }
+    } else if args.with_expert_run {
         let curve = true_reward_curve(&dir);
         anyhow::ensure!(!curve.is_empty(), "{}: no training_evals.csv (the expert's run)", dir.display());
         names.push("the shipped expert's run".to_string());

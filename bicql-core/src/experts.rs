@@ -333,6 +333,47 @@ pub fn true_reward_curve(dir: &Path) -> Vec<(u64, f64)> {
     crate::pipeline::parse_eval_curve(&std::fs::read_to_string(dir.join("training_evals.csv")).unwrap_or_default())
 }
 
+/// How many shipped control runs ([`control_curves`]) the default budget's rule needs before it
+/// reads them in place of the expert's one run.
+pub const BUDGET_RUNS: usize = 3;
+
+/// The shipped controls of a task: SAC runs on the task's true reward with the default budget's
+/// SAC settings at other seeds than the expert's, as `(env step, mean true return)` curves, one
+/// per `controls/*.csv` beside `returns.json` (the runs' `evals.csv`, in file-name order; their
+/// `config.json` beside each as `<name>.config.json`), each named by its path in `dir`. Empty
+/// when there are none.
+pub fn control_curves(dir: &Path) -> Vec<(String, Vec<(u64, f64)>)> {
+    let Ok(entries) = std::fs::read_dir(dir.join("controls")) else { return Vec::new() };
+    let mut files: Vec<std::path::PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+        .collect();
+    files.sort();
+    files
+        .into_iter()
+        .map(|p| {
+            let curve = crate::pipeline::parse_eval_curve(&std::fs::read_to_string(&p).unwrap_or_default());
+            (format!("controls/{}", p.file_name().unwrap_or_default().to_string_lossy()), curve)
+        })
+        .filter(|(_, c)| !c.is_empty())
+        .collect()
+}
+
+/// The runs the default budget's rule reads for a task ([`crate::sac::default_env_steps`]): its
+/// shipped controls when there are at least [`BUDGET_RUNS`] of them, the expert's own training run
+/// ([`true_reward_curve`]) otherwise; each with a name.
+pub fn budget_runs(dir: &Path) -> Vec<(String, Vec<(u64, f64)>)> {
+    let controls = control_curves(dir);
+    if controls.len() >= BUDGET_RUNS {
+        return controls;
+    }
+    let curve = true_reward_curve(dir);
+    if curve.is_empty() {
+        return Vec::new();
+    }
+    vec![("the shipped expert's run".to_string(), curve)]
+}
+
 /// The last evaluation of `curve` at or before `steps` (None: none that early).
 ///
 /// ```
@@ -430,7 +471,7 @@ pub fn reach(curves: &[Vec<(u64, f64)>], random: f64, expert: f64, grain: u64) -
 /// touches the bar once and falls back does not count). None: not within the runs.
 ///
 /// [`crate::sac::default_env_steps`] is this rule at [`BUDGET_FLOOR`], [`BUDGET_GRAIN`] and
-/// [`BUDGET_BAR`] over the shipped experts' training runs; `bicql reach` prints it over any runs.
+/// [`BUDGET_BAR`] over each task's [`budget_runs`]; `bicql reach` prints it over any runs.
 ///
 /// ```
 /// use bicql_core::experts::{budget_rule, reach};
@@ -468,15 +509,39 @@ mod tests {
     }
 
     #[test]
+    fn the_rule_reads_three_shipped_controls_in_place_of_the_experts_run() {
+        let dir = std::env::temp_dir().join(format!("bicql-budget-runs-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("controls")).unwrap();
+        std::fs::write(dir.join("training_evals.csv"), "step,mean_return\n100,1\n").unwrap();
+        let control = |name: &str, ret: f64| {
+            std::fs::write(dir.join("controls").join(name), format!("step,mean_return,std\n100,{ret},0\n")).unwrap()
+        };
+        control("seed2.csv", 2.0);
+        control("seed1.csv", 3.0);
+        std::fs::write(dir.join("controls/seed1.config.json"), "{}").unwrap();
+        let names = |runs: Vec<(String, Vec<(u64, f64)>)>| runs.into_iter().map(|r| r.0).collect::<Vec<_>>();
+        assert_eq!(control_curves(&dir).len(), 2, "the config files are not runs");
+        assert_eq!(names(budget_runs(&dir)), ["the shipped expert's run"], "two controls are not enough");
+        control("seed3.csv", 4.0);
+        let runs = budget_runs(&dir);
+        assert_eq!(names(runs.clone()), ["controls/seed1.csv", "controls/seed2.csv", "controls/seed3.csv"]);
+        assert_eq!(runs[0].1, vec![(100, 3.0)]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn the_default_budget_gives_sac_the_steps_it_needs_on_each_tasks_true_reward() {
         // The rule of `sac::default_env_steps`, recomputed from the shipped files: the first
-        // multiple of 100k env steps (at least 300k) from which on the expert's own SAC run
-        // scored ≥ 90.
+        // multiple of 100k env steps (at least 300k) from which on the mean of the shipped
+        // controls (the expert's own SAC run where there are fewer than three) scored ≥ 90.
         for task in [Task::Hopper, Task::Walker2d, Task::HalfCheetah, Task::Ant] {
             let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/policies").join(task.name());
             let returns = load_returns(&dir).unwrap();
             let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
-            let rows = super::reach(&[true_reward_curve(&dir)], random, expert, BUDGET_GRAIN);
+            let curves: Vec<_> = budget_runs(&dir).into_iter().map(|(_, c)| c).collect();
+            assert!(!curves.is_empty(), "{}: no run to read the rule off", task.name());
+            let rows = super::reach(&curves, random, expert, BUDGET_GRAIN);
             let reach = budget_rule(&rows, BUDGET_FLOOR, BUDGET_BAR)
                 .unwrap_or_else(|| panic!("{}: SAC on the true reward never held 90", task.name()));
             assert_eq!(crate::sac::default_env_steps(task), reach, "{}", task.name());
