@@ -1105,7 +1105,8 @@ fn reach_reads_the_budget_rule_off_true_reward_runs() {
         "{}",
         stdout(&out)
     );
-    // The kept controls (seeds 1 and 2, session 11) beside it: at 400k their mean is 82.7, short of 90.
+    // The kept Xeon controls (seeds 1 and 2; session 11's runs, continued in session 18) beside it: the rows
+    // end at 490k with the expert's run; at 400k the mean is 82.7, short of 90.
     let kept =
         |seed: u32| root.join(format!("docs/results/screening/truesac/walker2d-seed{seed}")).display().to_string();
     let out =
@@ -1113,7 +1114,7 @@ fn reach_reads_the_budget_rule_off_true_reward_runs() {
     assert!(out.status.success(), "{}", stderr(&out));
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let rows = json["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 4, "100k to 400k, where the controls end: {json}");
+    assert_eq!(rows.len(), 4, "100k to 400k, within the expert's run (490k): {json}");
     let last = &rows[3];
     assert_eq!(last["steps"], 400_000);
     let scores: Vec<f64> = last["scores"].as_array().unwrap().iter().map(|s| s.as_f64().unwrap()).collect();
