@@ -3,6 +3,7 @@
 
 use bicql_core::experts::{
     budget_rule, budget_runs, load_returns, reach, true_reward_curve, ReachRow, BUDGET_BAR, BUDGET_FLOOR, BUDGET_GRAIN,
+    EXPERT_RUN,
 };
 use bicql_core::reward::{EnvReward, RewardSource};
 use bicql_core::store;
@@ -46,7 +47,7 @@ pub fn run(args: ReachArgs) -> anyhow::Result<ExitCode> {
     } else if args.with_expert_run {
         let curve = true_reward_curve(&dir);
         anyhow::ensure!(!curve.is_empty(), "{}: no training_evals.csv (the expert's run)", dir.display());
-        names.push("the shipped expert's run".to_string());
+        names.push(EXPERT_RUN.to_string());
         curves.push(curve);
     }
     for run in &args.runs {

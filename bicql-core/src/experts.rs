@@ -333,6 +333,9 @@ pub fn true_reward_curve(dir: &Path) -> Vec<(u64, f64)> {
     crate::pipeline::parse_eval_curve(&std::fs::read_to_string(dir.join("training_evals.csv")).unwrap_or_default())
 }
 
+/// The name [`budget_runs`] and `bicql reach` give the shipped expert's own training run.
+pub const EXPERT_RUN: &str = "the shipped expert's run";
+
 /// How many shipped control runs ([`control_curves`]) the default budget's rule needs before it
 /// reads them in place of the expert's one run.
 pub const BUDGET_RUNS: usize = 3;
@@ -371,7 +374,7 @@ pub fn budget_runs(dir: &Path) -> Vec<(String, Vec<(u64, f64)>)> {
     if curve.is_empty() {
         return Vec::new();
     }
-    vec![("the shipped expert's run".to_string(), curve)]
+    vec![(EXPERT_RUN.to_string(), curve)]
 }
 
 /// The last evaluation of `curve` at or before `steps` (None: none that early).
@@ -522,7 +525,7 @@ mod tests {
         std::fs::write(dir.join("controls/seed1.config.json"), "{}").unwrap();
         let names = |runs: Vec<(String, Vec<(u64, f64)>)>| runs.into_iter().map(|r| r.0).collect::<Vec<_>>();
         assert_eq!(control_curves(&dir).len(), 2, "the config files are not runs");
-        assert_eq!(names(budget_runs(&dir)), ["the shipped expert's run"], "two controls are not enough");
+        assert_eq!(names(budget_runs(&dir)), [EXPERT_RUN], "two controls are not enough");
         control("seed3.csv", 4.0);
         let runs = budget_runs(&dir);
         assert_eq!(names(runs.clone()), ["controls/seed1.csv", "controls/seed2.csv", "controls/seed3.csv"]);
