@@ -124,9 +124,19 @@ fn every_kept_reward_audit_reproduces() {
 
 /// A re-run audit against the kept `audit.json`: the same sets in the same order, the same true returns to
 /// the last bit and verdict, and the same learned returns — to the last bit on the CPU that made them and to
-/// rounding (relative 1e-7) on another: the episodes are the same on any CPU, but the reward network sums them
-/// over batches whose GEMM kernels and blocking the `gemm` crate picks from the CPU at run time (AVX-512 or
-/// AVX2, the cache sizes).
+/// f32 rounding (relative [`LEARNED_RETURN_TOLERANCE`]) on another: the episodes are the same on any CPU, but
+/// the reward network (f32) sums each layer's products in the order of the GEMM kernels and blocking the `gemm`
+/// crate picks from the CPU at run time (AVX-512 or AVX2, the cache sizes).
+///
+/// The bound: each step's reward passes three layers of 256-term f32 dot products, so another summation order
+/// moves it by some ulps of the pre-activations (f32's unit roundoff is 6e-8), and the scaling's shift
+/// (r − min, the non-negative scaling) leaves that error on a smaller number. Measured: 1.8e-7 between the
+/// AVX2 EPYC that made IQ-Learn's Hopper 1-trajectory audit and an AVX-512 Xeon (session 18's CI, 741.23821
+/// against 741.23834), over the 1e-7 this test first allowed; 1e-5 leaves 50× that and is still far below
+/// any margin an audit reads (they are reported to one decimal of a return in the hundreds or thousands).
+const LEARNED_RETURN_TOLERANCE: f64 = 1e-5;
+
+/// See [`LEARNED_RETURN_TOLERANCE`].
 fn assert_audit_reproduces(dir: &std::path::Path, kept: &serde_json::Value, again: &bicql_core::audit::AuditReport) {
     let sets = kept["sets"].as_array().unwrap();
     assert_eq!(again.sets.len(), sets.len(), "{}", dir.display());
@@ -134,7 +144,7 @@ fn assert_audit_reproduces(dir: &std::path::Path, kept: &serde_json::Value, agai
         assert_eq!(set.name, kept_set["name"].as_str().unwrap(), "{}", dir.display());
         let kept_learned = kept_set["learned_return"].as_f64().unwrap();
         assert!(
-            (set.learned_return - kept_learned).abs() <= 1e-7 * kept_learned.abs().max(1.0),
+            (set.learned_return - kept_learned).abs() <= LEARNED_RETURN_TOLERANCE * kept_learned.abs().max(1.0),
             "{}: {}: learned return {} against the kept {kept_learned}",
             dir.display(),
             set.name,

@@ -25,7 +25,7 @@ pub struct DacArgs {
     #[arg(long)]
     out: PathBuf,
     /// The agent's env steps, as for SAC on a learned reward in `bicql run`: quick 30k,
-    /// default the task's (Hopper 300k, Walker2d and HalfCheetah 400k, Ant 900k), full 1M.
+    /// default the task's (Hopper 300k, Walker2d 1M, HalfCheetah 400k, Ant 900k), full 1M.
     #[arg(long, value_enum, default_value = "default")]
     budget: Budget,
     /// Env steps (overrides the budget's).

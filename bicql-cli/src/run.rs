@@ -23,7 +23,7 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 10)]
     trajectories: usize,
     /// quick: a few minutes on 2 cores; default: SAC given the env steps it needs on the task's
-    /// true reward (Hopper 300k, Walker2d and HalfCheetah 400k, Ant 900k), from 40 minutes (Hopper) to
+    /// true reward (Hopper 300k, Walker2d 1M, HalfCheetah 400k, Ant 900k), from 40 minutes (Hopper) to
     /// 2½ hours (Ant) of one core; full: paper scale (1M).
     #[arg(long, default_value_t = Budget::Default)]
     budget: Budget,

@@ -24,7 +24,7 @@ pub struct SacArgs {
     #[arg(long)]
     steps: Option<u64>,
     /// SAC's settings as `bicql run --budget` gives them to SAC on a learned reward: quick 30k
-    /// env steps, default the task's (Hopper 300k, Walker2d and HalfCheetah 400k, Ant 900k;
+    /// env steps, default the task's (Hopper 300k, Walker2d 1M, HalfCheetah 400k, Ant 900k;
     /// evaluations every 10k, checkpoints every 50k), full 1M. Without it, the task's preset.
     #[arg(long, value_enum, conflicts_with = "config")]
     budget: Option<Budget>,
@@ -237,7 +237,7 @@ mod tests {
     fn the_budget_gives_the_settings_bicql_run_gives_sac() {
         let walker = config(&["--task", "walker2d", "--budget", "default", "--seed", "4", "--out", "x"]).unwrap();
         assert_eq!(walker, SacConfig { seed: 4, ..SacConfig::for_budget(Budget::Default, Task::Walker2d) });
-        assert_eq!(walker.total_steps, 400_000);
+        assert_eq!(walker.total_steps, 1_000_000);
         assert_eq!((walker.eval_every, walker.checkpoint_every), (10_000, 50_000));
         let quick = config(&["--task", "ant", "--budget", "quick", "--steps", "12000", "--out", "x"]).unwrap();
         assert_eq!(quick.total_steps, 12_000);

@@ -1097,11 +1097,22 @@ fn scripted_dataset_feeds_the_contrast_its_negatives() {
 #[test]
 fn reach_reads_the_budget_rule_off_true_reward_runs() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    // The shipped expert's own run alone gives the shipped default.
+    // Without --run, the three shipped controls (seeds 1-3, assets/policies/walker2d/controls/) give the
+    // shipped default: their mean holds 90 only from 1M, their last row.
     let out = bicql(&["reach", "--task", "walker2d"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(
-        stdout(&out).contains("budget by the rule") && stdout(&out).contains(": 400000 (the shipped default: 400000)"),
+        stdout(&out).contains("controls/seed3.csv")
+            && stdout(&out).contains(": 1000000 (the shipped default: 1000000)"),
+        "{}",
+        stdout(&out)
+    );
+    // Hopper has no controls: the shipped expert's own run alone gives its default.
+    let out = bicql(&["reach", "--task", "hopper"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("the shipped expert's run")
+            && stdout(&out).contains(": 300000 (the shipped default: 300000)"),
         "{}",
         stdout(&out)
     );

@@ -377,6 +377,49 @@ pub fn budget_runs(dir: &Path) -> Vec<(String, Vec<(u64, f64)>)> {
     vec![(EXPERT_RUN.to_string(), curve)]
 }
 
+/// The evaluator's reach a learned reward's run is read against: SAC on the task's true reward,
+/// the mean return of the task's [`budget_runs`] at every evaluation step they all have, with a
+/// label that says which runs. Empty when there is none.
+///
+/// ```
+/// use bicql_core::experts::reference_curve;
+/// let dir = bicql_core::assets::policies_dir(bicql_envs::Task::Walker2d).unwrap();
+/// let (label, curve) = reference_curve(&dir);
+/// assert_eq!(label, "the mean of 3 shipped controls");
+/// assert_eq!(curve.last().unwrap().0, 1_000_000);
+/// ```
+pub fn reference_curve(dir: &Path) -> (String, Vec<(u64, f64)>) {
+    let runs = budget_runs(dir);
+    let label = match runs.as_slice() {
+        [(name, _)] => name.clone(),
+        _ => format!("the mean of {} shipped controls", runs.len()),
+    };
+    let Some(((_, first), rest)) = runs.split_first() else { return (label, Vec::new()) };
+    let curve = first
+        .iter()
+        .filter_map(|&(step, r)| {
+            let others: Option<Vec<f64>> =
+                rest.iter().map(|(_, c)| c.iter().find(|e| e.0 == step).map(|e| e.1)).collect();
+            others.map(|o| (step, (r + o.iter().sum::<f64>()) / (1 + o.len()) as f64))
+        })
+        .collect();
+    (label, curve)
+}
+
+/// The reference's return after `steps` env steps (its last evaluation at or before): None when
+/// the reference ends before `steps`, which it then says nothing about.
+///
+/// ```
+/// use bicql_core::experts::reference_at;
+/// let curve = [(10_000, 5.0), (20_000, 9.0)];
+/// assert_eq!(reference_at(&curve, 20_000), Some(9.0));
+/// assert_eq!(reference_at(&curve, 30_000), None, "the run ended at 20k");
+/// ```
+pub fn reference_at(curve: &[(u64, f64)], steps: u64) -> Option<f64> {
+    curve.last().filter(|last| last.0 >= steps)?;
+    return_at(curve, steps)
+}
+
 /// The last evaluation of `curve` at or before `steps` (None: none that early).
 ///
 /// ```

@@ -102,7 +102,7 @@ impl RunPlan {
     /// use bicql_core::{bicql::Preset, budget::Budget, pipeline::RunPlan};
     /// use bicql_envs::Task;
     /// let plan = RunPlan::new(Task::Walker2d, 1, Budget::Default, Preset::Gated, 2);
-    /// assert_eq!(plan.sac.total_steps, 400_000);
+    /// assert_eq!(plan.sac.total_steps, 1_000_000);
     /// assert_eq!((plan.irl.seed, plan.sac.seed), (2, 2));
     /// assert_eq!(plan.setting(), "gated");
     /// assert_eq!(plan.default_out(), std::path::Path::new("runs/walker2d-1traj-default-gated-seed2"));
@@ -694,12 +694,14 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         Series::level("expert", "#2ca02c", expert),
         Series::level("random", "#d62728", random),
     ];
-    // The evaluator's reach: SAC on the true reward (the expert's run), over the same env steps.
-    let true_reward_curve = crate::experts::true_reward_curve(&policies);
+    // The evaluator's reach: SAC on the true reward (the runs the default budget was read off),
+    // over the same env steps.
+    let (reference_label, true_reward_curve) = crate::experts::reference_curve(&policies);
+    let reference_series = format!("SAC on the true r ({reference_label})");
     let reach: Vec<(f64, f64)> =
         true_reward_curve.iter().filter(|c| c.0 <= summary.env_steps).map(|&(s, r)| (s as f64, r)).collect();
     if !reach.is_empty() {
-        series.push(Series::curve("SAC on the true r (expert's run)", "#7f7f7f", reach));
+        series.push(Series::curve(&reference_series, "#7f7f7f", reach));
     }
     if !control_curve.is_empty() {
         series.push(Series::curve("SAC on the true r (this seed)", "#bcbd22", as_points(&control_curve)));
@@ -774,7 +776,8 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         iqlearn_audit_expert_paid_most: iq_audit.as_ref().map(|a: &AuditReport| a.expert_paid_most),
         csil_audit_min_margin: csil_audit.as_ref().map(|a: &AuditReport| a.min_margin),
         csil_audit_expert_paid_most: csil_audit.as_ref().map(|a: &AuditReport| a.expert_paid_most),
-        true_reward_sac_score: crate::experts::return_at(&true_reward_curve, summary.env_steps).map(score),
+        true_reward_sac_score: crate::experts::reference_at(&true_reward_curve, summary.env_steps).map(score),
+        true_reward_reference: Some(reference_label).filter(|_| !true_reward_curve.is_empty()),
         true_reward_control_final_return: control_final.map(|c| c.0),
         true_reward_control_normalised_score: control_final.map(|c| score(c.0)),
         true_reward_control_steps_to_90: control_final
@@ -1116,12 +1119,16 @@ pub struct RunResult {
     /// Whether that audit paid the expert most.
     #[serde(default)]
     pub csil_audit_expert_paid_most: Option<bool>,
-    /// SAC on the task's *true* reward at the same env steps, normalised: the shipped expert's
-    /// own training run (one seed; [`crate::experts::true_reward_curve`]), the evaluator's reach at
-    /// this budget (absent when the expert ships no curve, and in runs from before it was
-    /// recorded).
+    /// SAC on the task's *true* reward at the same env steps, normalised: the runs the default
+    /// budget was read off ([`crate::experts::reference_curve`]: the mean of the task's shipped
+    /// controls, or the shipped expert's own training run, one seed), the evaluator's reach at
+    /// this budget (absent when they end before it, and in runs from before it was recorded).
     #[serde(default)]
     pub true_reward_sac_score: Option<f64>,
+    /// Which runs `true_reward_sac_score` is read off (absent in runs from before it was
+    /// recorded: the shipped expert's run).
+    #[serde(default)]
+    pub true_reward_reference: Option<String>,
     /// SAC on the task's true reward with this run's SAC configuration and seed (with
     /// `--true-reward`, [`RunPlan::true_reward_control`]): its last evaluation's mean return.
     #[serde(default)]
@@ -1169,7 +1176,8 @@ fn report_markdown(
     if let Some(reach) = result.true_reward_sac_score {
         let _ = writeln!(
             m,
-            "| SAC on the task's true reward after as many env steps (the shipped expert's run, one seed) | normalised {reach:.1} |"
+            "| SAC on the task's true reward after as many env steps ({}) | normalised {reach:.1} |",
+            result.true_reward_reference.as_deref().unwrap_or(crate::experts::EXPERT_RUN)
         );
     }
     if let Some(r) = result.true_reward_control_final_return {

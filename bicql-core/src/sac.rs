@@ -227,11 +227,15 @@ impl SacConfig {
 
 /// The default budget's env steps for SAC on a task: the steps SAC needs on the task's **true**
 /// reward to reach the expert, so that a learned reward is measured by an evaluator that could
-/// reach the expert at all. The first multiple of 100k env steps at which the shipped expert's
-/// own SAC run (the same SAC, on the true reward; `assets/policies/<task>/training_evals.csv`,
-/// one seed) scored ≥ 90 % of the way from the random policy to the expert and held it, and never
-/// fewer than 300k ([`crate::experts::budget_rule`] over that one run; `bicql reach --task T
-/// [--run DIR]...` prints the rule over other runs of SAC on the true reward): Hopper 300k (≥ 90 from 150k), Walker2d 400k (first at 370k), HalfCheetah 400k (340k),
+/// reach the expert at all. The first multiple of 100k env steps from which on SAC on the true
+/// reward (the same SAC) scored ≥ 90 % of the way from the random policy to the expert in every
+/// later row, and never fewer than 300k ([`crate::experts::budget_rule`] over the task's
+/// [`crate::experts::budget_runs`]: the mean of three shipped control runs at other seeds,
+/// `assets/policies/<task>/controls/`, where there are three, else the shipped expert's own run,
+/// `training_evals.csv`, one seed; `bicql reach --task T [--run DIR]...` prints the rule over
+/// other runs): Hopper 300k (the expert's run: ≥ 90 from 150k), Walker2d 1M (three controls,
+/// seeds 1–3: mean 70.4 at 400k, 94.9 at 800k, 84.5 at 900k, 91.1 at 1M; the expert's run alone
+/// read 400k, first at 370k, the default until session 19), HalfCheetah 400k (340k),
 /// Ant 900k (first at 630k; its run wavers between 75 and 83 from 500k to 800k). Until session 10
 /// the default was 300k for every task, where SAC on the true reward scores 75.5 (Walker2d), 83.7
 /// (HalfCheetah) and 16.2 (Ant); Ant's was 500k in session 10, against the expert shipped then
@@ -241,12 +245,13 @@ impl SacConfig {
 /// use bicql_core::sac::default_env_steps;
 /// use bicql_envs::Task;
 /// let steps = [Task::Hopper, Task::Walker2d, Task::HalfCheetah, Task::Ant].map(default_env_steps);
-/// assert_eq!(steps, [300_000, 400_000, 400_000, 900_000]);
+/// assert_eq!(steps, [300_000, 1_000_000, 400_000, 900_000]);
 /// ```
 pub fn default_env_steps(task: Task) -> u64 {
     match task {
         Task::Hopper => 300_000,
-        Task::Walker2d | Task::HalfCheetah => 400_000,
+        Task::Walker2d => 1_000_000,
+        Task::HalfCheetah => 400_000,
         Task::Ant => 900_000,
     }
 }
