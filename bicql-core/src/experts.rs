@@ -343,8 +343,9 @@ pub const BUDGET_RUNS: usize = 3;
 /// The shipped controls of a task: SAC runs on the task's true reward with the default budget's
 /// SAC settings at other seeds than the expert's, as `(env step, mean true return)` curves, one
 /// per `controls/*.csv` beside `returns.json` (the runs' `evals.csv`, in file-name order; their
-/// `config.json` beside each as `<name>.config.json`), each named by its path in `dir`. Empty
-/// when there are none.
+/// `config.json` beside each as `<name>.config.json`, which the shipped-default test checks is
+/// the default budget's SAC on the true reward, run to the csv's last row), each named by its
+/// path in `dir`. Empty when there are none.
 pub fn control_curves(dir: &Path) -> Vec<(String, Vec<(u64, f64)>)> {
     let Ok(entries) = std::fs::read_dir(dir.join("controls")) else { return Vec::new() };
     let mut files: Vec<std::path::PathBuf> = entries
@@ -585,7 +586,23 @@ mod tests {
             let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/policies").join(task.name());
             let returns = load_returns(&dir).unwrap();
             let (expert, random) = (returns.expert.mean_return, returns.random.mean_return);
-            let curves: Vec<_> = budget_runs(&dir).into_iter().map(|(_, c)| c).collect();
+            let runs = budget_runs(&dir);
+            // A control is SAC on the task's true reward with the default budget's settings, at its
+            // own seed and length: its `<name>.config.json` (the run's config.json) says so.
+            for (name, curve) in runs.iter().filter(|(name, _)| name != EXPERT_RUN) {
+                let path = dir.join(name.replace(".csv", ".config.json"));
+                let run: serde_json::Value = store::read_json(&path).unwrap();
+                assert_eq!(run["task"], task.gym_id(), "{}", path.display());
+                assert_eq!(run["reward"], "the task's true reward", "{}", path.display());
+                let config: crate::sac::SacConfig = serde_json::from_value(run["config"].clone()).unwrap();
+                let default = crate::sac::SacConfig::for_budget(crate::budget::Budget::Default, task);
+                let expected =
+                    crate::sac::SacConfig { seed: config.seed, total_steps: config.total_steps, ..default.clone() };
+                assert_eq!(config, expected, "{}: not the default budget's SAC", path.display());
+                assert_eq!(curve.last().map(|c| c.0), Some(config.total_steps), "{name}: finished");
+                assert!(config.total_steps >= default.total_steps, "{name}: shorter than the default it sets");
+            }
+            let curves: Vec<_> = runs.into_iter().map(|(_, c)| c).collect();
             assert!(!curves.is_empty(), "{}: no run to read the rule off", task.name());
             let rows = super::reach(&curves, random, expert, BUDGET_GRAIN);
             let reach = budget_rule(&rows, BUDGET_FLOOR, BUDGET_BAR)
