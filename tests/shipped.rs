@@ -122,11 +122,8 @@ fn every_kept_reward_audit_reproduces() {
     assert!(checked >= 3, "expected the audits of three kept runs at least, found {checked}");
 }
 
-/// A re-run audit against the kept `audit.json`: the same sets in the same order, the same true returns to
-/// the last bit and verdict, and the same learned returns — to the last bit on the CPU that made them and to
-/// f32 rounding (relative [`LEARNED_RETURN_TOLERANCE`]) on another: the episodes are the same on any CPU, but
-/// the reward network (f32) sums each layer's products in the order of the GEMM kernels and blocking the `gemm`
-/// crate picks from the CPU at run time (AVX-512 or AVX2, the cache sizes).
+/// How far a re-run audit's learned return may be from the kept one, relative, on another CPU than the one
+/// that made it ([`assert_audit_reproduces`]).
 ///
 /// The bound: each step's reward passes three layers of 256-term f32 dot products, so another summation order
 /// moves it by some ulps of the pre-activations (f32's unit roundoff is 6e-8), and the scaling's shift
@@ -136,7 +133,11 @@ fn every_kept_reward_audit_reproduces() {
 /// any margin an audit reads (they are reported to one decimal of a return in the hundreds or thousands).
 const LEARNED_RETURN_TOLERANCE: f64 = 1e-5;
 
-/// See [`LEARNED_RETURN_TOLERANCE`].
+/// A re-run audit against the kept `audit.json`: the same sets in the same order, the same true returns to
+/// the last bit and verdict, and the same learned returns — to the last bit on the CPU that made them and to
+/// f32 rounding (relative [`LEARNED_RETURN_TOLERANCE`]) on another: the episodes are the same on any CPU, but
+/// the reward network (f32) sums each layer's products in the order of the GEMM kernels and blocking the `gemm`
+/// crate picks from the CPU at run time (AVX-512 or AVX2, the cache sizes).
 fn assert_audit_reproduces(dir: &std::path::Path, kept: &serde_json::Value, again: &bicql_core::audit::AuditReport) {
     let sets = kept["sets"].as_array().unwrap();
     assert_eq!(again.sets.len(), sets.len(), "{}", dir.display());
