@@ -3,7 +3,7 @@
 //! where it stands; `bicql sweep run-job DIR ID` (hidden) is the worker both of them start.
 
 use crate::run::Printer;
-use bicql_core::sweep::{self, JobState, LocalEvent, LocalOptions, SlurmOptions, SweepDir, SweepSpec, Tally};
+use bicql_core::sweep::{self, JobCost, JobState, LocalEvent, LocalOptions, SlurmOptions, SweepDir, SweepSpec, Tally};
 use bicql_core::timing::Timings;
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
@@ -208,7 +208,18 @@ fn print_status(dir: &SweepDir) -> anyhow::Result<usize> {
     } else {
         format!(", {:.2} per finished job", done.iter().sum::<f64>() / done.len() as f64)
     };
-    println!("{}: {tally}; {spent:.2} core-hours so far{per_job}", dir.root.display());
+    let costs: Vec<JobCost> = states
+        .iter()
+        .zip(&hours)
+        .map(|((job, state), h)| JobCost { job, done: matches!(state, JobState::Done(_)), core_hours: *h })
+        .collect();
+    let left = match sweep::core_hours_left(&costs) {
+        Some(left) if tally.done < states.len() => {
+            format!("; about {left:.2} core-hours left (the finished jobs' mean, per task and trajectories)")
+        }
+        _ => String::new(),
+    };
+    println!("{}: {tally}; {spent:.2} core-hours so far{per_job}{left}", dir.root.display());
     for ((job, state), h) in states.iter().zip(&hours) {
         let detail = match state {
             JobState::Done(r) => format!(

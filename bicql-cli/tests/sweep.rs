@@ -102,6 +102,7 @@ fn a_local_sweep_killed_at_a_worker_and_at_the_coordinator_resumes_to_the_same_r
     // What they cost, from each job's timings.json: per job and in all.
     assert!(s.contains("core-hours so far, ") && s.contains(" per finished job"), "{s}");
     assert_eq!(s.matches(" core-hours\n").count(), 3, "{s}");
+    assert!(!s.contains(" left ("), "a finished sweep has nothing left to estimate: {s}");
 
     // One worker at a time. SIGKILL the first job's worker after its first SAC checkpoint: the
     // job is reported failed with its log, and the sweep goes on to the next.
@@ -179,6 +180,8 @@ fn a_failed_job_is_reported_with_its_log_and_the_others_go_on() {
     assert!(out_dir.join("jobs/hopper-1traj-gated-seed0/result.json").exists());
     let s = status(&out_dir);
     assert!(s.contains("failed   hopper-1traj-gated-seed1") && s.contains("step_0000000040"), "{s}");
+    // The failed job will run again: what it costs is estimated from the finished one.
+    assert!(s.contains(" left (the finished jobs' mean, per task and trajectories)"), "{s}");
     let log = std::fs::read_to_string(out_dir.join("logs/hopper-1traj-gated-seed1.log")).unwrap();
     assert!(log.contains("step_0000000040"), "{log}");
 

@@ -798,6 +798,71 @@ pub fn status(dir: &SweepDir) -> Result<Vec<(Job, JobState)>, SweepError> {
         .collect())
 }
 
+/// One job's cost so far, for [`core_hours_left`].
+#[derive(Debug, Clone, Copy)]
+pub struct JobCost<'a> {
+    /// The job.
+    pub job: &'a Job,
+    /// Whether it has finished (its `result.json` is there).
+    pub done: bool,
+    /// The core-hours its run folder's `timings.json` counts (None: no such file yet).
+    pub core_hours: Option<f64>,
+}
+
+/// What the unfinished jobs of a sweep (pending, running, queued or failed) will still cost, in
+/// core-hours, estimated from the finished ones: each is taken to cost what the finished jobs of
+/// its kind cost on average — its other seeds (same task, trajectories, preset and baselines),
+/// else the same but for the trajectories, else every finished job — less what it has spent
+/// already, never below 0. A job's cost depends on its task's simulator and sizes and on the
+/// methods it carries, hence the kinds. None until a job with a known cost has finished.
+///
+/// ```
+/// use bicql_core::sweep::{core_hours_left, JobCost, SweepSpec};
+/// let spec = SweepSpec::parse(
+///     "tasks = [\"hopper\"]\ntrajectories = [1]\nseeds = 3\nbudget = \"quick\"\nmethods = [\"bicql-gated\"]\n",
+///     "s.toml",
+/// )?;
+/// let jobs = spec.jobs();
+/// let costs = [
+///     JobCost { job: &jobs[0], done: true, core_hours: Some(0.25) },
+///     JobCost { job: &jobs[1], done: false, core_hours: Some(0.10) }, // a third of the way
+///     JobCost { job: &jobs[2], done: false, core_hours: None },       // not started
+/// ];
+/// let left = core_hours_left(&costs).unwrap();
+/// assert!((left - (0.15 + 0.25)).abs() < 1e-12);
+/// assert_eq!(core_hours_left(&costs[1..]), None);
+/// # Ok::<(), bicql_core::sweep::SweepError>(())
+/// ```
+pub fn core_hours_left(costs: &[JobCost<'_>]) -> Option<f64> {
+    let finished: Vec<(&Job, f64)> =
+        costs.iter().filter(|c| c.done).filter_map(|c| c.core_hours.map(|h| (c.job, h))).collect();
+    if finished.is_empty() {
+        return None;
+    }
+    let same_methods = |a: &Job, b: &Job| {
+        a.task == b.task
+            && a.preset == b.preset
+            && (a.bc, a.valuedice, a.dac, a.iqlearn, a.csil, a.true_reward)
+                == (b.bc, b.valuedice, b.dac, b.iqlearn, b.csil, b.true_reward)
+    };
+    let mean_of = |kind: &dyn Fn(&Job) -> bool| {
+        let hours: Vec<f64> = finished.iter().filter(|(j, _)| kind(j)).map(|(_, h)| *h).collect();
+        (!hours.is_empty()).then(|| hours.iter().sum::<f64>() / hours.len() as f64)
+    };
+    let left = costs
+        .iter()
+        .filter(|c| !c.done)
+        .map(|c| {
+            let expected = mean_of(&|j| same_methods(j, c.job) && j.trajectories == c.job.trajectories)
+                .or_else(|| mean_of(&|j| same_methods(j, c.job)))
+                .or_else(|| mean_of(&|_| true))
+                .unwrap_or(0.0);
+            (expected - c.core_hours.unwrap_or(0.0)).max(0.0)
+        })
+        .sum();
+    Some(left)
+}
+
 /// What [`run_local`] tells its caller.
 #[derive(Debug)]
 pub enum LocalEvent<'a> {
@@ -1160,6 +1225,34 @@ mod tests {
         assert!(plan.bc.is_some() && plan.valuedice.is_some() && plan.dac.is_some());
         let ci = SweepSpec::parse(include_str!("../../assets/sweeps/tiny.toml"), "tiny.toml").unwrap();
         assert!(ci.jobs().len() >= 2);
+    }
+
+    #[test]
+    fn what_is_left_is_read_off_the_finished_jobs_of_the_same_kind() {
+        // hopper and walker2d × 1 and 10 trajectories × 2 seeds; the baselines ride with the
+        // paper preset's jobs, so the gated ones are another kind.
+        let s = spec("methods = [\"bicql-paper\", \"bc\", \"bicql-gated\"]").unwrap();
+        let jobs = s.jobs();
+        let find = |id: &str| jobs.iter().find(|j| j.id == id).unwrap();
+        let cost = |id: &str, done: bool, h: Option<f64>| JobCost { job: find(id), done, core_hours: h };
+        let finished = [
+            cost("hopper-1traj-paper-seed0", true, Some(1.0)),
+            cost("hopper-10traj-paper-seed0", true, Some(3.0)),
+            cost("walker2d-1traj-gated-seed0", true, Some(10.0)),
+        ];
+        let left = |rest: &[JobCost]| core_hours_left(&[&finished[..], rest].concat()).unwrap();
+        // Its other seed: the same task, trajectories and methods.
+        assert_eq!(left(&[cost("hopper-1traj-paper-seed1", false, None)]), 1.0);
+        // Less what it has spent, never below 0.
+        assert_eq!(left(&[cost("hopper-10traj-paper-seed1", false, Some(1.0))]), 2.0);
+        assert_eq!(left(&[cost("hopper-10traj-paper-seed1", false, Some(5.0))]), 0.0);
+        // No seed of its trajectories done: the same task and methods (its 1-trajectory job).
+        assert_eq!(left(&[cost("walker2d-10traj-gated-seed1", false, None)]), 10.0);
+        // Nothing of its task and methods done: every finished job's mean.
+        assert_eq!(left(&[cost("hopper-1traj-gated-seed0", false, None)]), 14.0 / 3.0);
+        // A finished job without timings.json does not count; nothing finished, no estimate.
+        let unknown = [cost("hopper-1traj-paper-seed0", true, None), cost("hopper-1traj-paper-seed1", false, None)];
+        assert_eq!(core_hours_left(&unknown), None);
     }
 
     #[test]
