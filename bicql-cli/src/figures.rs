@@ -4,7 +4,7 @@
 //! a band; DAC (online, on the same env steps) is a curve too; BC and ValueDICE (learned offline
 //! from the same demonstrations) and the shipped expert and random policy are dashed levels.
 
-use bicql_core::pipeline::{demonstrations_suffix, eval_curve, parse_eval_curve, RunResult};
+use bicql_core::pipeline::{demonstrations_suffix, eval_curve, parse_eval_curve, run_folders, RunResult};
 use bicql_core::plot::{svg_figure, Panel, Series};
 use bicql_core::reproduce::at_common_steps;
 use bicql_core::stats::mean_sd_sample;
@@ -31,25 +31,7 @@ type Seeds<'a> = Vec<&'a (PathBuf, RunResult)>;
 
 /// The finished runs among `paths` (each a run folder or a folder of run folders), sorted.
 fn collect(paths: &[PathBuf]) -> anyhow::Result<Vec<(PathBuf, RunResult)>> {
-    let mut dirs = Vec::new();
-    for path in paths {
-        if !path.is_dir() {
-            anyhow::bail!("{}: not a folder (pass `bicql run` output folders)", path.display());
-        }
-        if path.join("result.json").exists() || path.join("irl").exists() {
-            dirs.push(path.clone());
-        } else {
-            let mut children: Vec<PathBuf> = std::fs::read_dir(path)?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.is_dir() && (p.join("result.json").exists() || p.join("irl").exists()))
-                .collect();
-            if children.is_empty() {
-                anyhow::bail!("{}: holds no `bicql run` folder (none has result.json or irl/)", path.display());
-            }
-            children.sort();
-            dirs.extend(children);
-        }
-    }
+    let dirs = run_folders(paths).map_err(anyhow::Error::msg)?;
     let mut runs = Vec::new();
     for dir in dirs {
         let path = dir.join("result.json");

@@ -1,6 +1,6 @@
 //! `bicql results`: one markdown table over many `bicql run` folders (the paper's grid).
 
-use bicql_core::pipeline::RunResult;
+use bicql_core::pipeline::{run_folders, RunResult};
 use bicql_core::store;
 use bicql_core::timing::Timings;
 use clap::Args;
@@ -10,7 +10,9 @@ use std::process::ExitCode;
 
 #[derive(Args)]
 pub struct ResultsArgs {
-    /// `bicql run` output folders (each holds a result.json once its run has finished).
+    /// `bicql run` output folders (each holds a result.json once its run has finished), or folders
+    /// holding them (searched one level down, e.g. a sweep's `jobs/`). Unfinished runs are skipped
+    /// and named.
     #[arg(required = true)]
     runs: Vec<PathBuf>,
     /// Print the results as JSON lines instead of a markdown table.
@@ -20,7 +22,8 @@ pub struct ResultsArgs {
 
 pub fn run(args: ResultsArgs) -> anyhow::Result<ExitCode> {
     let mut rows = Vec::new();
-    for dir in &args.runs {
+    let dirs = run_folders(&args.runs).map_err(anyhow::Error::msg)?;
+    for dir in &dirs {
         let path = dir.join("result.json");
         match store::read_json::<RunResult>(&path) {
             Ok(r) => rows.push((dir, r)),

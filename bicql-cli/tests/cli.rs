@@ -414,10 +414,23 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     let audit: serde_json::Value =
         serde_json::from_slice(&std::fs::read(report_dir.join("audit.json")).unwrap()).unwrap();
     assert!(audit["sets"].as_array().unwrap().iter().any(|s| s["name"] == "bc"), "{audit}");
-    // The run's numbers, for tables over many runs; an unfinished folder is skipped, said so.
+    // The run's numbers, for tables over many runs; an unfinished run (still learning its reward)
+    // is skipped, said so; a folder of runs stands for the runs in it; a wrong path is an error.
+    std::fs::create_dir_all(dir.join("unfinished/irl")).unwrap();
     let out = bicql(&["results", &p(&report_dir), &p(&dir.join("unfinished"))]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("| hopper | 2 | 0 |") && stderr(&out).contains("unfinished"), "{}", stdout(&out));
+    let folder = bicql(&["results", &p(&dir)]);
+    assert!(folder.status.success(), "{}", stderr(&folder));
+    assert_eq!(stdout(&folder), stdout(&out), "the folder of runs gives the same table");
+    assert!(stderr(&folder).contains("skipped") && stderr(&folder).contains("unfinished"), "{}", stderr(&folder));
+    let missing = bicql(&["results", &p(&dir.join("no-such-run"))]);
+    assert!(
+        !missing.status.success() && stderr(&missing).contains("no-such-run: not a folder"),
+        "{}",
+        stderr(&missing)
+    );
+    std::fs::remove_dir_all(dir.join("unfinished")).unwrap();
     // Where the time went: every stage that ran, in order, in timings.json, the report and the table.
     let timings = bicql_core::timing::Timings::read(&report_dir).expect("timings.json");
     let names: Vec<&str> = timings.stages.iter().map(|s| s.0.as_str()).collect();

@@ -993,6 +993,52 @@ pub fn parse_eval_curve(evals: &str) -> Vec<(u64, f64)> {
         .collect()
 }
 
+/// The `bicql run` folders among `paths`, in order: a path that is a run folder (it holds
+/// `result.json`, or `irl/` while it runs) stands for itself; any other folder for the run
+/// folders one level below it, sorted by name (`runs/grid`, a sweep's `jobs/`, `docs/results`).
+/// Finished or not: the caller reads `result.json` and names the unfinished ones. An error names
+/// a path that is no folder, or a folder that holds no run folder.
+///
+/// ```
+/// use bicql_core::pipeline::run_folders;
+/// let root = std::env::temp_dir().join(format!("bicql-run-folders-{}", std::process::id()));
+/// for run in ["b-seed1", "a-seed0"] {
+///     std::fs::create_dir_all(root.join(run).join("irl"))?;
+/// }
+/// std::fs::create_dir_all(root.join("notes"))?; // not a run folder: left out
+/// assert_eq!(run_folders(&[root.clone()])?, vec![root.join("a-seed0"), root.join("b-seed1")]);
+/// assert_eq!(run_folders(&[root.join("b-seed1")])?, vec![root.join("b-seed1")]);
+/// assert!(run_folders(&[root.join("notes")]).unwrap_err().contains("holds no `bicql run` folder"));
+/// assert!(run_folders(&[root.join("missing")]).unwrap_err().contains("not a folder"));
+/// std::fs::remove_dir_all(&root)?;
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn run_folders(paths: &[PathBuf]) -> Result<Vec<PathBuf>, String> {
+    let is_run = |p: &Path| p.join("result.json").exists() || p.join("irl").is_dir();
+    let mut dirs = Vec::new();
+    for path in paths {
+        if !path.is_dir() {
+            return Err(format!(
+                "{}: not a folder (pass `bicql run` output folders or folders of them)",
+                path.display()
+            ));
+        }
+        if is_run(path) {
+            dirs.push(path.clone());
+            continue;
+        }
+        let entries = std::fs::read_dir(path).map_err(|e| format!("{}: cannot list it ({e})", path.display()))?;
+        let mut children: Vec<PathBuf> =
+            entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir() && is_run(p)).collect();
+        if children.is_empty() {
+            return Err(format!("{}: holds no `bicql run` folder (none has result.json or irl/)", path.display()));
+        }
+        children.sort();
+        dirs.extend(children);
+    }
+    Ok(dirs)
+}
+
 fn paper_preset() -> String {
     Preset::Paper.name().into()
 }
