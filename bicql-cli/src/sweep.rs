@@ -3,8 +3,7 @@
 //! where it stands; `bicql sweep run-job DIR ID` (hidden) is the worker both of them start.
 
 use crate::run::Printer;
-use bicql_core::sweep::{self, JobCost, JobState, LocalEvent, LocalOptions, SlurmOptions, SweepDir, SweepSpec, Tally};
-use bicql_core::timing::Timings;
+use bicql_core::sweep::{self, JobState, LocalEvent, LocalOptions, SlurmOptions, SweepDir, SweepSpec, Tally};
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -168,10 +167,11 @@ pub(crate) fn execute(
         }
         LocalEvent::Started { id, log } => println!("started {id} (log {})", log.display()),
         LocalEvent::Finished { id, result, tally } => println!(
-            "[{tally}] {id}: normalised score {:.1}{} ({:.0} s)",
+            "[{tally}] {id}: normalised score {:.1}{} ({:.0} s){}",
             result.normalised_score,
             result.bc_normalised_score.map_or(String::new(), |b| format!(", BC {b:.1}")),
-            start.elapsed().as_secs_f64()
+            start.elapsed().as_secs_f64(),
+            time_left(&dir, workers * args.job_threads)
         ),
         LocalEvent::Failed { id, failure, tally } => {
             println!("[{tally}] {id} FAILED: {} (log {})", first_line(&failure.message), failure.log.display())
@@ -179,6 +179,23 @@ pub(crate) fn execute(
     })?;
     println!("bicql sweep: {tally}");
     Ok((dir, if tally.failed > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS }))
+}
+
+/// `; about X core-hours left, ~Y h (or min) on C cores` while jobs are unfinished (empty once all are done
+/// or before any has a known cost): [`sweep::core_hours_left`] over the folders as they are now.
+fn time_left(dir: &SweepDir, cores: usize) -> String {
+    let Ok(states) = sweep::status(dir) else { return String::new() };
+    if states.iter().all(|(_, s)| matches!(s, JobState::Done(_))) {
+        return String::new();
+    }
+    match sweep::core_hours_left(&sweep::costs(dir, &states)) {
+        Some(left) => {
+            let wall_h = left / cores.max(1) as f64;
+            let wall = if wall_h < 1.0 { format!("{:.0} min", wall_h * 60.0) } else { format!("{wall_h:.1} h") };
+            format!("; about {left:.2} core-hours left, ~{wall} on {cores} cores")
+        }
+        None => String::new(),
+    }
 }
 
 fn first_line(s: &str) -> &str {
@@ -195,24 +212,15 @@ fn print_status(dir: &SweepDir) -> anyhow::Result<usize> {
     let states = sweep::status(dir)?;
     let tally = Tally::of(states.iter().map(|(_, s)| s));
     // What the jobs cost so far, from their run folders' timings.json (done and started ones).
-    let hours: Vec<Option<f64>> =
-        states.iter().map(|(job, _)| Timings::read(&dir.job(&job.id)).map(|t| t.total().core_s / 3600.0)).collect();
+    let costs = sweep::costs(dir, &states);
+    let hours: Vec<Option<f64>> = costs.iter().map(|c| c.core_hours).collect();
     let spent: f64 = hours.iter().flatten().sum();
-    let done: Vec<f64> = states
-        .iter()
-        .zip(&hours)
-        .filter_map(|((_, state), h)| matches!(state, JobState::Done(_)).then_some(*h).flatten())
-        .collect();
+    let done: Vec<f64> = costs.iter().filter(|c| c.done).filter_map(|c| c.core_hours).collect();
     let per_job = if done.is_empty() {
         String::new()
     } else {
         format!(", {:.2} per finished job", done.iter().sum::<f64>() / done.len() as f64)
     };
-    let costs: Vec<JobCost> = states
-        .iter()
-        .zip(&hours)
-        .map(|((job, state), h)| JobCost { job, done: matches!(state, JobState::Done(_)), core_hours: *h })
-        .collect();
     let left = match sweep::core_hours_left(&costs) {
         Some(left) if tally.done < states.len() => {
             format!("; about {left:.2} core-hours left (the finished jobs' mean, per task and trajectories)")

@@ -97,6 +97,12 @@ fn a_local_sweep_killed_at_a_worker_and_at_the_coordinator_resumes_to_the_same_r
     let out = sweep(&spec, &whole, "2");
     assert!(out.status.success(), "{}", text(&out));
     assert!(text(&out).contains("[3/3 done, 0 running, 0 failed, 0 pending]"), "{}", text(&out));
+    // Each finished job but the last says what the rest will cost, from the finished ones.
+    let printed = text(&out);
+    let finished: Vec<&str> = printed.lines().filter(|l| l.starts_with('[')).collect();
+    assert_eq!(finished.len(), 3, "{}", text(&out));
+    assert!(finished[0].contains("core-hours left, ~") && finished[0].contains(" on 2 cores"), "{}", text(&out));
+    assert!(!finished[2].contains(" left"), "{}", text(&out));
     let s = status(&whole);
     assert!(s.contains("3/3 done") && s.matches("\ndone ").count() == 3, "{s}");
     // What they cost, from each job's timings.json: per job and in all.

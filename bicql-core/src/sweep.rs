@@ -863,6 +863,19 @@ pub fn core_hours_left(costs: &[JobCost<'_>]) -> Option<f64> {
     Some(left)
 }
 
+/// Every job's [`JobCost`]: `states` as [`status`] gives them, the core-hours from each run
+/// folder's `timings.json` (wall time × threads, so a job that shared its cores counts more).
+pub fn costs<'a>(dir: &SweepDir, states: &'a [(Job, JobState)]) -> Vec<JobCost<'a>> {
+    states
+        .iter()
+        .map(|(job, state)| JobCost {
+            job,
+            done: matches!(state, JobState::Done(_)),
+            core_hours: crate::timing::Timings::read(&dir.job(&job.id)).map(|t| t.total().core_s / 3600.0),
+        })
+        .collect()
+}
+
 /// What [`run_local`] tells its caller.
 #[derive(Debug)]
 pub enum LocalEvent<'a> {
