@@ -7,7 +7,7 @@
 use bicql_core::pipeline::{demonstrations_suffix, eval_curve, parse_eval_curve, run_folders, RunResult};
 use bicql_core::plot::{svg_figure, Panel, Series};
 use bicql_core::reproduce::at_common_steps;
-use bicql_core::stats::mean_sd_sample;
+use bicql_core::stats::{mean_sd_sample, mean_sd_text};
 use bicql_core::store;
 use clap::Args;
 use std::collections::BTreeMap;
@@ -92,7 +92,7 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
         cells.entry((setting(r), r.trajectories)).or_default().entry(r.task.clone()).or_default().push(run);
     }
     let mut md = String::from("# Figures\n\nMade by `bicql figures`; every number is the last evaluation of each run ");
-    md.push_str("(10 deterministic episodes), mean ± std over the seeds of its cell (for the baselines: over the\n");
+    md.push_str("(10 deterministic episodes), mean ± std over the seeds of its cell (the mean alone for one seed; for the baselines: over the\n");
     md.push_str(
         "seeds that ran them, their count in brackets). BC and ValueDICE learn offline from the same\n\
          demonstrations; DAC learns online from them, on the same env steps as SAC on the learned reward;\n\
@@ -127,16 +127,15 @@ pub fn run(args: FiguresArgs) -> anyhow::Result<ExitCode> {
                 if xs.is_empty() {
                     "-".to_string()
                 } else {
-                    let (m, sd) = mean_sd_sample(xs);
-                    format!("{m:.1} ± {sd:.1} ({})", xs.len())
+                    format!("{} ({})", mean_sd_text(xs), xs.len())
                 }
             };
-            let (score, score_sd) = mean_sd_sample(&scores);
-            let (ret, ret_sd) = mean_sd_sample(&finals);
             let _ = writeln!(
                 md,
-                "| {budget} | {trajectories} | {task} | {} | {score:.1} ± {score_sd:.1} | {ret:.1} ± {ret_sd:.1} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {budget} | {trajectories} | {task} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 seeds.len(),
+                mean_sd_text(&scores),
+                mean_sd_text(&finals),
                 summary(&bc_scores),
                 summary(&vd_scores),
                 summary(&dac_scores),

@@ -21,7 +21,7 @@
 
 use crate::eval::{normalized_score, steps_to_reach};
 use crate::pipeline::{parse_eval_curve, RunResult};
-use crate::stats::mean_sd_sample;
+use crate::stats::{mean_sd_sample, mean_sd_text};
 use crate::store::{self, StoreError};
 use crate::sweep::{SweepDir, SweepError};
 use crate::timing::Timings;
@@ -316,7 +316,7 @@ pub fn curves_csv(runs: &[SeedRun]) -> String {
 fn table(grid: &BTreeMap<usize, BTreeMap<&str, Methods<'_>>>) -> String {
     let mut m = String::from(
         "Final normalised score 100·(R − R_random)/(R_expert − R_random) of the last evaluation, mean ± std \
-         over seeds (sample std); env steps to 90: the first evaluation at a normalised score of 90, median over \
+         over seeds (sample std; the mean alone for one seed); env steps to 90: the first evaluation at a normalised score of 90, median over \
          the seeds that reached it (how many did, in brackets); env steps used: per seed (offline methods: 0); \
          core-hours: mean per seed, from the jobs' `timings.json` (wall time × threads of the stages that made \
          the method's result).\n\n\
@@ -328,7 +328,7 @@ fn table(grid: &BTreeMap<usize, BTreeMap<&str, Methods<'_>>>) -> String {
         for (task, methods) in tasks {
             for (method, seeds) in methods {
                 let scores: Vec<f64> = seeds.iter().map(|s| s.normalised()).collect();
-                let (mean, sd) = mean_sd_sample(&scores);
+                let score = mean_sd_text(&scores);
                 let mut reached: Vec<u64> = seeds.iter().filter_map(|s| s.steps_to_90()).collect();
                 reached.sort_unstable();
                 let to_90 = if seeds.iter().all(|s| s.curve.is_empty()) {
@@ -349,7 +349,7 @@ fn table(grid: &BTreeMap<usize, BTreeMap<&str, Methods<'_>>>) -> String {
                 };
                 let _ = writeln!(
                     m,
-                    "| {trajectories} | {task} | {method} | {} | {mean:.1} ± {sd:.1} | {to_90} | {used} | {per_seed} |",
+                    "| {trajectories} | {task} | {method} | {} | {score} | {to_90} | {used} | {per_seed} |",
                     seeds.len()
                 );
             }
@@ -543,7 +543,7 @@ mod tests {
         );
         assert!(written.table.contains("| 1 | hopper | BC | 2 | 30.0 ± 14.1 | - (offline) | 0 |"), "{}", written.table);
         assert!(
-            written.table.contains("| 1 | ant | BiCQL-ML (gated) | 1 | 10.0 ± 0.0 | not reached (0/1) | 2000 | - |"),
+            written.table.contains("| 1 | ant | BiCQL-ML (gated) | 1 | 10.0 | not reached (0/1) | 2000 | - |"),
             "{}",
             written.table
         );

@@ -37,6 +37,26 @@ pub fn mean_sd_sample(values: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// `mean ± sd` of [`mean_sd_sample`] to one decimal, for tables over seeds: the mean alone for
+/// one value (one seed has no spread to show), `-` for none.
+///
+/// ```
+/// use bicql_core::stats::mean_sd_text;
+/// assert_eq!(mean_sd_text(&[1.0, 3.0]), "2.0 ± 1.4");
+/// assert_eq!(mean_sd_text(&[4.0]), "4.0");
+/// assert_eq!(mean_sd_text(&[]), "-");
+/// ```
+pub fn mean_sd_text(values: &[f64]) -> String {
+    match values.len() {
+        0 => "-".into(),
+        1 => format!("{:.1}", values[0]),
+        _ => {
+            let (m, sd) = mean_sd_sample(values);
+            format!("{m:.1} ± {sd:.1}")
+        }
+    }
+}
+
 /// Pearson correlation; NaN when either side is constant.
 pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
     let (mx, sx) = mean_std(x);
