@@ -1,5 +1,6 @@
 //! `bicql gate`: a saved reward gated by the support of its demonstrations (bicql_core::support).
 
+use bicql_core::bicql::SupportGate;
 use bicql_core::reward::RewardModel;
 use bicql_core::support::SupportFeatures;
 use clap::{Args, ValueEnum};
@@ -35,24 +36,32 @@ pub struct GateArgs {
     /// so revisiting the same states stops paying (bicql_core::support::Support::coupled_gate).
     #[arg(long)]
     occupancy: bool,
+    /// With `--occupancy`: the demonstrations' mass against one episode's — each point pays for
+    /// SLACK times its share of the 1000 steps. 1 (the default) couples an episode to the whole
+    /// support, so its last steps are paid from what is left far away, the expert's too; above 1
+    /// an expert-like episode keeps finding fresh points to its end while revisits still use up
+    /// their neighbourhood.
+    #[arg(long, default_value_t = 1.0, value_name = "SLACK", requires = "occupancy")]
+    occupancy_slack: f64,
 }
 
 pub fn run(args: GateArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.width.is_finite() && args.width > 0.0, "--width must be a positive number");
+    anyhow::ensure!(
+        args.occupancy_slack.is_finite() && args.occupancy_slack >= 1.0,
+        "--occupancy-slack must be a number ≥ 1 (1: an episode's steps against the whole support)"
+    );
     let (model, data) = crate::args::reward_and_data(&args.reward, &args.data)?;
     let features = match args.features {
         Features::States => SupportFeatures::States,
         Features::StateActions => SupportFeatures::StateActions,
     };
-    let support = RewardModel::demonstration_support(
-        &data,
-        features,
-        args.width,
-        args.occupancy.then_some(bicql_core::bicql::EPISODE_STEPS),
-    )
-    .ok_or_else(|| {
-        anyhow::anyhow!("{}: fewer than two distinct expert transitions to fit a support to", args.data.display())
-    })?;
+    let gate =
+        SupportGate { features, width: args.width, occupancy: args.occupancy, occupancy_slack: args.occupancy_slack };
+    let support =
+        RewardModel::demonstration_support(&data, features, args.width, gate.episode_mass()).ok_or_else(|| {
+            anyhow::anyhow!("{}: fewer than two distinct expert transitions to fit a support to", args.data.display())
+        })?;
     println!(
         "support of {} expert transitions ({features:?}), width {:.3} standardised units",
         support.len(),

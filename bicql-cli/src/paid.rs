@@ -2,6 +2,12 @@
 //! own actions and with zero or uniform actions at the same states, gated as saved and ungated —
 //! and the mean potential Φ(s) of its shaping: the numbers behind a diagnosis like "the reward
 //! barely depends on the action where the demonstrations are".
+//!
+//! With `--along STEPS`, also what it pays per step in each block of STEPS steps of episode
+//! time (with the data's actions): as saved, with the same support's nearest-neighbour gate in
+//! place of an occupancy gate, and ungated. The occupancy gate is the one reward here that depends
+//! on what the episode has already visited; this table shows how much that moves the pay along
+//! an episode — what a critic that sees only (s, a) has to average.
 
 use bicql_core::reward::{RewardScaling, RewardSource};
 use clap::Args;
@@ -24,6 +30,10 @@ pub struct PaidArgs {
     /// Seed of the uniform actions.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Also print the per-step pay (the data's actions) in blocks of this many steps of episode
+    /// time: as saved, with the nearest-neighbour gate in place of an occupancy gate, ungated.
+    #[arg(long, value_name = "STEPS")]
+    along: Option<usize>,
 }
 
 pub fn run(args: PaidArgs) -> anyhow::Result<ExitCode> {
@@ -56,10 +66,56 @@ pub fn run(args: PaidArgs) -> anyhow::Result<ExitCode> {
         }
         println!("| {name} | {:.3} | {:.3} |", means[0], means[1]);
     }
+    if let Some(block) = args.along {
+        anyhow::ensure!(block > 0, "--along must be a positive number of steps");
+        print_along_the_episode(&model, &data, block);
+    }
     if let Some(mut shaping) = model.shaping.clone() {
         let phi: Vec<f64> = (0..data.len()).map(|i| shaping.potential(&widen(data.obs(i)))).collect();
         let (mean, std) = bicql_core::stats::mean_std(&phi);
         println!("\nthe shaping's potential Φ(s) over the data's states: mean {mean:.3}, std {std:.3}");
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The per-step pay in blocks of `block` steps of episode time, with the data's actions: the
+/// reward as saved, with its support's nearest-neighbour gate (where it has an occupancy gate)
+/// and ungated. A row per block that some episode reaches, with how many steps it averages.
+fn print_along_the_episode(model: &bicql_core::reward::RewardModel, data: &bicql_core::dataset::Dataset, block: usize) {
+    let widen = |xs: &[f32]| xs.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+    let occupancy = model.support.as_ref().is_some_and(|s| s.capacity.is_some());
+    let mut variants = vec![("as saved", model.clone())];
+    if occupancy {
+        let nearest = model.support.clone().map(|mut s| {
+            s.capacity = None;
+            s
+        });
+        variants.push(("nearest-neighbour gate", model.clone().with_support(nearest)));
+    }
+    variants.push(("ungated", model.clone().with_support(None)));
+    let longest = data.episodes().iter().map(|e| e.len()).max().unwrap_or(0);
+    let blocks = longest.div_ceil(block);
+    // sums[variant][block], and the steps each block holds (the same for every variant).
+    let mut sums = vec![vec![0.0f64; blocks]; variants.len()];
+    let mut steps = vec![0usize; blocks];
+    for (k, (_, reward)) in variants.iter_mut().enumerate() {
+        for episode in data.episodes() {
+            reward.episode_start();
+            for (t, i) in episode.enumerate() {
+                sums[k][t / block] +=
+                    reward.reward(&widen(data.obs(i)), &widen(data.action(i)), &widen(data.next_obs(i)), 0.0);
+                if k == 0 {
+                    steps[t / block] += 1;
+                }
+            }
+        }
+    }
+    let names: Vec<&str> = variants.iter().map(|(n, _)| *n).collect();
+    println!("\nper step along the episode (the data's actions)\n");
+    println!("| steps | transitions | {} |", names.join(" | "));
+    println!("|---|---:|{}", "---:|".repeat(names.len()));
+    for b in 0..blocks {
+        let cells: Vec<String> = sums.iter().map(|s| format!("{:.3}", s[b] / steps[b] as f64)).collect();
+        println!("| {}–{} | {} | {} |", b * block, (b + 1) * block - 1, steps[b], cells.join(" | "));
+    }
 }

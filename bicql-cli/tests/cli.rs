@@ -772,6 +772,43 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
     assert!(text.contains("the shaping's potential Φ(s) over the data's states: mean"), "{text}");
     let out = bicql(&["paid", "--reward", &reward, "--data", &p(&data)]);
     assert!(out.status.success() && !stdout(&out).contains("potential"), "{}", stdout(&out));
+    // `bicql gate --occupancy --occupancy-slack S`: each point pays for S times its share.
+    let gate = |slack: &str, out: &PathBuf| {
+        let args = ["gate", "--reward", &reward, "--data", &p(&data), "--width", "3", "--occupancy"];
+        bicql(&[&args[..], &["--occupancy-slack", slack, "--out", &p(out)]].concat())
+    };
+    let (tight, slack) = (dir.join("tight"), dir.join("slack"));
+    for (s, out) in [("1", &tight), ("2", &slack)] {
+        let run = gate(s, out);
+        assert!(run.status.success(), "{}", stderr(&run));
+    }
+    let capacity = |dir: &PathBuf| {
+        let card: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("reward.json")).unwrap()).unwrap();
+        card["support"]["capacity"].as_f64().unwrap()
+    };
+    assert!((capacity(&slack) - 2.0 * capacity(&tight)).abs() < 1e-9);
+    let out = gate("0.5", &dir.join("bad"));
+    assert!(!out.status.success() && stderr(&out).contains("--occupancy-slack must be a number ≥ 1"));
+    let out = bicql(&["gate", "--reward", &reward, "--data", &p(&data), "--occupancy-slack", "2", "--out", "x"]);
+    assert!(!out.status.success() && stderr(&out).contains("--occupancy"), "{}", stderr(&out));
+    // `bicql paid --along N`: a row per N steps of episode time, the occupancy gate beside the
+    // nearest-neighbour gate and the reward ungated.
+    let out = bicql(&["paid", "--reward", &p(&tight), "--data", &p(&data), "--along", "250"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("| steps | transitions | as saved | nearest-neighbour gate | ungated |"), "{text}");
+    let rows: Vec<&str> = text.lines().filter(|l| l.starts_with("| ") && l.contains('–')).collect();
+    assert!(!rows.is_empty() && rows[0].starts_with("| 0–249 | "), "{text}");
+    let mut transitions = 0;
+    for row in &rows {
+        let cells: Vec<f64> = row.split('|').skip(2).filter_map(|c| c.trim().parse().ok()).collect();
+        assert!(cells.len() == 4 && cells[1..].iter().all(|x| x.is_finite() && *x >= 0.0), "{row}");
+        transitions += cells[0] as usize;
+    }
+    let paid_on = text.lines().next().unwrap();
+    assert!(paid_on.contains(&format!("on {transitions} transitions")), "{paid_on} vs {transitions}");
+    let out = bicql(&["paid", "--reward", &p(&tight), "--data", &p(&data), "--along", "0"]);
+    assert!(!out.status.success() && stderr(&out).contains("--along must be a positive"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

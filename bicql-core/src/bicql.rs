@@ -232,6 +232,38 @@ pub struct SupportGate {
     /// nearest-neighbour gate; see [`crate::support::Support::coupled_gate`].
     #[serde(default)]
     pub occupancy: bool,
+    /// With `occupancy`: each demonstration point pays for `occupancy_slack` times its share of
+    /// an episode's [`EPISODE_STEPS`] (≥ 1). At 1 an episode is coupled to the whole support, so
+    /// its last steps are paid from what is left far away — the expert's own episodes too,
+    /// whose pay falls to a fifth over their last 200 steps on Walker2d (`bicql paid --along`);
+    /// above 1 a demonstration-like episode keeps finding fresh points to its end, while
+    /// revisiting the same states still uses their neighbourhood up. Left out of config files at 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub occupancy_slack: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
+}
+
+impl SupportGate {
+    /// The demonstrations' mass, in agent steps, that one episode is coupled against: none for
+    /// the nearest-neighbour gate, else `occupancy_slack` × [`EPISODE_STEPS`].
+    ///
+    /// ```
+    /// use bicql_core::bicql::SupportGate;
+    /// use bicql_core::support::SupportFeatures;
+    /// let gate = SupportGate { features: SupportFeatures::States, width: 3.0, occupancy: true, occupancy_slack: 2.0 };
+    /// assert_eq!(gate.episode_mass(), Some(2000));
+    /// assert_eq!(SupportGate { occupancy: false, ..gate }.episode_mass(), None);
+    /// ```
+    pub fn episode_mass(&self) -> Option<usize> {
+        self.occupancy.then(|| (self.occupancy_slack * EPISODE_STEPS as f64).round() as usize)
+    }
 }
 
 /// Potential-based shaping toward the demonstrations' states, put on the saved reward
@@ -307,8 +339,13 @@ impl Preset {
     /// so the other tasks keep width 3 on states.
     pub fn gate_for(task: Option<Task>) -> SupportGate {
         match task {
-            Some(Task::Ant) => SupportGate { features: SupportFeatures::StateActions, width: 1.0, occupancy: true },
-            _ => SupportGate { features: SupportFeatures::States, width: 3.0, occupancy: true },
+            Some(Task::Ant) => SupportGate {
+                features: SupportFeatures::StateActions,
+                width: 1.0,
+                occupancy: true,
+                occupancy_slack: 1.0,
+            },
+            _ => SupportGate { features: SupportFeatures::States, width: 3.0, occupancy: true, occupancy_slack: 1.0 },
         }
     }
 }
@@ -488,6 +525,12 @@ impl BiCqlConfig {
         if let Some(gate) = self.support_gate {
             if !(gate.width.is_finite() && gate.width > 0.0) {
                 return bad("support_gate.width", "must be a positive number");
+            }
+            if !(gate.occupancy_slack.is_finite() && gate.occupancy_slack >= 1.0) {
+                return bad(
+                    "support_gate.occupancy_slack",
+                    "must be a number ≥ 1 (1: an episode against the whole support)",
+                );
             }
         }
         if let Some(shaping) = self.potential_shaping {
@@ -1326,17 +1369,15 @@ pub fn learn(
     // The demonstrations' support, fitted once (distances only: no randomness, no training).
     let support = match config.support_gate {
         None => None,
-        Some(gate) => Some(
-            RewardModel::demonstration_support(
-                data,
-                gate.features,
-                gate.width,
-                gate.occupancy.then_some(EPISODE_STEPS),
-            )
-            .ok_or_else(|| {
-                BiCqlError::Data("support_gate: fewer than two distinct expert transitions to fit a support to".into())
-            })?,
-        ),
+        Some(gate) => {
+            Some(RewardModel::demonstration_support(data, gate.features, gate.width, gate.episode_mass()).ok_or_else(
+                || {
+                    BiCqlError::Data(
+                        "support_gate: fewer than two distinct expert transitions to fit a support to".into(),
+                    )
+                },
+            )?)
+        }
     };
     let shaping = match config.potential_shaping {
         None => None,

@@ -351,6 +351,28 @@ mod tests {
     }
 
     #[test]
+    fn a_slower_episode_is_paid_to_its_end_only_when_the_support_has_slack() {
+        // One demonstration along a line, 100 steps; an agent that walks the same line at half
+        // the speed covers its first half in an episode of 100 steps.
+        let points: Vec<Vec<f32>> = (0..100).map(|i| vec![i as f32, 0.0]).collect();
+        let slower: Vec<Vec<f32>> = (0..100).map(|t| vec![t as f32 / 2.0, 0.0]).collect();
+        let mut scratch = Vec::new();
+        let mut pay = |episode_mass: usize| {
+            let s = Support::fit_with(&points, &[0..100], SupportFeatures::States, 1.0, Some(episode_mass)).unwrap();
+            let mut remaining = s.fresh_capacity();
+            slower.iter().map(|x| s.coupled_gate(x, &mut remaining, &mut scratch)).collect::<Vec<f64>>()
+        };
+        // Slack 1 (the episode's 100 steps against the demonstration's 100): by its end the
+        // near points are used up and the step is paid from the far half.
+        let tight = pay(100);
+        assert!(tight[99] < 0.5 * tight[50], "{:?}", &tight[40..]);
+        // Slack 2: every point pays for two steps, the slower walk finds its own points to the
+        // end and is paid as in its middle.
+        let slack = pay(200);
+        assert!(slack[99] > 0.9 && (slack[99] - slack[50]).abs() < 0.05, "{:?}", &slack[40..]);
+    }
+
+    #[test]
     fn state_action_features_join_observation_and_action() {
         let points = vec![vec![0.0, 1.0, 2.0], vec![1.0, 0.0, 1.0], vec![2.0, 2.0, 0.0]];
         let s = Support::fit(&points, &[0..1, 1..2, 2..3], SupportFeatures::StateActions, 1.0).unwrap();

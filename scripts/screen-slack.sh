@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Screening of the occupancy gate's slack (issue 13, session 21) on the kept paper-preset rewards
+# (docs/results/*-default-seed0), by the audit and by what the reward pays along an episode (no agent
+# is trained): regenerates each cell's demonstrations (the same seed and episodes as `bicql run`),
+# gates the kept reward as the gated preset does (Ant: state-action pairs at width 1, the others:
+# states at width 3) with slack 1 (the preset) and 2, and for each writes into OUT:
+#   OUT/<task>-<n>-slack<S>/                 the gated reward folder
+#   OUT/<task>-<n>-slack<S>.audit.json       bicql audit --json
+#   OUT/<task>-<n>-slack<S>.along.txt        bicql paid --along 100 on the cell's own demonstrations
+#   scripts/screen-slack.sh OUT
+set -euo pipefail
+out=${1:?usage: scripts/screen-slack.sh OUT}
+root="$(cd "$(dirname "$0")/.." && pwd)"
+bicql="${BICQL:-$root/scripts/bicql}"
+mkdir -p "$out"
+for task in hopper walker2d halfcheetah ant; do
+  for n in 1 10; do
+    data="$out/$task-$n.hdf5"
+    [ -f "$data" ] || "$bicql" --threads 1 dataset --task "$task" --episodes "$n" --seed 0 --out "$data" >/dev/null
+    if [ "$task" = ant ]; then gate=(--features state-actions --width 1); else gate=(--width 3); fi
+    for slack in 1 2; do
+      v="$out/$task-$n-slack$slack"
+      [ -d "$v" ] || "$bicql" --threads 1 gate --reward "$root/docs/results/$task-${n}traj-default-seed0/reward" \
+        --data "$data" "${gate[@]}" --occupancy --occupancy-slack "$slack" --out "$v" >/dev/null
+      if [ ! -f "$v.audit.json" ]; then
+        "$bicql" --threads 1 audit --reward "$v" --task "$task" --json >"$v.audit.json.tmp"
+        mv "$v.audit.json.tmp" "$v.audit.json"
+      fi
+      if [ ! -f "$v.along.txt" ]; then
+        "$bicql" --threads 1 paid --reward "$v" --data "$data" --along 100 >"$v.along.txt.tmp"
+        mv "$v.along.txt.tmp" "$v.along.txt"
+      fi
+    done
+    echo "$task $n done"
+  done
+done
