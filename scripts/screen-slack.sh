@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Screening of the occupancy gate's slack (issue 13, session 21) on the kept paper-preset rewards
 # (docs/results/*-default-seed0), by the audit and by what the reward pays along an episode (no agent
-# is trained): regenerates each cell's demonstrations (the same seed and episodes as `bicql run`),
+# is trained): regenerates each cell's demonstrations (the same seed and episodes as `bicql run`; on
+# Ant from the expert the kept reward was learned from, docs/results/earlier-experts/ant-630k),
 # gates the kept reward as the gated preset does (Ant: state-action pairs at width 1, the others:
 # states at width 3) with slack 1 (the preset) and 2, and for each writes into OUT:
 #   OUT/<task>-<n>-slack<S>/                 the gated reward folder
@@ -16,7 +17,9 @@ mkdir -p "$out"
 for task in hopper walker2d halfcheetah ant; do
   for n in 1 10; do
     data="$out/$task-$n.hdf5"
-    [ -f "$data" ] || "$bicql" --threads 1 dataset --task "$task" --episodes "$n" --seed 0 --out "$data" >/dev/null
+    policies=()
+    [ "$task" = ant ] && policies=(--policies "$root/docs/results/earlier-experts/ant-630k")
+    [ -f "$data" ] || "$bicql" --threads 1 dataset --task "$task" --episodes "$n" --seed 0 "${policies[@]}" --out "$data" >/dev/null
     if [ "$task" = ant ]; then gate=(--features state-actions --width 1); else gate=(--width 3); fi
     for slack in 1 2; do
       v="$out/$task-$n-slack$slack"

@@ -787,6 +787,13 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
         card["support"]["capacity"].as_f64().unwrap()
     };
     assert!((capacity(&slack) - 2.0 * capacity(&tight)).abs() < 1e-9);
+    // What SAC and the audit print of the reward names the slack when it is not 1.
+    let describe = |dir: &PathBuf| {
+        let out = bicql(&["paid", "--reward", &p(dir), "--data", &p(&data)]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        stdout(&out).lines().next().unwrap().to_string()
+    };
+    assert!(describe(&slack).contains(", slack 2.000)") && !describe(&tight).contains("slack"));
     let out = gate("0.5", &dir.join("bad"));
     assert!(!out.status.success() && stderr(&out).contains("--occupancy-slack must be a number ≥ 1"));
     let out = bicql(&["gate", "--reward", &reward, "--data", &p(&data), "--occupancy-slack", "2", "--out", "x"]);

@@ -1663,6 +1663,25 @@ mod tests {
         }
     }
 
+    #[test]
+    fn the_occupancy_slack_is_read_validated_and_left_out_of_config_files_at_one() {
+        let gated = Preset::Gated.apply(Some(Task::Walker2d), BiCqlConfig::default());
+        let json = serde_json::to_value(&gated).unwrap();
+        assert!(json["support_gate"].get("occupancy_slack").is_none(), "{json}");
+        assert_eq!(gated.support_gate.unwrap().episode_mass(), Some(EPISODE_STEPS));
+        let mut with_slack = json.clone();
+        with_slack["support_gate"]["occupancy_slack"] = serde_json::json!(2.0);
+        let read: BiCqlConfig = serde_json::from_value(with_slack).unwrap();
+        assert_eq!(read.support_gate.unwrap().episode_mass(), Some(2 * EPISODE_STEPS));
+        assert_eq!(serde_json::to_value(&read).unwrap()["support_gate"]["occupancy_slack"], 2.0);
+        read.validate().unwrap();
+        for bad in [0.5, f64::NAN, f64::INFINITY] {
+            let gate = SupportGate { occupancy_slack: bad, ..gated.support_gate.unwrap() };
+            let err = BiCqlConfig { support_gate: Some(gate), ..gated.clone() }.validate().unwrap_err();
+            assert!(err.to_string().contains("support_gate.occupancy_slack"), "{err}");
+        }
+    }
+
     /// With `reward_bound` R the reward is R·tanh(f/R) everywhere the learner uses it: the reward step's loss
     /// is mean (R tanh(f/R) − t)², its gradient (here in the output layer's bias and one weight, against central
     /// differences of that loss, a contrast included) has the tanh's factor, the rewards stay within [−R, R], and

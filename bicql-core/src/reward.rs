@@ -800,12 +800,15 @@ impl RewardSource for RewardModel {
                 RewardScaling::NonNegative => " (non-negative: zero at its minimum on the data, std 1)",
             }
         ) + &self.support.as_ref().map_or(String::new(), |s| {
+            // The occupancy gate's slack (its mass against one episode's), named when it is not 1.
+            let slack = s.capacity.map(|c| c * s.len() as f64 / crate::bicql::EPISODE_STEPS as f64);
             format!(
-                ", gated by the {} of {} demonstration {:?} (width {:.3})",
+                ", gated by the {} of {} demonstration {:?} (width {:.3}{})",
                 if s.capacity.is_some() { "occupancy" } else { "support" },
                 s.len(),
                 s.features,
-                s.width
+                s.width,
+                slack.filter(|x| (x - 1.0).abs() > 1e-9).map_or(String::new(), |x| format!(", slack {x:.3}"))
             )
         }) + &self.shaping.as_ref().map_or(String::new(), |s| format!(", {}", s.describe()))
     }
