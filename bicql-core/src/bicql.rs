@@ -237,7 +237,9 @@ pub struct SupportGate {
     /// its last steps are paid from what is left far away — the expert's own episodes too,
     /// whose pay falls to a fifth over their last 200 steps on Walker2d (`bicql paid --along`);
     /// above 1 a demonstration-like episode keeps finding fresh points to its end, while
-    /// revisiting the same states still uses their neighbourhood up. Left out of config files at 1.
+    /// revisiting the same states still uses their neighbourhood up. Screened at 2 on Walker2d
+    /// (docs/results.md, "Session 21"): the expert is paid to the end, but SAC ended lower on both
+    /// screening seeds, so the presets keep 1. Left out of config files at 1.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub occupancy_slack: f64,
 }
