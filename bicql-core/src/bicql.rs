@@ -235,7 +235,7 @@ pub struct SupportGate {
     /// With `occupancy`: each demonstration point pays for `occupancy_slack` times its share of
     /// an episode's [`EPISODE_STEPS`] (≥ 1). At 1 an episode is coupled to the whole support, so
     /// its last steps are paid from what is left far away — the expert's own episodes too,
-    /// whose pay falls to a fifth over their last 200 steps on Walker2d (`bicql paid --along`);
+    /// whose last 100 steps are paid a fifth of their middle on Walker2d (`bicql paid --along`);
     /// above 1 a demonstration-like episode keeps finding fresh points to its end, while
     /// revisiting the same states still uses their neighbourhood up. Screened at 2 on Walker2d
     /// (docs/results.md, "Session 21"): the expert is paid to the end, but SAC ended lower on both
