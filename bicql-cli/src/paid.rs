@@ -40,7 +40,6 @@ pub fn run(args: PaidArgs) -> anyhow::Result<ExitCode> {
     let (model, data) = crate::args::reward_and_data(&args.reward, &args.data)?;
     let model = model.scaled(args.reward_scaling);
     anyhow::ensure!(!data.is_empty(), "{}: the dataset holds no transitions", args.data.display());
-    let widen = |xs: &[f32]| xs.iter().map(|&x| x as f64).collect::<Vec<f64>>();
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let uniform: Vec<Vec<f64>> =
         (0..data.len()).map(|_| (0..data.act_dim).map(|_| rng.gen_range(-1.0..1.0)).collect()).collect();
@@ -82,7 +81,6 @@ pub fn run(args: PaidArgs) -> anyhow::Result<ExitCode> {
 /// reward as saved, with its support's nearest-neighbour gate (where it has an occupancy gate)
 /// and ungated. A row per block that some episode reaches, with how many steps it averages.
 fn print_along_the_episode(model: &bicql_core::reward::RewardModel, data: &bicql_core::dataset::Dataset, block: usize) {
-    let widen = |xs: &[f32]| xs.iter().map(|&x| x as f64).collect::<Vec<f64>>();
     let occupancy = model.support.as_ref().is_some_and(|s| s.capacity.is_some());
     let mut variants = vec![("as saved", model.clone())];
     if occupancy {
@@ -118,4 +116,9 @@ fn print_along_the_episode(model: &bicql_core::reward::RewardModel, data: &bicql
         let cells: Vec<String> = sums.iter().map(|s| format!("{:.3}", s[b] / steps[b] as f64)).collect();
         println!("| {}–{} | {} | {} |", b * block, (b + 1) * block - 1, steps[b], cells.join(" | "));
     }
+}
+
+/// A dataset's f32 row as the f64 slice a reward takes.
+fn widen(xs: &[f32]) -> Vec<f64> {
+    xs.iter().map(|&x| x as f64).collect()
 }
