@@ -101,6 +101,17 @@ fn start(args: StartArgs) -> anyhow::Result<ExitCode> {
     Ok(code)
 }
 
+/// The jobs of a prepared sweep, after saying which of them the spec gave more methods.
+fn prepared(p: sweep::Prepared) -> Vec<sweep::Job> {
+    for (id, added) in &p.extended {
+        println!(
+            "{id}: adds {} (its finished stages are kept; result.json is now result.previous.json)",
+            added.join(", ")
+        );
+    }
+    p.jobs
+}
+
 /// Runs (or submits) the sweep `spec` (its text `text`) into `out`; returns the sweep folder and
 /// the exit code (failure when a job failed).
 pub(crate) fn execute(
@@ -123,7 +134,7 @@ pub(crate) fn execute(
             account: args.account.clone(),
             exe,
         };
-        let jobs = if args.dry_run { spec.jobs() } else { sweep::prepare(&dir, spec, text)? };
+        let jobs = if args.dry_run { spec.jobs() } else { prepared(sweep::prepare(&dir, spec, text)?) };
         match sweep::submit_slurm(&dir, spec, &jobs, &options, args.dry_run)? {
             None => {
                 println!("bicql sweep: every job of {} is done, queued or running; nothing to submit", out.display())
@@ -145,7 +156,7 @@ pub(crate) fn execute(
         }
         return Ok((dir, ExitCode::SUCCESS));
     }
-    let jobs = sweep::prepare(&dir, spec, text)?;
+    let jobs = prepared(sweep::prepare(&dir, spec, text)?);
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let workers = match args.local.unwrap_or(0) {
         0 => (cores / args.job_threads.max(1)).max(1),

@@ -210,6 +210,49 @@ fn a_failed_job_is_reported_with_its_log_and_the_others_go_on() {
 }
 
 #[test]
+fn a_method_added_to_a_finished_sweep_runs_alone_and_ends_as_if_it_had_been_there() {
+    let dir = scratch("extend");
+    let with_bc = tiny_spec(&dir, 1);
+    let text_bc = std::fs::read_to_string(&with_bc).unwrap();
+    assert!(text_bc.contains("methods = [\"bicql-gated\", \"bc\"]\n"));
+    let without = dir.join("without-bc.toml");
+    std::fs::write(&without, text_bc.replace("methods = [\"bicql-gated\", \"bc\"]", "methods = [\"bicql-gated\"]"))
+        .unwrap();
+    let (whole, grown) = (dir.join("whole"), dir.join("grown"));
+    let job = grown.join("jobs/hopper-1traj-gated-seed0");
+
+    let out = sweep(&without, &grown, "1");
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(!job.join("bc").exists());
+    let before = |f: &str| std::fs::read(job.join(f)).unwrap();
+    let (iterations, policy, evals) =
+        (before("irl/iterations.csv"), before("sac/policy/policy.safetensors"), before("sac/evals.csv"));
+    let result: serde_json::Value = serde_json::from_slice(&before("result.json")).unwrap();
+    assert!(result["bc_normalised_score"].is_null(), "{result}");
+
+    // The same spec with BC: the job is extended, runs BC only, and ends as a sweep with BC from the start.
+    let out = sweep(&with_bc, &grown, "1");
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("hopper-1traj-gated-seed0: adds bc"), "{}", text(&out));
+    assert!(text(&out).contains("0 of 1 jobs done already, 1 to run"), "{}", text(&out));
+    assert!(job.join("result.previous.json").exists());
+    // The finished stages were not run again (SAC's evaluations keep their wall-clock column).
+    assert_eq!(before("irl/iterations.csv"), iterations);
+    assert_eq!(before("sac/policy/policy.safetensors"), policy);
+    assert_eq!(before("sac/evals.csv"), evals);
+    let result: serde_json::Value = serde_json::from_slice(&before("result.json")).unwrap();
+    assert!(result["bc_normalised_score"].is_number(), "{result}");
+    let out = sweep(&with_bc, &whole, "1");
+    assert!(out.status.success(), "{}", text(&out));
+    same_results(&whole.join("jobs/hopper-1traj-gated-seed0"), &job);
+    // Taking the method away again is another configuration: refused, naming the part.
+    let out = sweep(&without, &grown, "1");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out).contains("bc differs"), "{}", text(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn reproduce_runs_a_grid_and_writes_its_figures_curves_and_table() {
     let dir = scratch("reproduce");
     let spec = tiny_spec(&dir, 2);

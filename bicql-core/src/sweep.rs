@@ -569,15 +569,31 @@ impl SweepDir {
     }
 }
 
-/// Makes the sweep folder for `spec` (its text `spec_text`, kept as `spec.toml`), checking that
-/// every job that has started was started with the configuration the spec gives it now.
-pub fn prepare(dir: &SweepDir, spec: &SweepSpec, spec_text: &str) -> Result<Vec<Job>, SweepError> {
+/// What [`prepare`] did: the sweep's jobs, and those whose spec now adds methods to a started
+/// job (each with the added ones: see [`check_record`]).
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// Every job of the spec, in its order.
+    pub jobs: Vec<Job>,
+    /// Jobs given more methods than they were started with, by id, with the methods added.
+    pub extended: Vec<(String, Vec<String>)>,
+}
+
+/// Checks every job's folder against the spec (refusing a changed configuration before anything
+/// is written), records the spec as the folder's `spec.toml`, and extends the jobs the spec gives
+/// more methods: their `job.json` takes the new record and a finished job's `result.json` is
+/// kept as `result.previous.json`, so the job runs again and its pipeline skips the stages that
+/// are done and runs only the added ones.
+pub fn prepare(dir: &SweepDir, spec: &SweepSpec, spec_text: &str) -> Result<Prepared, SweepError> {
     // Refused while a local coordinator runs this sweep: its workers read `spec.toml`.
     let _lock = OutputLock::acquire(&dir.root)?;
     let jobs = spec.jobs();
+    let mut extended = Vec::new();
     for job in &jobs {
         let plan = spec.plan(job).map_err(|message| SweepError::Spec { file: "the spec".into(), message })?;
-        check_record(dir, job, &plan, false)?;
+        if let Record::Extended(added) = check_record(dir, job, &plan, false)? {
+            extended.push((job, plan, added));
+        }
     }
     std::fs::create_dir_all(dir.root.join("logs")).map_err(|source| StoreError::Io {
         action: "create the folder",
@@ -585,28 +601,84 @@ pub fn prepare(dir: &SweepDir, spec: &SweepSpec, spec_text: &str) -> Result<Vec<
         source,
     })?;
     store::write_atomic(&dir.spec(), spec_text.as_bytes())?;
-    Ok(jobs)
+    let mut report = Vec::new();
+    for (job, plan, added) in extended {
+        let folder = dir.job(&job.id);
+        // A worker of another coordinator may hold the job; refuse rather than race it.
+        let _job_lock = OutputLock::acquire(&folder)?;
+        let result = folder.join("result.json");
+        if result.exists() {
+            let previous = folder.join("result.previous.json");
+            std::fs::rename(&result, &previous).map_err(|source| StoreError::Io {
+                action: "rename",
+                path: result.clone(),
+                source,
+            })?;
+        }
+        store::write_json(&folder.join("job.json"), &JobRecord::of(&plan))?;
+        report.push((job.id.clone(), added));
+    }
+    Ok(Prepared { jobs, extended: report })
 }
 
+/// How a job's folder stands against its plan ([`check_record`]).
+#[derive(Debug, Clone, PartialEq)]
+enum Record {
+    /// No `job.json` yet (a new job, or a run folder moved in: its learners check their own
+    /// configurations when they resume).
+    New,
+    /// `job.json` is the plan's.
+    Same,
+    /// `job.json` is the plan's but for these methods, which the plan adds.
+    Extended(Vec<String>),
+}
+
+/// The parts of `job.json` that say whether a method runs: a spec may add them to a started job.
+const METHOD_FIELDS: [(&str, &str); 6] = [
+    ("bc", "bc"),
+    ("valuedice", "valuedice"),
+    ("dac", "dac"),
+    ("iqlearn", "iqlearn"),
+    ("csil", "csil"),
+    ("true_reward_control", "sac-true-reward"),
+];
+
 /// Compares the job's `job.json` with its plan (writing it when `write` and it is not there).
-fn check_record(dir: &SweepDir, job: &Job, plan: &RunPlan, write: bool) -> Result<(), SweepError> {
+/// A plan that only adds methods ([`METHOD_FIELDS`] absent, null or false in the record, set in
+/// the plan) is [`Record::Extended`]; any other difference is [`SweepError::Changed`].
+fn check_record(dir: &SweepDir, job: &Job, plan: &RunPlan, write: bool) -> Result<Record, SweepError> {
     let folder = dir.job(&job.id);
     let path = folder.join("job.json");
     let record = JobRecord::of(plan);
-    if path.exists() {
-        let kept: serde_json::Value = store::read_json(&path)?;
-        let now = json(&record);
-        if kept != now {
-            let field = now
-                .as_object()
-                .and_then(|o| o.iter().find(|(k, v)| kept.get(k.as_str()) != Some(*v)).map(|(k, _)| k.clone()))
-                .unwrap_or_else(|| "a field".into());
-            return Err(SweepError::Changed { id: job.id.clone(), dir: folder, field });
+    if !path.exists() {
+        if write {
+            store::write_json(&path, &record)?;
         }
-    } else if write {
-        store::write_json(&path, &record)?;
+        return Ok(Record::New);
     }
-    Ok(())
+    let kept: serde_json::Value = store::read_json(&path)?;
+    let now = json(&record);
+    if kept == now {
+        return Ok(Record::Same);
+    }
+    let unset = |v: Option<&serde_json::Value>| {
+        matches!(v, None | Some(serde_json::Value::Null | serde_json::Value::Bool(false)))
+    };
+    let empty = serde_json::Map::new();
+    let (kept_fields, now_fields) = (kept.as_object().unwrap_or(&empty), now.as_object().unwrap_or(&empty));
+    for key in kept_fields.keys().chain(now_fields.keys().filter(|k| !kept_fields.contains_key(*k))) {
+        let (k, n) = (kept_fields.get(key), now_fields.get(key));
+        let is_method = METHOD_FIELDS.iter().any(|(field, _)| field == key);
+        if k != n && !(unset(k) && unset(n)) && !(is_method && unset(k)) {
+            return Err(SweepError::Changed { id: job.id.clone(), dir: folder, field: key.clone() });
+        }
+    }
+    let added: Vec<String> = METHOD_FIELDS
+        .iter()
+        .filter(|(field, _)| unset(kept_fields.get(*field)) && !unset(now_fields.get(*field)))
+        .map(|(_, method)| method.to_string())
+        .collect();
+    Ok(if added.is_empty() { Record::Same } else { Record::Extended(added) })
 }
 
 /// `failed.json` of a job: why it stopped, and where its output is.
@@ -646,7 +718,10 @@ pub fn run_job(
     // The job's lock for the handshake (the pipeline takes it again, after this one is dropped).
     {
         let _lock = OutputLock::acquire(&folder)?;
-        check_record(dir, &job, &plan, true)?;
+        // `prepare` extends a job before its workers start; a record left behind is brought up.
+        if let Record::Extended(_) = check_record(dir, &job, &plan, true)? {
+            store::write_json(&folder.join("job.json"), &JobRecord::of(&plan))?;
+        }
         let failed = folder.join("failed.json");
         if failed.exists() {
             std::fs::remove_file(&failed).map_err(|source| StoreError::Io {
@@ -1236,6 +1311,14 @@ mod tests {
         let plan = paper.plan(&jobs[0]).unwrap();
         assert_eq!((plan.sac.total_steps, plan.sac.eval_every, plan.sac.eval_episodes), (1_000_000, 1000, 10));
         assert!(plan.bc.is_some() && plan.valuedice.is_some() && plan.dac.is_some());
+        // The default grid: each job is `bicql run --task T --trajectories N --seed S --valuedice --dac`.
+        let default = SweepSpec::parse(include_str!("../../assets/sweeps/default.toml"), "default.toml").unwrap();
+        assert_eq!((default.jobs().len(), default.seeds.clone(), default.budget), (24, vec![1, 2, 3], Budget::Default));
+        for job in default.jobs() {
+            let run = RunPlan::new(job.task, job.trajectories, Budget::Default, Preset::Gated, job.seed)
+                .with_baselines(true, true);
+            assert_eq!(JobRecord::of(&default.plan(&job).unwrap()), JobRecord::of(&run), "{}", job.id);
+        }
         let ci = SweepSpec::parse(include_str!("../../assets/sweeps/tiny.toml"), "tiny.toml").unwrap();
         assert!(ci.jobs().len() >= 2);
     }
@@ -1390,5 +1473,49 @@ mod tests {
             assert!(s.contains(line), "{line:?} not in\n{s}");
         }
         assert!(!s.contains("--account"));
+    }
+
+    #[test]
+    fn a_spec_may_add_methods_to_a_started_job_but_not_change_or_drop_one() {
+        let root = std::env::temp_dir().join(format!("bicql-sweep-record-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let dir = SweepDir::new(&root);
+        let first = spec("methods = [\"bicql-gated\", \"bc\"]").unwrap();
+        let job = first.jobs().remove(0);
+        let plan = first.plan(&job).unwrap();
+        std::fs::create_dir_all(dir.job(&job.id)).unwrap();
+        assert_eq!(check_record(&dir, &job, &plan, true).unwrap(), Record::New);
+        assert_eq!(check_record(&dir, &job, &plan, false).unwrap(), Record::Same);
+
+        // The same job with two baselines and the control added.
+        let more = spec("methods = [\"bicql-gated\", \"bc\", \"valuedice\", \"dac\", \"sac-true-reward\"]").unwrap();
+        let job_more = more.jobs().remove(0);
+        assert_eq!(job_more.id, job.id);
+        let plan_more = more.plan(&job_more).unwrap();
+        assert_eq!(
+            check_record(&dir, &job_more, &plan_more, false).unwrap(),
+            Record::Extended(vec!["valuedice".into(), "dac".into(), "sac-true-reward".into()])
+        );
+        // Dropping a method, or changing a learner, is another configuration.
+        let fewer = spec("methods = [\"bicql-gated\"]").unwrap();
+        let e = check_record(&dir, &job, &fewer.plan(&fewer.jobs()[0]).unwrap(), false).unwrap_err();
+        assert!(matches!(&e, SweepError::Changed { field, .. } if field == "bc"), "{e}");
+        let changed = spec("methods = [\"bicql-gated\", \"bc\", \"dac\"]\n[overrides.sac]\ntotal_steps = 7").unwrap();
+        let e = check_record(&dir, &job, &changed.plan(&changed.jobs()[0]).unwrap(), false).unwrap_err();
+        assert!(matches!(&e, SweepError::Changed { field, .. } if field == "sac"), "{e}");
+
+        // prepare() refuses a changed job before it touches any folder, and extends the others.
+        std::fs::write(dir.job(&job.id).join("result.json"), b"{}").unwrap();
+        assert!(prepare(&dir, &changed, "").is_err());
+        assert!(dir.job(&job.id).join("result.json").exists() && !dir.spec().exists());
+        let prepared = prepare(&dir, &more, "spec").unwrap();
+        assert_eq!(
+            prepared.extended,
+            vec![(job.id.clone(), vec!["valuedice".into(), "dac".into(), "sac-true-reward".into()])]
+        );
+        assert!(!dir.job(&job.id).join("result.json").exists());
+        assert!(dir.job(&job.id).join("result.previous.json").exists());
+        assert_eq!(check_record(&dir, &job_more, &plan_more, false).unwrap(), Record::Same);
+        std::fs::remove_dir_all(&root).unwrap();
     }
 }
