@@ -96,16 +96,21 @@ fn print_along_the_episode(model: &bicql_core::reward::RewardModel, data: &bicql
     // sums[variant][block], and the steps each block holds (the same for every variant).
     let mut sums = vec![vec![0.0f64; blocks]; variants.len()];
     let mut steps = vec![0usize; blocks];
+    // Every variant's pay, episode by episode, for the step-to-step table.
+    let mut paid: Vec<Vec<Vec<f64>>> = vec![Vec::new(); variants.len()];
     for (k, (_, reward)) in variants.iter_mut().enumerate() {
         for episode in data.episodes() {
             reward.episode_start();
+            let mut pay = Vec::with_capacity(episode.len());
             for (t, i) in episode.enumerate() {
-                sums[k][t / block] +=
-                    reward.reward(&widen(data.obs(i)), &widen(data.action(i)), &widen(data.next_obs(i)), 0.0);
+                let r = reward.reward(&widen(data.obs(i)), &widen(data.action(i)), &widen(data.next_obs(i)), 0.0);
+                sums[k][t / block] += r;
+                pay.push(r);
                 if k == 0 {
                     steps[t / block] += 1;
                 }
             }
+            paid[k].push(pay);
         }
     }
     let names: Vec<&str> = variants.iter().map(|(n, _)| *n).collect();
@@ -115,6 +120,74 @@ fn print_along_the_episode(model: &bicql_core::reward::RewardModel, data: &bicql
     for b in 0..blocks {
         let cells: Vec<String> = sums.iter().map(|s| format!("{:.3}", s[b] / steps[b] as f64)).collect();
         println!("| {}–{} | {} | {} |", b * block, (b + 1) * block - 1, steps[b], cells.join(" | "));
+    }
+    // How much each reward moves from one step to the next, beside the data's own rewards (the
+    // task's, in files of `bicql dataset`): a critic regresses onto these, and a reward that jumps
+    // from step to step at the same mean is harder to fit than a smooth one.
+    let own: Vec<Vec<f64>> = data.episodes().into_iter().map(|e| e.map(|i| data.rewards[i] as f64).collect()).collect();
+    // The ungated reward at the same states with the zero action: what of its movement comes from
+    // the states alone (the rest comes from how it depends on the action).
+    let mut ungated = model.clone().with_support(None);
+    let zero = vec![0.0; data.act_dim];
+    let states_only: Vec<Vec<f64>> = data
+        .episodes()
+        .into_iter()
+        .map(|e| {
+            ungated.episode_start();
+            e.map(|i| ungated.reward(&widen(data.obs(i)), &zero, &widen(data.next_obs(i)), 0.0)).collect()
+        })
+        .collect();
+    println!("\nstep to step along the episode (the data's actions, but where it says the zero action)\n");
+    println!("| reward | mean per step | std per step | lag-1 autocorrelation | rms change per step / mean |");
+    println!("|---|---:|---:|---:|---:|");
+    let rows = names
+        .iter()
+        .zip(&paid)
+        .map(|(n, p)| (n.to_string(), p))
+        .chain([("ungated, the zero action".to_string(), &states_only), ("the data's rewards".to_string(), &own)]);
+    for (name, episodes) in rows {
+        let s = step_to_step(episodes);
+        println!("| {name} | {:.3} | {:.3} | {:.3} | {:.3} |", s.mean, s.std, s.lag1, s.relative_change);
+    }
+}
+
+/// Step-to-step statistics of per-step rewards over episodes ([`step_to_step`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct StepToStep {
+    /// Mean over every step.
+    mean: f64,
+    /// Standard deviation over every step.
+    std: f64,
+    /// Pearson correlation of r_t with r_{t+1} over the pairs within episodes (NaN if constant).
+    lag1: f64,
+    /// √mean (r_{t+1} − r_t)² over those pairs, divided by |mean|.
+    relative_change: f64,
+}
+
+fn step_to_step(episodes: &[Vec<f64>]) -> StepToStep {
+    let all: Vec<f64> = episodes.iter().flatten().copied().collect();
+    let (mean, std) = bicql_core::stats::mean_std(&all);
+    let (now, next): (Vec<f64>, Vec<f64>) = episodes.iter().flat_map(|e| e.windows(2).map(|w| (w[0], w[1]))).unzip();
+    let change = (now.iter().zip(&next).map(|(a, b)| (b - a).powi(2)).sum::<f64>() / now.len().max(1) as f64).sqrt();
+    StepToStep { mean, std, lag1: bicql_core::stats::pearson(&now, &next), relative_change: change / mean.abs() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_smooth_reward_is_told_from_one_that_jumps_at_the_same_mean() {
+        // A slow wave and the same values alternating with their mirror image about the mean.
+        let smooth: Vec<f64> = (0..1257).map(|t| 2.0 + (t as f64 / 20.0).sin()).collect();
+        let jumpy: Vec<f64> = smooth.iter().enumerate().map(|(t, r)| if t % 2 == 0 { *r } else { 4.0 - r }).collect();
+        let (a, b) = (step_to_step(&[smooth.clone()]), step_to_step(&[jumpy]));
+        assert!((a.mean - 2.0).abs() < 0.05 && (a.mean - b.mean).abs() < 0.05);
+        assert!(a.lag1 > 0.99 && b.lag1 < -0.9, "{a:?} {b:?}");
+        assert!(a.relative_change < 0.05 && b.relative_change > 0.5, "{a:?} {b:?}");
+        // Pairs never cross episodes: two constant episodes at different levels change nothing.
+        let two = step_to_step(&[vec![1.0; 10], vec![3.0; 10]]);
+        assert_eq!(two.relative_change, 0.0);
     }
 }
 

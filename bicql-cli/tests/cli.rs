@@ -814,6 +814,21 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
     }
     let paid_on = text.lines().next().unwrap();
     assert!(paid_on.contains(&format!("on {transitions} transitions")), "{paid_on} vs {transitions}");
+    // The step-to-step table: each variant and the data's own rewards; the saved reward's mean
+    // per step is the one of the first table (the data's actions).
+    let row = |start: &str| -> Vec<f64> {
+        let line = text.lines().find(|l| l.starts_with(start)).unwrap_or_else(|| panic!("no {start:?} in {text}"));
+        line.split('|').skip(2).filter_map(|c| c.trim().parse().ok()).collect()
+    };
+    assert!(text.contains("| reward | mean per step | std per step | lag-1 autocorrelation |"), "{text}");
+    let (saved, first) = (row("| as saved | "), row("| the data's | "));
+    assert!(saved.len() == 4 && (saved[0] - first[0]).abs() < 1e-3, "{saved:?} {first:?}");
+    for name in
+        ["| nearest-neighbour gate | ", "| ungated | ", "| ungated, the zero action | ", "| the data's rewards | "]
+    {
+        let r = row(name);
+        assert!(r.len() == 4 && r[1] >= 0.0 && (-1.0..=1.0).contains(&r[2]), "{name} {r:?}");
+    }
     let out = bicql(&["paid", "--reward", &p(&tight), "--data", &p(&data), "--along", "0"]);
     assert!(!out.status.success() && stderr(&out).contains("--along must be a positive"));
     std::fs::remove_dir_all(&dir).unwrap();
