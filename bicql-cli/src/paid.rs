@@ -172,6 +172,11 @@ fn step_to_step(episodes: &[Vec<f64>]) -> StepToStep {
     StepToStep { mean, std, lag1: bicql_core::stats::pearson(&now, &next), relative_change: change / mean.abs() }
 }
 
+/// A dataset's f32 row as the f64 slice a reward takes.
+fn widen(xs: &[f32]) -> Vec<f64> {
+    xs.iter().map(|&x| x as f64).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -181,7 +186,7 @@ mod tests {
         // A slow wave and the same values alternating with their mirror image about the mean.
         let smooth: Vec<f64> = (0..1257).map(|t| 2.0 + (t as f64 / 20.0).sin()).collect();
         let jumpy: Vec<f64> = smooth.iter().enumerate().map(|(t, r)| if t % 2 == 0 { *r } else { 4.0 - r }).collect();
-        let (a, b) = (step_to_step(&[smooth.clone()]), step_to_step(&[jumpy]));
+        let (a, b) = (step_to_step(std::slice::from_ref(&smooth)), step_to_step(&[jumpy]));
         assert!((a.mean - 2.0).abs() < 0.05 && (a.mean - b.mean).abs() < 0.05);
         assert!(a.lag1 > 0.99 && b.lag1 < -0.9, "{a:?} {b:?}");
         assert!(a.relative_change < 0.05 && b.relative_change > 0.5, "{a:?} {b:?}");
@@ -189,9 +194,4 @@ mod tests {
         let two = step_to_step(&[vec![1.0; 10], vec![3.0; 10]]);
         assert_eq!(two.relative_change, 0.0);
     }
-}
-
-/// A dataset's f32 row as the f64 slice a reward takes.
-fn widen(xs: &[f32]) -> Vec<f64> {
-    xs.iter().map(|&x| x as f64).collect()
 }
