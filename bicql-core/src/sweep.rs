@@ -569,8 +569,9 @@ impl SweepDir {
     }
 }
 
-/// What [`prepare`] did: the sweep's jobs, and those whose spec now adds methods to a started
-/// job (each with the added ones: see [`check_record`]).
+/// What [`prepare`] did: the sweep's jobs, and those to which the spec now adds methods (each
+/// with the ones added: BC, ValueDICE, DAC, IQ-Learn, CSIL or the true-reward control, by their
+/// spec names).
 #[derive(Debug, Clone)]
 pub struct Prepared {
     /// Every job of the spec, in its order.
