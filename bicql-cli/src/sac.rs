@@ -64,6 +64,15 @@ pub struct SacArgs {
     /// (round(F × batch_size) rows; the rest from the replay buffer). Default 0: none.
     #[arg(long)]
     demonstration_share: Option<f64>,
+    /// Start the actor from this policy folder (the same layer sizes; e.g.
+    /// assets/policies/walker2d/expert), acting with it before learning starts too. A diagnostic
+    /// (does SAC stay at that policy under the reward, or leave it?), never a default.
+    #[arg(long, value_name = "DIR")]
+    initial_policy: Option<PathBuf>,
+    /// Updates after learning starts in which only the critics learn, the actor held (with
+    /// --initial-policy: the critics learn its values before the actor follows them). Default 0.
+    #[arg(long, value_name = "UPDATES")]
+    actor_warmup: Option<u64>,
     #[command(flatten)]
     control: crate::args::RunControl,
 }
@@ -109,6 +118,12 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
         if let Some(share) = args.demonstration_share {
             config.demonstration_share = share;
         }
+        if let Some(dir) = &args.initial_policy {
+            config.initial_policy = Some(dir.clone());
+        }
+        if let Some(n) = args.actor_warmup {
+            config.actor_warmup = n;
+        }
     } else {
         // Repeating the run's own values is fine; changing them is not.
         let differs = |given: Option<u64>, saved: u64| given.is_some_and(|g| g != saved);
@@ -116,6 +131,8 @@ fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
             || differs(args.eval_every, config.eval_every)
             || differs(args.checkpoint_every, config.checkpoint_every)
             || args.demonstration_share.is_some_and(|s| s != config.demonstration_share)
+            || args.initial_policy.as_ref().is_some_and(|d| Some(d) != config.initial_policy.as_ref())
+            || differs(args.actor_warmup, config.actor_warmup)
             || args.config.is_some()
             || budget_differs
         {

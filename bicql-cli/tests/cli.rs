@@ -265,6 +265,38 @@ fn sac_config_errors_name_the_field() {
 }
 
 #[test]
+fn sac_from_an_initial_policy_writes_it_into_its_config_and_resumes_only_with_it() {
+    let dir = scratch("sac-initial");
+    let config = dir.join("tiny.json");
+    std::fs::write(
+        &config,
+        r#"{"total_steps": 400, "learning_starts": 100, "batch_size": 32, "eval_every": 400,
+            "eval_episodes": 1, "checkpoint_every": 200, "log_every": 100}"#,
+    )
+    .unwrap();
+    let expert = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/policies/hopper/expert");
+    let run = dir.join("run");
+    let (c, e, r) = (config.to_str().unwrap(), expert.to_str().unwrap(), run.to_str().unwrap());
+    let args = ["sac", "--task", "hopper", "--quiet", "--config", c, "--initial-policy", e, "--actor-warmup", "300"];
+    let out = bicql(&[&args[..], &["--steps", "200", "--out", r]].concat());
+    assert!(out.status.success(), "{}", stderr(&out));
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(saved["config"]["actor_warmup"], 300);
+    assert_eq!(saved["config"]["initial_policy"], e);
+    // Resumed with another warm-up: refused; with its own (or none given): goes on to the end.
+    let out = bicql(&["sac", "--task", "hopper", "--resume", "--actor-warmup", "5", "--out", r]);
+    assert!(!out.status.success() && stderr(&out).contains("only --steps"), "{}", stderr(&out));
+    let out = bicql(&["sac", "--task", "hopper", "--quiet", "--resume", "--steps", "400", "--out", r]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // The held actor is the expert: its one evaluation walks as the expert does (3215.6 over 50).
+    let evals = std::fs::read_to_string(run.join("evals.csv")).unwrap();
+    let last: f64 = evals.lines().last().unwrap().split(',').nth(1).unwrap().parse().unwrap();
+    assert!(last > 2500.0, "{evals}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     let dir = scratch("pipeline");
     let tiny_sac = dir.join("sac.json");

@@ -109,6 +109,23 @@ pub struct SacConfig {
     /// `config.json` when off, so earlier runs' files are unchanged.
     #[serde(skip_serializing_if = "is_false")]
     pub absorbing_states: bool,
+    /// A policy folder the actor starts from in place of its random initialisation (the same
+    /// sizes as `hidden`); its samples, not uniform actions, fill the buffer before
+    /// `learning_starts`. A diagnostic — does SAC stay at a given policy under a reward, or leave
+    /// it? — never a default: it puts that policy's behaviour into the run. Left out of
+    /// `config.json` when absent, so the files of runs without it are unchanged.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_policy: Option<PathBuf>,
+    /// Updates after `learning_starts` in which only the critics learn (the actor and α stay as
+    /// they are), so that fresh critics learn the initial policy's values before the actor
+    /// follows them. 0 (the default, left out of `config.json`): the actor learns from the first
+    /// update.
+    #[serde(skip_serializing_if = "is_zero_u64")]
+    pub actor_warmup: u64,
+}
+
+fn is_zero_u64(x: &u64) -> bool {
+    *x == 0
 }
 
 fn is_zero(x: &f64) -> bool {
@@ -191,6 +208,8 @@ impl Default for SacConfig {
             seed: 0,
             demonstration_share: 0.0,
             absorbing_states: false,
+            initial_policy: None,
+            actor_warmup: 0,
         }
     }
 }
@@ -551,10 +570,33 @@ impl SacLearner {
     /// The pool's other worker is kept awake for the update ([`keep_workers_awake`]): its joins
     /// follow short serial stretches, and waking a parked worker costs as much as a critic pass.
     pub fn update(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<UpdateStats, NnError> {
-        keep_workers_awake(|| self.update_awake(batch, rng))
+        keep_workers_awake(|| self.update_awake(batch, rng, true))
     }
 
-    fn update_awake(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<UpdateStats, NnError> {
+    /// [`SacLearner::update`] of the critics alone: the actor and α stay as they are (the same
+    /// random draws, so what follows is as after a full update's draws). For
+    /// [`SacConfig::actor_warmup`].
+    pub fn update_critics(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<UpdateStats, NnError> {
+        keep_workers_awake(|| self.update_awake(batch, rng, false))
+    }
+
+    /// The actor's weights (and its card's log-std range) replaced by `policy`'s, which must have
+    /// the same sizes ([`SacConfig::initial_policy`]).
+    pub fn start_from(&mut self, policy: &Policy) -> Result<(), String> {
+        let sizes = |p: &Policy| p.net.named_tensors().iter().map(|t| t.shape.clone()).collect::<Vec<_>>();
+        if sizes(policy) != sizes(&self.actor) {
+            return Err(format!(
+                "the policy's layers are {:?}, the actor's {:?} (set `hidden` to the policy's)",
+                sizes(policy),
+                sizes(&self.actor)
+            ));
+        }
+        self.actor = policy.clone();
+        self.actor_grads = self.actor.net.zero_grads();
+        Ok(())
+    }
+
+    fn update_awake(&mut self, batch: &Batch, rng: &mut ChaCha8Rng, actor: bool) -> Result<UpdateStats, NnError> {
         let n = batch.len();
         let inv_n = 1.0 / n as f32;
         let (o, a) = (batch.obs.nrows(), batch.actions.nrows());
@@ -587,7 +629,7 @@ impl SacLearner {
         let alpha = self.state.log_alpha.exp();
 
         // L(log α) = −log α · mean(log π + H_target): d/dlog α = −mean(log π + H_target).
-        if self.autotune {
+        if self.autotune && actor {
             let grad = [-(mean_log_prob + self.target_entropy) as f32];
             self.state.alpha_adam.step([std::slice::from_mut(&mut self.state.log_alpha)], [grad.as_slice()])?;
         }
@@ -611,6 +653,18 @@ impl SacLearner {
             || serial(|| critic_step(c2, adam2, batch, targets, inv_n)),
         );
         let ((loss1, q_mean), (loss2, _)) = (first?, second?);
+        if !actor {
+            let tau = self.tau;
+            both(&mut self.critics, |c| soft_update(&mut c.target, &c.net, tau));
+            return Ok(UpdateStats {
+                critic_loss: loss1 + loss2,
+                // (No actor step: its loss is not measured.)
+                actor_loss: 0.0,
+                alpha: alpha as f64,
+                entropy: -mean_log_prob,
+                q_mean,
+            });
+        }
 
         // L(π) = mean(α log π(ã|s) − min_k Q_k(s, ã)), through the updated critics.
         let actions = &self.sample.action;
@@ -1207,6 +1261,12 @@ pub fn train_with_demonstrations(
     let mut env = task.make()?;
     let (obs_dim, act_dim) = (env.spec().observation_space.dim(), env.spec().action_space.dim());
     let mut learner = SacLearner::new(task.name(), obs_dim, act_dim, config, config.seed)?;
+    // (A resumed run's actor comes from its checkpoint instead.)
+    if let Some(path) = &config.initial_policy {
+        let bad = |e: String| SacError::Config(format!("initial_policy: {}: {e}", path.display()));
+        let policy = Policy::load(path).map_err(|e| bad(e.to_string()))?;
+        learner.start_from(&policy).map_err(bad)?;
+    }
     // The buffer's states carry the absorbing indicator when there is one.
     let stored_dim = obs_dim + usize::from(config.absorbing_states);
     let mut buffer = ReplayBuffer::new(stored_dim, act_dim, config.buffer_size);
@@ -1275,8 +1335,9 @@ pub fn train_with_demonstrations(
     // to pay its wake-up ([`keep_workers_awake`]).
     keep_workers_awake(|| -> Result<(), SacError> {
         while state.step < stop {
-            // Act: uniform random before learning starts, then a sample of the current policy.
-            let action: Vec<f64> = if state.step < config.learning_starts {
+            // Act: uniform random before learning starts (unless the run starts from a policy),
+            // then a sample of the current policy.
+            let action: Vec<f64> = if state.step < config.learning_starts && config.initial_policy.is_none() {
                 (0..act_dim).map(|_| state.explore_rng.gen_range(-1.0..1.0)).collect()
             } else {
                 let x = DMatrix::from_iterator(obs_dim, 1, state.obs.iter().map(|&v| v as f32));
@@ -1324,7 +1385,11 @@ pub fn train_with_demonstrations(
                     _ => buffer.sample_into(&mut state.replay_rng, &mut batch),
                 }
                 reward.relabel(&mut batch);
-                stats = learner.update(&batch, &mut state.update_rng)?;
+                stats = if state.step > config.learning_starts + config.actor_warmup {
+                    learner.update(&batch, &mut state.update_rng)?
+                } else {
+                    learner.update_critics(&batch, &mut state.update_rng)?
+                };
                 throughput.updates += 1;
                 let values = [stats.critic_loss, stats.actor_loss, stats.alpha, stats.q_mean];
                 if let Some(bad) = values.iter().position(|v| !v.is_finite()) {

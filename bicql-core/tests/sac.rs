@@ -232,3 +232,47 @@ fn a_second_process_on_the_same_folder_is_refused_and_nothing_is_written() {
         .expect("free once the holder is gone");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `initial_policy` + `actor_warmup` (a diagnostic): the run acts with the given policy from its
+/// first step, its actor stays that policy while only the critics learn, and moves after.
+#[test]
+fn a_run_from_an_initial_policy_keeps_it_through_the_warmup_and_then_learns() {
+    let task = Task::Hopper;
+    let expert_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/policies/hopper/expert");
+    let expert = bicql_core::policy::Policy::load(&expert_dir).unwrap();
+    let config = SacConfig {
+        total_steps: 600,
+        hidden: vec![256, 256],
+        initial_policy: Some(expert_dir.clone()),
+        actor_warmup: 400,
+        eval_every: 600,
+        eval_episodes: 1,
+        checkpoint_every: 600,
+        ..tiny_config()
+    };
+    let held = scratch("initial-held");
+    let summary = train(task, &config, &mut EnvReward, &held, &TrainOptions::default(), &mut |_| {}).unwrap();
+    let saved = bicql_core::policy::Policy::load(&held.join("policy")).unwrap();
+    assert_eq!(saved.net.named_tensors(), expert.net.named_tensors(), "the actor moved during the warm-up");
+    // It acts as the shipped expert (3215.6 over 50 episodes), not as a fresh actor.
+    assert!(summary.last_eval.unwrap().1 > 2500.0, "{:?}", summary.last_eval);
+    let text = read(&held.join("config.json"));
+    assert!(text.contains("\"actor_warmup\": 400") && text.contains("initial_policy"), "{text}");
+
+    // Without the warm-up the actor learns from the first update past learning_starts.
+    let moving = scratch("initial-moving");
+    let config = SacConfig { actor_warmup: 0, ..config };
+    train(task, &config, &mut EnvReward, &moving, &TrainOptions::default(), &mut |_| {}).unwrap();
+    let saved = bicql_core::policy::Policy::load(&moving.join("policy")).unwrap();
+    assert_ne!(saved.net.named_tensors(), expert.net.named_tensors());
+    // A policy of other sizes is refused, naming the field and the fix.
+    let other = SacConfig { hidden: vec![32, 32], ..config };
+    let err = train(task, &other, &mut EnvReward, &scratch("initial-sizes"), &TrainOptions::default(), &mut |_| {})
+        .unwrap_err();
+    assert!(err.to_string().contains("initial_policy") && err.to_string().contains("hidden"), "{err}");
+    // Neither field is written for a run without them (earlier runs' files are unchanged).
+    let plain = serde_json::to_string(&SacConfig::default()).unwrap();
+    assert!(!plain.contains("initial_policy") && !plain.contains("actor_warmup"), "{plain}");
+    std::fs::remove_dir_all(&held).unwrap();
+    std::fs::remove_dir_all(&moving).unwrap();
+}
