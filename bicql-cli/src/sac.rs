@@ -69,8 +69,9 @@ pub struct SacArgs {
     /// (does SAC stay at that policy under the reward, or leave it?), never a default.
     #[arg(long, value_name = "DIR")]
     initial_policy: Option<PathBuf>,
-    /// Updates after learning starts in which only the critics learn, the actor held (with
-    /// --initial-policy: the critics learn its values before the actor follows them). Default 0.
+    /// Updates after learning starts in which the actor is held while the critics learn and α
+    /// tunes (with --initial-policy: the critics learn its values before the actor follows
+    /// them). Default 0.
     #[arg(long, value_name = "UPDATES")]
     actor_warmup: Option<u64>,
     #[command(flatten)]

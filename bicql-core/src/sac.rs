@@ -116,10 +116,10 @@ pub struct SacConfig {
     /// `config.json` when absent, so the files of runs without it are unchanged.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub initial_policy: Option<PathBuf>,
-    /// Updates after `learning_starts` in which only the critics learn (the actor and α stay as
-    /// they are), so that fresh critics learn the initial policy's values before the actor
-    /// follows them. 0 (the default, left out of `config.json`): the actor learns from the first
-    /// update.
+    /// Updates after `learning_starts` in which the actor stays as it is while the critics learn
+    /// and α tunes to its entropy, so that fresh critics learn the initial policy's values (and
+    /// α leaves its initial value) before the actor follows them. 0 (the default, left out of
+    /// `config.json`): the actor learns from the first update.
     #[serde(skip_serializing_if = "is_zero_u64")]
     pub actor_warmup: u64,
 }
@@ -573,8 +573,8 @@ impl SacLearner {
         keep_workers_awake(|| self.update_awake(batch, rng, true))
     }
 
-    /// [`SacLearner::update`] of the critics alone: the actor and α stay as they are (the same
-    /// random draws, so what follows is as after a full update's draws). For
+    /// [`SacLearner::update`] without the actor's step: the critics learn and α tunes to the
+    /// actor's entropy, the actor stays as it is (the same random draws as a full update). For
     /// [`SacConfig::actor_warmup`].
     pub fn update_critics(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> Result<UpdateStats, NnError> {
         keep_workers_awake(|| self.update_awake(batch, rng, false))
@@ -629,7 +629,7 @@ impl SacLearner {
         let alpha = self.state.log_alpha.exp();
 
         // L(log α) = −log α · mean(log π + H_target): d/dlog α = −mean(log π + H_target).
-        if self.autotune && actor {
+        if self.autotune {
             let grad = [-(mean_log_prob + self.target_entropy) as f32];
             self.state.alpha_adam.step([std::slice::from_mut(&mut self.state.log_alpha)], [grad.as_slice()])?;
         }
