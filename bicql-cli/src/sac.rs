@@ -65,8 +65,8 @@ pub struct SacArgs {
     #[arg(long)]
     demonstration_share: Option<f64>,
     /// Start the actor from this policy folder (the same layer sizes; e.g.
-    /// assets/policies/walker2d/expert), acting with it before learning starts too. A diagnostic
-    /// (does SAC stay at that policy under the reward, or leave it?), never a default.
+    /// assets/policies/walker2d/expert); the buffer starts with uniform actions as usual. A
+    /// diagnostic (does SAC stay at that policy under the reward, or leave it?), never a default.
     #[arg(long, value_name = "DIR")]
     initial_policy: Option<PathBuf>,
     /// Updates after learning starts in which the actor is held while the critics learn and α

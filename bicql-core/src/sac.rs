@@ -110,10 +110,12 @@ pub struct SacConfig {
     #[serde(skip_serializing_if = "is_false")]
     pub absorbing_states: bool,
     /// A policy folder the actor starts from in place of its random initialisation (the same
-    /// sizes as `hidden`); its samples, not uniform actions, fill the buffer before
-    /// `learning_starts`. A diagnostic — does SAC stay at a given policy under a reward, or leave
-    /// it? — never a default: it puts that policy's behaviour into the run. Left out of
-    /// `config.json` when absent, so the files of runs without it are unchanged.
+    /// sizes as `hidden`); the buffer still starts with `learning_starts` uniform actions, so
+    /// the critics see failures as well as the policy's own behaviour (a critic that has seen
+    /// only an expert's steps extrapolates freely and the actor follows it away at once). A
+    /// diagnostic — does SAC stay at a given policy under a reward, or leave it? — never a
+    /// default: it puts that policy's behaviour into the run. Left out of `config.json` when
+    /// absent, so the files of runs without it are unchanged.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub initial_policy: Option<PathBuf>,
     /// Updates after `learning_starts` in which the actor stays as it is while the critics learn
@@ -1335,9 +1337,8 @@ pub fn train_with_demonstrations(
     // to pay its wake-up ([`keep_workers_awake`]).
     keep_workers_awake(|| -> Result<(), SacError> {
         while state.step < stop {
-            // Act: uniform random before learning starts (unless the run starts from a policy),
-            // then a sample of the current policy.
-            let action: Vec<f64> = if state.step < config.learning_starts && config.initial_policy.is_none() {
+            // Act: uniform random before learning starts, then a sample of the current policy.
+            let action: Vec<f64> = if state.step < config.learning_starts {
                 (0..act_dim).map(|_| state.explore_rng.gen_range(-1.0..1.0)).collect()
             } else {
                 let x = DMatrix::from_iterator(obs_dim, 1, state.obs.iter().map(|&v| v as f32));

@@ -233,8 +233,8 @@ fn a_second_process_on_the_same_folder_is_refused_and_nothing_is_written() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `initial_policy` + `actor_warmup` (a diagnostic): the run acts with the given policy from its
-/// first step, its actor stays that policy while only the critics learn, and moves after.
+/// `initial_policy` + `actor_warmup` (a diagnostic): the run starts its actor from the given policy,
+/// its actor stays that policy while the critics learn, and moves after.
 #[test]
 fn a_run_from_an_initial_policy_keeps_it_through_the_warmup_and_then_learns() {
     let task = Task::Hopper;
