@@ -114,8 +114,12 @@ pub struct SacConfig {
     /// the critics see failures as well as the policy's own behaviour (a critic that has seen
     /// only an expert's steps extrapolates freely and the actor follows it away at once). A
     /// diagnostic — does SAC stay at a given policy under a reward, or leave it? — never a
-    /// default: it puts that policy's behaviour into the run. Left out of `config.json` when
-    /// absent, so the files of runs without it are unchanged.
+    /// default: it puts that policy's behaviour into the run. Measured (docs/results.md, session
+    /// 22): started from the Walker2d expert with a 20k-update [`SacConfig::actor_warmup`], SAC
+    /// falls within 10k updates of the actor's release on the true reward as on a learned one
+    /// (naive fine-tuning's known collapse), so alone it does not tell a reward that holds the
+    /// expert from one that does not. Left out of `config.json` when absent, so the files of runs
+    /// without it are unchanged.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub initial_policy: Option<PathBuf>,
     /// Updates after `learning_starts` in which the actor stays as it is while the critics learn
