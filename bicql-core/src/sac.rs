@@ -659,19 +659,19 @@ impl SacLearner {
             || serial(|| critic_step(c2, adam2, batch, targets, inv_n)),
         );
         let ((loss1, q_mean), (loss2, _)) = (first?, second?);
-        if !actor {
-            let tau = self.tau;
-            both(&mut self.critics, |c| soft_update(&mut c.target, &c.net, tau));
-            return Ok(UpdateStats {
-                critic_loss: loss1 + loss2,
-                // (No actor step: its loss is not measured.)
-                actor_loss: 0.0,
-                alpha: alpha as f64,
-                entropy: -mean_log_prob,
-                q_mean,
-            });
-        }
+        // (Held during the actor's warm-up: no actor step, and its loss is not measured.)
+        let actor_loss = if actor { self.actor_step(batch, alpha, o, a, inv_n)? } else { 0.0 };
 
+        // Q̄_k ← τ Q_k + (1 − τ) Q̄_k.
+        let tau = self.tau;
+        both(&mut self.critics, |c| soft_update(&mut c.target, &c.net, tau));
+
+        Ok(UpdateStats { critic_loss: loss1 + loss2, actor_loss, alpha: alpha as f64, entropy: -mean_log_prob, q_mean })
+    }
+
+    /// The actor's step of an update, through the critics just updated: its loss.
+    fn actor_step(&mut self, batch: &Batch, alpha: f32, o: usize, a: usize, inv_n: f32) -> Result<f64, NnError> {
+        let n = batch.len();
         // L(π) = mean(α log π(ã|s) − min_k Q_k(s, ã)), through the updated critics.
         let actions = &self.sample.action;
         let q_pi = both(&mut self.critics, |c| {
@@ -701,12 +701,7 @@ impl SacLearner {
             InputGrad::Skip,
         );
         self.state.actor_adam.step_mlp(&mut self.actor.net, &self.actor_grads)?;
-
-        // Q̄_k ← τ Q_k + (1 − τ) Q̄_k.
-        let tau = self.tau;
-        both(&mut self.critics, |c| soft_update(&mut c.target, &c.net, tau));
-
-        Ok(UpdateStats { critic_loss: loss1 + loss2, actor_loss, alpha: alpha as f64, entropy: -mean_log_prob, q_mean })
+        Ok(actor_loss)
     }
 
     /// Whether every parameter is finite.
