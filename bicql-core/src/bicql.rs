@@ -135,6 +135,10 @@ fn is_zero(n: &usize) -> bool {
     *n == 0
 }
 
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
 impl Contrast {
     /// Negatives per transition of the reward batch: made from it (uniform actions, perturbed
     /// states) and drawn from D's non-expert part.
@@ -143,12 +147,67 @@ impl Contrast {
     }
 }
 
+/// A centring term in the reward step (docs/reward-robustness.md, lever 3):
+///
+/// ```text
+/// L(θ) += λ_g (mean_{D_E} r_θ − c₀)²        (over the batch's own transitions)
+/// ```
+///
+/// Without terminals the bi-level map has no fixed point along constant shifts of r (r → r + c
+/// moves Q, V̂ and the target by the same c/(1 − γ), c): the reward's level on D_E drifts every
+/// outer iteration (docs/results.md, "Does the outer loop reach a fixed point?"). The term pins
+/// that level to c₀ and so gives the shift direction a fixed point; SAC's non-negative scaling
+/// removes any constant anyway, so what it can change is the learner's dynamics.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RewardCentring {
+    /// λ_g, the weight of the squared distance of the batch's mean reward from c₀.
+    pub weight: f64,
+    /// c₀, the level the mean reward on the demonstrations is pulled to (default 0).
+    #[serde(default)]
+    pub level: f64,
+}
+
+/// A one-sided gradient penalty on the reward's inputs (docs/reward-robustness.md, lever 3; the
+/// Lipschitz regulariser of "What Matters for Adversarial Imitation Learning", NeurIPS 2021):
+///
+/// ```text
+/// L(θ) += λ mean_x̂ max(0, ‖∇ₓ f_θ(x̂)‖ − K)²,   x̂ = ε x + (1 − ε) x⁻,  ε ~ U(0, 1)
+/// x  = [s; a] of a demonstration transition,   x⁻ = [s + σ·std(s)·ξ; u],  ξ ~ N(0, I), u ~ U([−1, 1]^d)
+/// ```
+///
+/// one interpolate per transition of the batch, between the data and a negative off it (the
+/// state perturbed, the action uniform), so the reward cannot rise or fall faster than K per unit
+/// of input anywhere between the demonstrations and their surroundings. ∇ is with respect to the
+/// networks' inputs (the standardised states under `input_normalisation`); with a bounded reward
+/// it is f_θ's, before the tanh (which only flattens it). Exact for the ReLU reward net
+/// ([`Mlp::input_gradient_penalty_above`], gradient-checked).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RewardGradientPenalty {
+    /// λ, the penalty's weight.
+    pub weight: f64,
+    /// K: input-gradient norms up to K cost nothing.
+    pub max_norm: f64,
+    /// σ of the negative end's state perturbation, in units of each observation dimension's std
+    /// on D.
+    pub state_noise: f64,
+}
+
+/// The reward step's loss terms besides the regression, as [`reward_loss`] takes them.
+#[derive(Debug, Clone, Copy, Default)]
+struct ExtraTerms<'a> {
+    contrast: Option<&'a Contrast>,
+    centring: Option<&'a RewardCentring>,
+}
+
 /// The reward step's loss and its gradient with respect to each column's r_θ.
 ///
 /// Columns `0..targets.len()` are regressed onto `targets` (the first `n_data` of them the batch's
 /// own transitions, the rest alternatives); columns from `targets.len()` on are the contrast's
 /// negatives. Without a contrast the loss is the regression's mean square alone.
-fn reward_loss(r: &[f32], targets: &[f32], n_data: usize, contrast: Option<&Contrast>) -> (f64, Vec<f32>) {
+fn reward_loss(r: &[f32], targets: &[f32], n_data: usize, extra: ExtraTerms) -> (f64, Vec<f32>) {
+    let contrast = extra.contrast;
     let regressed = targets.len();
     let mut grad = vec![0.0f32; r.len()];
     // (Summed, then divided, and the gradient's factor taken once: the bits of the step
@@ -181,6 +240,14 @@ fn reward_loss(r: &[f32], targets: &[f32], n_data: usize, contrast: Option<&Cont
         for c in columns {
             loss += k.l2 * (r[c] as f64).powi(2) / counted as f64;
             grad[c] += 2.0 * l2 * r[c] / counted as f32;
+        }
+    }
+    if let Some(g) = extra.centring {
+        let mean = r[..n_data].iter().map(|&x| x as f64).sum::<f64>() / n_data as f64;
+        loss += g.weight * (mean - g.level).powi(2);
+        let d = (2.0 * g.weight * (mean - g.level) / n_data as f64) as f32;
+        for v in &mut grad[..n_data] {
+            *v += d;
         }
     }
     (loss, grad)
@@ -412,6 +479,20 @@ pub struct BiCqlConfig {
     /// alone). Left out of a config file when none.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub contrast: Option<Contrast>,
+    /// A centring term on the reward's level on D_E (none: the paper's regression). Left out of a
+    /// config file when none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reward_centring: Option<RewardCentring>,
+    /// A one-sided gradient penalty on the reward's inputs (none: the paper's regression). Left
+    /// out of a config file when none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reward_gradient_penalty: Option<RewardGradientPenalty>,
+    /// Standardise the states the critic and the reward see by their mean and std on D (the
+    /// actions are in [−1, 1] already); the saved reward and critic take raw states, the
+    /// standardisation folded into their first layers ([`StateNormaliser`]). Off: the paper's raw
+    /// inputs. Left out of a config file when off.
+    #[serde(skip_serializing_if = "is_false")]
+    pub input_normalisation: bool,
     /// Which outer iteration's reward is the result.
     pub reward_selection: RewardSelection,
     /// Adam learning rate of the critic.
@@ -460,6 +541,9 @@ impl Default for BiCqlConfig {
             reward_target: RewardTarget::InverseBellman,
             reward_bound: None,
             contrast: None,
+            reward_centring: None,
+            reward_gradient_penalty: None,
+            input_normalisation: false,
             reward_selection: RewardSelection::BestHeldOutLikelihood { patience: 5 },
             q_lr: 3e-4,
             reward_lr: 3e-4,
@@ -563,6 +647,25 @@ impl BiCqlConfig {
             }
             if !(c.state_noise.is_finite() && c.state_noise >= 0.0) {
                 return bad("contrast.state_noise", "must be a number ≥ 0");
+            }
+        }
+        if let Some(g) = self.reward_centring {
+            if !(g.weight.is_finite() && g.weight >= 0.0) {
+                return bad("reward_centring.weight", "must be a number ≥ 0");
+            }
+            if !g.level.is_finite() {
+                return bad("reward_centring.level", "must be a finite number");
+            }
+        }
+        if let Some(p) = self.reward_gradient_penalty {
+            if !(p.weight.is_finite() && p.weight >= 0.0) {
+                return bad("reward_gradient_penalty.weight", "must be a number ≥ 0");
+            }
+            if !(p.max_norm.is_finite() && p.max_norm >= 0.0) {
+                return bad("reward_gradient_penalty.max_norm", "must be a number ≥ 0");
+            }
+            if !(p.state_noise.is_finite() && p.state_noise >= 0.0) {
+                return bad("reward_gradient_penalty.state_noise", "must be a number ≥ 0");
             }
         }
         if let RewardSelection::BestHeldOutLikelihood { patience } = self.reward_selection {
@@ -693,6 +796,81 @@ fn splits(data: &Dataset, config: &BiCqlConfig) -> Result<Splits, BiCqlError> {
     Ok(Splits { train, train_expert, train_other, held_out, probe })
 }
 
+/// The standardisation of states under `input_normalisation`: each observation dimension's
+/// mean and std on D (a dimension constant on D keeps std 1). The learner trains on
+/// [`StateNormaliser::apply`]'s copy of D; its saved reward and critic take raw states, the map
+/// folded into their first layer ([`StateNormaliser::fold`]).
+///
+/// ```
+/// use bicql_core::bicql::StateNormaliser;
+/// use bicql_core::dataset::random_transitions;
+/// use bicql_core::nn::{Activation, Init, Mlp, MlpTape};
+/// use rand::SeedableRng;
+/// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+/// let mut data = random_transitions(3, 2, 50, &mut rng);
+/// data.observations.iter_mut().for_each(|x| *x = 10.0 * *x + 4.0);
+/// let normaliser = StateNormaliser::fit(&data);
+/// let net = Mlp::new(&[5, 8, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
+/// // The folded net on raw inputs is the net on standardised ones.
+/// let raw = data.state_actions(&[0, 1, 2]);
+/// let standardised = normaliser.apply(&data).state_actions(&[0, 1, 2]);
+/// let mut tape = MlpTape::default();
+/// let on_standardised = net.forward(&standardised, &mut tape).clone();
+/// let on_raw = normaliser.fold(&net).forward(&raw, &mut tape).clone();
+/// assert!((on_raw - on_standardised).amax() < 1e-4);
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateNormaliser {
+    /// Each observation dimension's mean on D.
+    pub mean: Vec<f32>,
+    /// Each observation dimension's std on D (1 where it is 0 or not finite).
+    pub std: Vec<f32>,
+}
+
+impl StateNormaliser {
+    /// The mean and std of every observation dimension over D's states.
+    pub fn fit(data: &Dataset) -> StateNormaliser {
+        let (mean, std) = (0..data.obs_dim)
+            .map(|d| {
+                let values: Vec<f64> = (0..data.len()).map(|i| data.obs(i)[d] as f64).collect();
+                let (m, s) = mean_std(&values);
+                (m as f32, if s > 0.0 && s.is_finite() { s as f32 } else { 1.0 })
+            })
+            .unzip();
+        StateNormaliser { mean, std }
+    }
+
+    /// D with every state and next state standardised (actions, rewards and flags as they are).
+    pub fn apply(&self, data: &Dataset) -> Dataset {
+        let o = data.obs_dim;
+        let standardise = |xs: &[f32]| -> Vec<f32> {
+            xs.iter().enumerate().map(|(i, &x)| (x - self.mean[i % o]) / self.std[i % o]).collect()
+        };
+        Dataset {
+            observations: standardise(&data.observations),
+            next_observations: standardise(&data.next_observations),
+            ..data.clone()
+        }
+    }
+
+    /// A network on raw `[s; a]` equal (to rounding) to `net` on `[(s − mean)/std; a]`: the first
+    /// layer's weights of state inputs divided by their std, its bias less their mean's share.
+    pub fn fold(&self, net: &Mlp) -> Mlp {
+        let mut folded = net.clone();
+        let first = &mut folded.layers[0];
+        for row in 0..first.weight.nrows() {
+            let mut shift = 0.0f64;
+            for (i, (&m, &s)) in self.mean.iter().zip(&self.std).enumerate() {
+                let w = first.weight[(row, i)] as f64 / s as f64;
+                shift += w * m as f64;
+                first.weight[(row, i)] = w as f32;
+            }
+            first.bias[row] = (first.bias[row] as f64 - shift) as f32;
+        }
+        folded
+    }
+}
+
 fn batch_of(data: &Dataset, rows: &[usize]) -> Batch {
     let (o, a, n) = (data.obs_dim, data.act_dim, rows.len());
     let state_actions = data.state_actions(rows);
@@ -788,7 +966,7 @@ pub struct BiCqlLearner {
     config: BiCqlConfig,
     obs_dim: usize,
     /// Each observation dimension's std on D (1 until [`BiCqlLearner::set_observation_std`]):
-    /// the unit of the contrast's state perturbations.
+    /// the unit of the contrast's and the gradient penalty's state perturbations.
     obs_std: Vec<f32>,
     // Scratch.
     tapes: Tapes,
@@ -820,6 +998,8 @@ struct Tapes {
     q_target: MlpTape,
     /// r_θ.
     reward: MlpTape,
+    /// r_θ at the gradient penalty's interpolates.
+    penalty: MlpTape,
 }
 
 /// Which critic a soft value V̂ is taken of.
@@ -872,8 +1052,8 @@ impl BiCqlLearner {
         })
     }
 
-    /// Sets each observation dimension's std on D, the unit of the contrast's state
-    /// perturbations (a dimension constant on D counts as 1).
+    /// Sets each observation dimension's std on D, the unit of the contrast's and the gradient
+    /// penalty's state perturbations (a dimension constant on D counts as 1).
     pub fn set_observation_std(&mut self, data: &Dataset) {
         self.obs_std = (0..self.obs_dim)
             .map(|d| {
@@ -911,7 +1091,12 @@ impl BiCqlLearner {
             + q.forward_flops(b * m)
             + self.reward.forward_flops(with_negatives)
             + self.reward.backward_flops(with_negatives, InputGrad::Skip);
-        (critic, reward)
+        // The gradient penalty: a forward pass at the interpolates, its input gradient, and the
+        // tangent's two GEMMs per layer (as many flops as two forward passes).
+        let penalty = self.config.reward_gradient_penalty.map_or(0.0, |_| {
+            3.0 * self.reward.forward_flops(b) + self.reward.input_grad_flops(b)
+        });
+        (critic, reward + penalty)
     }
 
     /// V̂ of each column of `states` under `critic`, with `m` fresh proposal actions per state
@@ -1099,7 +1284,8 @@ impl BiCqlLearner {
                 q_values[c] - value_term[j]
             })
             .collect();
-        let (loss, mut grad) = reward_loss(r.as_slice(), &targets, n, contrast.as_ref());
+        let extra = ExtraTerms { contrast: contrast.as_ref(), centring: self.config.reward_centring.as_ref() };
+        let (mut loss, mut grad) = reward_loss(r.as_slice(), &targets, n, extra);
         if let Some(bound) = self.config.reward_bound {
             // dr/df = 1 − tanh²(f/R) = 1 − (r/R)².
             let bound = bound as f32;
@@ -1115,6 +1301,33 @@ impl BiCqlLearner {
             GradMode::Overwrite,
             InputGrad::Skip,
         );
+        if let Some(penalty) = self.config.reward_gradient_penalty {
+            // One interpolate per transition between it and a negative off the data (its state
+            // perturbed, a uniform action); the penalty's dP/dθ is added to the regression's.
+            let sigma = penalty.state_noise as f32;
+            let input = self.reward.input_mut(&mut self.tapes.penalty, n);
+            for j in 0..n {
+                let eps: f32 = rng.gen();
+                let data = batch.state_actions.column(j);
+                let mut column = input.column_mut(j);
+                for s in 0..o {
+                    let negative = data[s] + self.obs_std[s] * sigma * rng.sample::<f32, _>(rand_distr::StandardNormal);
+                    column[s] = eps * data[s] + (1.0 - eps) * negative;
+                }
+                for a in o..o + d {
+                    let negative = rng.gen::<f32>() * 2.0 - 1.0;
+                    column[a] = eps * data[a] + (1.0 - eps) * negative;
+                }
+            }
+            self.reward.forward_tape(&mut self.tapes.penalty);
+            let (p, _) = self.reward.input_gradient_penalty_above(
+                &mut self.tapes.penalty,
+                &mut self.reward_grads,
+                penalty.weight as f32,
+                penalty.max_norm,
+            )?;
+            loss += p;
+        }
         self.state.reward_adam.step_mlp(&mut self.reward, &self.reward_grads)?;
         Ok(loss)
     }
@@ -1336,8 +1549,14 @@ pub fn learn(
         "expert_transitions": data.is_expert.iter().filter(|&&e| e).count(), "config": config});
     let (folder, start): (_, Start<LearnerState, LoopState>) =
         RunFolder::open(out, options.resume, CHECKPOINT, config, &description)?;
+    // With input_normalisation the networks learn on standardised states; the support, the
+    // shaping and the saved reward's statistics stay on the raw data.
+    let normaliser = config.input_normalisation.then(|| StateNormaliser::fit(data));
+    let standardised = normaliser.as_ref().map(|n| n.apply(data));
+    let raw = data;
+    let data = standardised.as_ref().unwrap_or(raw);
     let mut learner = BiCqlLearner::new(data.obs_dim, data.act_dim, config)?;
-    if config.contrast.is_some() {
+    if config.contrast.is_some() || config.reward_gradient_penalty.is_some() {
         learner.set_observation_std(data);
     }
     let resumed = matches!(start, Start::Resume(_));
@@ -1372,7 +1591,7 @@ pub fn learn(
     let support = match config.support_gate {
         None => None,
         Some(gate) => {
-            Some(RewardModel::demonstration_support(data, gate.features, gate.width, gate.episode_mass()).ok_or_else(
+            Some(RewardModel::demonstration_support(raw, gate.features, gate.width, gate.episode_mass()).ok_or_else(
                 || {
                     BiCqlError::Data(
                         "support_gate: fewer than two distinct expert transitions to fit a support to".into(),
@@ -1384,7 +1603,7 @@ pub fn learn(
     let shaping = match config.potential_shaping {
         None => None,
         Some(c) => Some(
-            RewardModel::demonstration_shaping(data, c.scale, c.width)
+            RewardModel::demonstration_shaping(raw, c.scale, c.width)
                 .map_err(|e| BiCqlError::Config(format!("potential_shaping: {e}")))?
                 .ok_or_else(|| {
                     BiCqlError::Data(
@@ -1446,7 +1665,7 @@ pub fn learn(
         state.history.push(stats.clone());
         // Every iteration's reward, for choosing or ablating the outer loop's length afterwards
         // (written before the checkpoint: a kill in between redoes the iteration identically).
-        reward_model(&learner, data, task_name, config, &support, &shaping)
+        reward_model(&learner, raw, task_name, config, normaliser.as_ref(), &support, &shaping)
             .save(&out.join("rewards").join(format!("iteration_{:03}", state.iteration)))?;
         match config.reward_selection {
             RewardSelection::Last => state.selected = state.iteration,
@@ -1456,7 +1675,7 @@ pub fn learn(
                     state.selected = state.iteration;
                     store::save_tensors(
                         &out.join("rewards").join(format!("iteration_{:03}", state.iteration)).join("q.safetensors"),
-                        &with_prefix("q", learner.q.named_tensors()),
+                        &with_prefix("q", saved_critic(&learner, normaliser.as_ref()).named_tensors()),
                         &BTreeMap::from([("format".to_string(), "bicql critic".to_string())]),
                     )?;
                 }
@@ -1473,8 +1692,12 @@ pub fn learn(
         let q_meta = BTreeMap::from([("format".to_string(), "bicql critic".to_string())]);
         let q_path = out.join("q").join("q.safetensors");
         if state.selected == state.iteration {
-            reward_model(&learner, data, task_name, config, &support, &shaping).save(&dir)?;
-            store::save_tensors(&q_path, &with_prefix("q", learner.q.named_tensors()), &q_meta)?;
+            reward_model(&learner, raw, task_name, config, normaliser.as_ref(), &support, &shaping).save(&dir)?;
+            store::save_tensors(
+                &q_path,
+                &with_prefix("q", saved_critic(&learner, normaliser.as_ref()).named_tensors()),
+                &q_meta,
+            )?;
         } else {
             // An earlier iteration's reward and critic, as kept when it was the best.
             let chosen = out.join("rewards").join(format!("iteration_{:03}", state.selected));
@@ -1502,15 +1725,22 @@ fn reward_model(
     data: &Dataset,
     task: Option<&str>,
     config: &BiCqlConfig,
+    normaliser: Option<&StateNormaliser>,
     support: &Option<Support>,
     shaping: &Option<PotentialShaping>,
 ) -> RewardModel {
     let json = serde_json::to_value(config).expect("a configuration serialises");
+    let net = normaliser.map_or_else(|| learner.reward.clone(), |n| n.fold(&learner.reward));
     let nets = match config.reward_bound {
-        None => RewardNets::Mlp(learner.reward.clone()),
-        Some(bound) => RewardNets::BoundedMlp(BoundedMlp { net: learner.reward.clone(), bound: bound as f32 }),
+        None => RewardNets::Mlp(net),
+        Some(bound) => RewardNets::BoundedMlp(BoundedMlp { net, bound: bound as f32 }),
     };
     RewardModel::fitted_nets(nets, task, json, data).with_support(support.clone()).with_shaping(shaping.clone())
+}
+
+/// The critic as saved (`q.safetensors`): on raw states, its input standardisation folded in.
+fn saved_critic(learner: &BiCqlLearner, normaliser: Option<&StateNormaliser>) -> Mlp {
+    normaliser.map_or_else(|| learner.q.clone(), |n| n.fold(&learner.q))
 }
 
 fn diverged(folder: &RunFolder<BiCqlConfig>, iteration: usize, what: &str) -> BiCqlError {
@@ -1589,20 +1819,21 @@ mod tests {
         let k = contrast(0.8, 0.1);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let r: Vec<f32> = (0..n + alternatives + negatives).map(|_| rng.gen_range(-2.0f32..2.0)).collect();
-        let (_, grad) = reward_loss(&r, &targets, n, Some(&k));
+        let extra = ExtraTerms { contrast: Some(&k), ..Default::default() };
+        let (_, grad) = reward_loss(&r, &targets, n, extra);
         for c in 0..r.len() {
             let h = 1e-2f32;
             let (mut up, mut down) = (r.clone(), r.clone());
             up[c] += h;
             down[c] -= h;
-            let numeric = (reward_loss(&up, &targets, n, Some(&k)).0 - reward_loss(&down, &targets, n, Some(&k)).0)
-                / (2.0 * h as f64);
+            let numeric =
+                (reward_loss(&up, &targets, n, extra).0 - reward_loss(&down, &targets, n, extra).0) / (2.0 * h as f64);
             assert!((numeric - grad[c] as f64).abs() < 1e-3, "column {c}: {numeric} vs {}", grad[c]);
         }
         // Gradient descent on the values themselves.
         let mut x = r.clone();
         for _ in 0..20_000 {
-            let (_, g) = reward_loss(&x, &targets, n, Some(&k));
+            let (_, g) = reward_loss(&x, &targets, n, extra);
             for (v, g) in x.iter_mut().zip(&g) {
                 *v -= 0.5 * g;
             }
@@ -1621,13 +1852,54 @@ mod tests {
             assert!((x[c] - targets[c]).abs() < 1e-3, "alternative {c} at {}, want its target", x[c]);
         }
         // Without a contrast: the regression alone, negatives (none here) untouched.
-        let (plain, g) = reward_loss(&r[..n + alternatives], &targets, n, None);
+        let (plain, g) = reward_loss(&r[..n + alternatives], &targets, n, ExtraTerms::default());
         let want = (0..n + alternatives).map(|c| ((r[c] - targets[c]) as f64).powi(2)).sum::<f64>() / 8.0;
         assert!((plain - want).abs() < 1e-9 && g.len() == n + alternatives);
     }
 
     /// Trained with the contrast, r_θ at uniform actions of the batch's states falls well below r_θ at the data's
     /// actions; without it the regression alone leaves them close. A bad contrast is refused, naming its field.
+    #[test]
+    fn the_centring_term_has_its_closed_form_minimum_and_its_gradient() {
+        // L = mean (r − t)² + λ (mean r − c₀)² on free values: every r_c = t_c − δ with
+        // δ = λ (mean t − c₀) / (1 + λ), the level pulled toward c₀ and the differences kept.
+        let n = 5;
+        let targets: Vec<f32> = (0..n).map(|c| 1.5 + 0.7 * c as f32).collect();
+        let centring = RewardCentring { weight: 3.0, level: -1.0 };
+        let extra = ExtraTerms { centring: Some(&centring), ..Default::default() };
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let r: Vec<f32> = (0..n).map(|_| rng.gen_range(-2.0f32..2.0)).collect();
+        let (_, grad) = reward_loss(&r, &targets, n, extra);
+        for c in 0..n {
+            let h = 1e-2f32;
+            let (mut up, mut down) = (r.clone(), r.clone());
+            up[c] += h;
+            down[c] -= h;
+            let numeric =
+                (reward_loss(&up, &targets, n, extra).0 - reward_loss(&down, &targets, n, extra).0) / (2.0 * h as f64);
+            assert!((numeric - grad[c] as f64).abs() < 1e-3, "column {c}: {numeric} vs {}", grad[c]);
+        }
+        let mean_target = targets.iter().map(|&t| t as f64).sum::<f64>() / n as f64;
+        let delta = centring.weight * (mean_target - centring.level) / (1.0 + centring.weight);
+        let minimum: Vec<f32> = targets.iter().map(|&t| (t as f64 - delta) as f32).collect();
+        let (_, g) = reward_loss(&minimum, &targets, n, extra);
+        assert!(g.iter().all(|g| g.abs() < 1e-5), "{g:?}");
+        // Off: the regression's bits.
+        let (plain, g_plain) = reward_loss(&r, &targets, n, ExtraTerms::default());
+        let zero = RewardCentring { weight: 0.0, level: 0.0 };
+        let (with_zero, g_zero) =
+            reward_loss(&r, &targets, n, ExtraTerms { centring: Some(&zero), ..Default::default() });
+        assert_eq!((plain, g_plain), (with_zero, g_zero));
+        // Validated, and left out of config files when none.
+        let bad =
+            BiCqlConfig { reward_centring: Some(RewardCentring { weight: -1.0, level: 0.0 }), ..Default::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("reward_centring.weight"));
+        let json = serde_json::to_string(&BiCqlConfig::default()).unwrap();
+        assert!(!json.contains("centring") && !json.contains("input_normalisation"));
+        let read: BiCqlConfig = serde_json::from_str(r#"{"reward_centring": {"weight": 0.5}}"#).unwrap();
+        assert_eq!(read.reward_centring, Some(RewardCentring { weight: 0.5, level: 0.0 }));
+    }
+
     #[test]
     fn the_contrast_lowers_the_reward_off_the_data_and_is_validated() {
         let (o, a, n) = (5, 3, 64);
@@ -1734,7 +2006,7 @@ mod tests {
         }
         let dir = std::env::temp_dir().join(format!("bicql-bounded-{}", std::process::id()));
         let data = crate::dataset::random_transitions(o, a, 20, &mut ChaCha8Rng::seed_from_u64(4));
-        let model = reward_model(&learner, &data, None, &config, &None, &None);
+        let model = reward_model(&learner, &data, None, &config, None, &None, &None);
         model.save(&dir).unwrap();
         let mut loaded = RewardModel::load(&dir).unwrap();
         assert_eq!(loaded.card.kind, "bicql_reward_bounded_mlp");

@@ -2,7 +2,9 @@
 //! demonstrator's actions, the demonstrations' likelihood must rise, and a run stopped after
 //! any outer iteration must resume exactly.
 
-use bicql_core::bicql::{learn, BiCqlConfig, Contrast, LearnOptions, RewardSelection, TargetUpdate};
+use bicql_core::bicql::{
+    learn, BiCqlConfig, Contrast, LearnOptions, RewardGradientPenalty, RewardSelection, StateNormaliser, TargetUpdate,
+};
 use bicql_core::dataset::{generate, Behaviour, Dataset};
 use bicql_core::policy::Policy;
 use bicql_core::reward::RewardSource;
@@ -413,4 +415,91 @@ fn potential_shaping_is_saved_with_the_reward_and_paid_beside_it_not_in_it() {
     let err = learn(&d, Some(task), &bad, &out.join("bad"), &LearnOptions::default(), &mut |_| {}).unwrap_err();
     assert!(err.to_string().contains("potential_shaping.scale"), "{err}");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+/// A short learner for the tests of the options: 2 outer iterations of 100 critic and 50 reward steps.
+fn short() -> BiCqlConfig {
+    BiCqlConfig { outer_iterations: 2, q_steps: 100, reward_steps: 50, ..config() }
+}
+
+#[test]
+fn input_normalisation_learns_as_on_standardised_data_and_saves_a_reward_on_raw_states() {
+    let task = Task::HalfCheetah;
+    let raw = data(task);
+    let normaliser = StateNormaliser::fit(&raw);
+    let standardised = normaliser.apply(&raw);
+    // The states are far from standard as generated (HalfCheetah's velocities), so the option changes what is learned.
+    assert!(normaliser.std.iter().any(|&s| (s - 1.0).abs() > 0.5), "{:?}", normaliser.std);
+    let (on, off) = (scratch("normalised"), scratch("pre-standardised"));
+    let with = BiCqlConfig { input_normalisation: true, ..short() };
+    let a = learn(&raw, Some(task), &with, &on, &LearnOptions::default(), &mut |_| {}).unwrap();
+    let b = learn(&standardised, Some(task), &short(), &off, &LearnOptions::default(), &mut |_| {}).unwrap();
+    // The same learner on the same standardised numbers: every diagnostic bit for bit.
+    assert_eq!(a.history, b.history);
+    // The saved reward takes raw states: on them it pays what the other run's pays on standardised ones.
+    let rows: Vec<usize> = (0..raw.len()).step_by(7).collect();
+    let from_raw = RewardModel::load(&on.join("reward")).unwrap().evaluate(&raw.state_actions(&rows));
+    let from_standardised =
+        RewardModel::load(&off.join("reward")).unwrap().evaluate(&standardised.state_actions(&rows));
+    let scale = from_standardised.amax().max(1.0);
+    assert!((from_raw - &from_standardised).amax() < 1e-3 * scale);
+    // And on raw states the other run's reward pays something else: the option is not a no-op.
+    let unfolded = RewardModel::load(&off.join("reward")).unwrap().evaluate(&raw.state_actions(&rows));
+    assert!((unfolded - from_standardised).amax() > 1e-2 * scale);
+    // The option is named in the run's config only when on.
+    let config_json = |dir: &std::path::Path| std::fs::read_to_string(dir.join("config.json")).unwrap();
+    assert!(config_json(&on).contains("\"input_normalisation\": true"));
+    assert!(!config_json(&off).contains("input_normalisation"));
+    for dir in [on, off] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+/// The mean input-gradient norm of a saved (ReLU, linear-output) reward at `x`.
+fn mean_input_gradient_norm(reward: &std::path::Path, x: &DMatrix<f32>) -> f64 {
+    let model = RewardModel::load(reward).unwrap();
+    let bicql_core::reward::RewardNets::Mlp(net) = &model.nets else { panic!("an unbounded reward net") };
+    let mut tape = bicql_core::nn::MlpTape::default();
+    net.forward(x, &mut tape);
+    let ones = DMatrix::from_element(1, x.ncols(), 1.0f32);
+    let mode = bicql_core::nn::GradMode::Skip;
+    net.backward(&mut tape, &ones, &mut net.zero_grads(), mode, bicql_core::nn::InputGrad::Compute);
+    let g = tape.input_grad().unwrap();
+    g.column_iter().map(|c| c.norm() as f64).sum::<f64>() / x.ncols() as f64
+}
+
+#[test]
+fn the_gradient_penalty_flattens_the_reward_around_the_demonstrations_and_is_validated() {
+    let task = Task::Hopper;
+    let d = data(task);
+    let (plain_dir, penalised_dir) = (scratch("no-penalty"), scratch("penalty"));
+    let penalty = RewardGradientPenalty { weight: 100.0, max_norm: 0.05, state_noise: 1.0 };
+    let penalised = BiCqlConfig { reward_gradient_penalty: Some(penalty), ..short() };
+    learn(&d, Some(task), &short(), &plain_dir, &LearnOptions::default(), &mut |_| {}).unwrap();
+    learn(&d, Some(task), &penalised, &penalised_dir, &LearnOptions::default(), &mut |_| {}).unwrap();
+    // At the demonstrations' states with uniform actions (between the data and its negatives).
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let expert: Vec<usize> = (0..d.len()).filter(|&i| d.is_expert[i]).step_by(3).collect();
+    let mut x = d.state_actions(&expert);
+    for j in 0..x.ncols() {
+        for a in d.obs_dim..x.nrows() {
+            x[(a, j)] = rand::Rng::gen_range(&mut rng, -1.0..1.0);
+        }
+    }
+    let (plain, flat) = (
+        mean_input_gradient_norm(&plain_dir.join("reward"), &x),
+        mean_input_gradient_norm(&penalised_dir.join("reward"), &x),
+    );
+    assert!(flat < 0.5 * plain, "penalised {flat} against {plain}");
+    // Left out of config files when off; refused with its field named when out of range.
+    assert!(!serde_json::to_string(&short()).unwrap().contains("gradient_penalty"));
+    let bad = BiCqlConfig {
+        reward_gradient_penalty: Some(RewardGradientPenalty { max_norm: f64::NAN, ..penalty }),
+        ..short()
+    };
+    let err = learn(&d, Some(task), &bad, &scratch("bad-penalty"), &LearnOptions::default(), &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("reward_gradient_penalty.max_norm"), "{err}");
+    for dir in [plain_dir, penalised_dir] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }

@@ -274,3 +274,92 @@ fn input_gradient_penalty_params_match_numeric() {
     tanh.forward(&x, &mut tape);
     assert!(tanh.input_gradient_penalty(&mut tape, &mut tanh.zero_grads(), 1.0).is_err());
 }
+
+#[test]
+fn one_sided_gradient_penalty_params_match_numeric_and_vanish_below_the_bound() {
+    let mut rng = ChaCha8Rng::seed_from_u64(22);
+    let net = Mlp::new(&[5, 12, 9, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
+    // Away from the ReLU kinks (as in the two-sided test) and with a clear gap between the middle
+    // norms, where the bound goes, so that steps of H flip neither a mask nor the max.
+    let smallest_preactivation = |x: &DMatrix<f32>| {
+        let mut h = x.clone();
+        let mut smallest = f32::INFINITY;
+        for layer in &net.layers[..2] {
+            let mut z = &layer.weight * &h;
+            for mut c in z.column_iter_mut() {
+                c += &layer.bias;
+            }
+            smallest = smallest.min(z.iter().fold(f32::INFINITY, |m, v| m.min(v.abs())));
+            h = z.map(|v| v.max(0.0));
+        }
+        smallest
+    };
+    let norms_at = |net: &Mlp, x: &DMatrix<f32>| -> Vec<f64> {
+        let mut tape = MlpTape::default();
+        net.forward(x, &mut tape);
+        net.backward(
+            &mut tape,
+            &DMatrix::from_element(1, 6, 1.0),
+            &mut net.zero_grads(),
+            GradMode::Skip,
+            InputGrad::Compute,
+        );
+        tape.input_grad()
+            .unwrap()
+            .column_iter()
+            .map(|c| c.iter().map(|&v| (v as f64).powi(2)).sum::<f64>().sqrt())
+            .collect()
+    };
+    let gap = |g: &[f64]| {
+        let mut sorted = g.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        sorted[3] - sorted[2]
+    };
+    let x = (0..10_000)
+        .map(|_| random(5, 6, &mut rng) * 2.0)
+        .find(|x| smallest_preactivation(x) > 0.03 && gap(&norms_at(&net, x)) > 0.02)
+        .expect("inputs away from the kinks");
+    let norms = |net: &Mlp| -> Vec<f64> {
+        let mut tape = MlpTape::default();
+        net.forward(&x, &mut tape);
+        net.backward(
+            &mut tape,
+            &DMatrix::from_element(1, 6, 1.0),
+            &mut net.zero_grads(),
+            GradMode::Skip,
+            InputGrad::Compute,
+        );
+        tape.input_grad()
+            .unwrap()
+            .column_iter()
+            .map(|c| c.iter().map(|&v| (v as f64).powi(2)).sum::<f64>().sqrt())
+            .collect()
+    };
+    let g = norms(&net);
+    // A bound between the columns' norms: some are penalised, some are not.
+    let mut sorted = g.clone();
+    sorted.sort_by(f64::total_cmp);
+    let bound = 0.5 * (sorted[2] + sorted[3]);
+    let weight = 10.0;
+    let penalty_of = |net: &Mlp| -> f64 {
+        let mut tape = MlpTape::default();
+        net.forward(&x, &mut tape);
+        net.input_gradient_penalty_above(&mut tape, &mut net.zero_grads(), weight, bound).unwrap().0
+    };
+    let direct = weight as f64 * g.iter().map(|&n| (n - bound).max(0.0).powi(2)).sum::<f64>() / 6.0;
+    assert!(direct > 0.0);
+    assert!((penalty_of(&net) - direct).abs() < 1e-5 * (1.0 + direct), "{} vs {direct}", penalty_of(&net));
+    let mut tape = MlpTape::default();
+    let mut grads = net.zero_grads();
+    net.forward(&x, &mut tape);
+    net.input_gradient_penalty_above(&mut tape, &mut grads, weight, bound).unwrap();
+    let numeric = numeric(&net, params_of, penalty_of);
+    let analytic: Vec<&[f32]> = grads.tensors().collect();
+    assert_close(&analytic, &numeric, "one-sided gradient penalty");
+    // Above every norm: nothing.
+    let mut grads = net.zero_grads();
+    net.forward(&x, &mut tape);
+    let (p, _) = net.input_gradient_penalty_above(&mut tape, &mut grads, weight, sorted[5] + 1.0).unwrap();
+    assert_eq!(p, 0.0);
+    assert!(grads.tensors().all(|t| t.iter().all(|&v| v == 0.0)));
+}

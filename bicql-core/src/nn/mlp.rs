@@ -367,6 +367,44 @@ impl Mlp {
         grads: &mut MlpGrads,
         weight: f32,
     ) -> Result<(f64, f64), NnError> {
+        self.input_gradient_penalty_of(tape, grads, weight, PenaltyForm::TowardOne)
+    }
+
+    /// The one-sided gradient penalty `P = weight · mean_j max(0, ‖∇ₓ f(x_j)‖ − max_norm)²` (a soft
+    /// Lipschitz bound: inputs where f is flatter than `max_norm` cost nothing), otherwise as
+    /// [`Mlp::input_gradient_penalty`]: adds `dP/dθ` to `grads`, returns `P` and the mean norm.
+    ///
+    /// ```
+    /// use bicql_core::nn::{Activation, Init, Mlp, MlpTape};
+    /// use nalgebra::DMatrix;
+    /// use rand::SeedableRng;
+    /// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    /// let net = Mlp::new(&[3, 8, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
+    /// let mut tape = MlpTape::default();
+    /// let mut grads = net.zero_grads();
+    /// net.forward(&DMatrix::from_element(3, 4, 0.5), &mut tape);
+    /// // Far above any norm the net has: no penalty, no gradient.
+    /// let (penalty, norm) = net.input_gradient_penalty_above(&mut tape, &mut grads, 10.0, 1e6).unwrap();
+    /// assert_eq!(penalty, 0.0);
+    /// assert!(norm > 0.0 && grads.tensors().all(|t| t.iter().all(|&g| g == 0.0)));
+    /// ```
+    pub fn input_gradient_penalty_above(
+        &self,
+        tape: &mut MlpTape,
+        grads: &mut MlpGrads,
+        weight: f32,
+        max_norm: f64,
+    ) -> Result<(f64, f64), NnError> {
+        self.input_gradient_penalty_of(tape, grads, weight, PenaltyForm::Above(max_norm))
+    }
+
+    fn input_gradient_penalty_of(
+        &self,
+        tape: &mut MlpTape,
+        grads: &mut MlpGrads,
+        weight: f32,
+        form: PenaltyForm,
+    ) -> Result<(f64, f64), NnError> {
         if self.output_dim() != 1 || self.output_activation != Activation::Identity {
             return Err(NnError::InvalidConfig("the gradient penalty needs a scalar, identity output".into()));
         }
@@ -383,9 +421,14 @@ impl Mlp {
         let (mut penalty, mut mean_norm) = (0.0f64, 0.0f64);
         for mut g in tangent.column_iter_mut() {
             let norm = (g.iter().map(|&v| (v as f64) * (v as f64)).sum::<f64>() + 1e-12).sqrt();
-            penalty += (norm - 1.0).powi(2);
+            // The excess over the target norm (0 below a one-sided bound: no penalty, no gradient).
+            let excess = match form {
+                PenaltyForm::TowardOne => norm - 1.0,
+                PenaltyForm::Above(max_norm) => (norm - max_norm).max(0.0),
+            };
+            penalty += excess.powi(2);
             mean_norm += norm;
-            let scale = (weight as f64 / n as f64 * 2.0 * (norm - 1.0) / norm) as f32;
+            let scale = (weight as f64 / n as f64 * 2.0 * excess / norm) as f32;
             g.iter_mut().for_each(|v| *v *= scale);
         }
         for (l, layer) in self.layers.iter().enumerate() {
@@ -408,6 +451,15 @@ impl Mlp {
     pub fn output_grad_mut<'t>(&self, tape: &'t mut MlpTape) -> &'t mut DMatrix<f32> {
         tape.deltas.last_mut().expect("Mlp::output_grad_mut before any forward pass")
     }
+}
+
+/// Which gradient penalty [`Mlp::input_gradient_penalty_of`] takes.
+#[derive(Clone, Copy, Debug)]
+enum PenaltyForm {
+    /// `(‖∇ₓ f‖ − 1)²` (WGAN-GP, DAC).
+    TowardOne,
+    /// `max(0, ‖∇ₓ f‖ − bound)²`.
+    Above(f64),
 }
 
 /// Samples below which a run is not worth a thread of its own (its GEMMs get too thin to run at full speed).
