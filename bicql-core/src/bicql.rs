@@ -1093,9 +1093,10 @@ impl BiCqlLearner {
             + self.reward.backward_flops(with_negatives, InputGrad::Skip);
         // The gradient penalty: a forward pass at the interpolates, its input gradient, and the
         // tangent's two GEMMs per layer (as many flops as two forward passes).
-        let penalty = self.config.reward_gradient_penalty.map_or(0.0, |_| {
-            3.0 * self.reward.forward_flops(b) + self.reward.input_grad_flops(b)
-        });
+        let penalty = self
+            .config
+            .reward_gradient_penalty
+            .map_or(0.0, |_| 3.0 * self.reward.forward_flops(b) + self.reward.input_grad_flops(b));
         (critic, reward + penalty)
     }
 
