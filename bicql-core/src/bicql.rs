@@ -1055,18 +1055,9 @@ impl BiCqlLearner {
     /// Sets each observation dimension's std on D, the unit of the contrast's and the gradient
     /// penalty's state perturbations (a dimension constant on D counts as 1).
     pub fn set_observation_std(&mut self, data: &Dataset) {
-        self.obs_std = (0..self.obs_dim)
-            .map(|d| {
-                let values: Vec<f64> = (0..data.len()).map(|i| data.obs(i)[d] as f64).collect();
-                let std = mean_std(&values).1 as f32;
-                if std > 0.0 && std.is_finite() {
-                    std
-                } else {
-                    1.0
-                }
-            })
-            .collect();
+        self.obs_std = StateNormaliser::fit(data).std;
     }
+
 
     /// The current conservative weight α.
     pub fn alpha(&self) -> f64 {
