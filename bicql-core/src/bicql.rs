@@ -1058,7 +1058,6 @@ impl BiCqlLearner {
         self.obs_std = StateNormaliser::fit(data).std;
     }
 
-
     /// The current conservative weight α.
     pub fn alpha(&self) -> f64 {
         if self.config.alpha == 0.0 && self.config.adaptive_alpha.is_none() {
