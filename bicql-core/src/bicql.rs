@@ -1803,6 +1803,20 @@ mod tests {
     /// puts every negative at −λ_c (|D_E| + |N|) / (2 λ_2 |N|) and each transition's r where
     /// 2 (r − t)/R − λ_c/n + 2 λ_2 r/(n + |N|) = 0 (R: the regressed columns, alternatives included); the
     /// alternatives stay at their targets.
+    /// `reward_loss`'s gradient against central differences, column by column.
+    fn assert_loss_gradient(r: &[f32], targets: &[f32], n: usize, extra: ExtraTerms) {
+        let (_, grad) = reward_loss(r, targets, n, extra);
+        for c in 0..r.len() {
+            let h = 1e-2f32;
+            let (mut up, mut down) = (r.to_vec(), r.to_vec());
+            up[c] += h;
+            down[c] -= h;
+            let numeric =
+                (reward_loss(&up, targets, n, extra).0 - reward_loss(&down, targets, n, extra).0) / (2.0 * h as f64);
+            assert!((numeric - grad[c] as f64).abs() < 1e-3, "column {c}: {numeric} vs {}", grad[c]);
+        }
+    }
+
     #[test]
     fn the_contrast_loss_has_its_closed_form_minimum_and_its_gradient() {
         let (n, alternatives, negatives) = (4, 4, 6);
@@ -1811,16 +1825,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let r: Vec<f32> = (0..n + alternatives + negatives).map(|_| rng.gen_range(-2.0f32..2.0)).collect();
         let extra = ExtraTerms { contrast: Some(&k), ..Default::default() };
-        let (_, grad) = reward_loss(&r, &targets, n, extra);
-        for c in 0..r.len() {
-            let h = 1e-2f32;
-            let (mut up, mut down) = (r.clone(), r.clone());
-            up[c] += h;
-            down[c] -= h;
-            let numeric =
-                (reward_loss(&up, &targets, n, extra).0 - reward_loss(&down, &targets, n, extra).0) / (2.0 * h as f64);
-            assert!((numeric - grad[c] as f64).abs() < 1e-3, "column {c}: {numeric} vs {}", grad[c]);
-        }
+        assert_loss_gradient(&r, &targets, n, extra);
         // Gradient descent on the values themselves.
         let mut x = r.clone();
         for _ in 0..20_000 {
@@ -1860,16 +1865,7 @@ mod tests {
         let extra = ExtraTerms { centring: Some(&centring), ..Default::default() };
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         let r: Vec<f32> = (0..n).map(|_| rng.gen_range(-2.0f32..2.0)).collect();
-        let (_, grad) = reward_loss(&r, &targets, n, extra);
-        for c in 0..n {
-            let h = 1e-2f32;
-            let (mut up, mut down) = (r.clone(), r.clone());
-            up[c] += h;
-            down[c] -= h;
-            let numeric =
-                (reward_loss(&up, &targets, n, extra).0 - reward_loss(&down, &targets, n, extra).0) / (2.0 * h as f64);
-            assert!((numeric - grad[c] as f64).abs() < 1e-3, "column {c}: {numeric} vs {}", grad[c]);
-        }
+        assert_loss_gradient(&r, &targets, n, extra);
         let mean_target = targets.iter().map(|&t| t as f64).sum::<f64>() / n as f64;
         let delta = centring.weight * (mean_target - centring.level) / (1.0 + centring.weight);
         let minimum: Vec<f32> = targets.iter().map(|&t| (t as f64 - delta) as f32).collect();

@@ -217,28 +217,31 @@ fn policy_log_prob_matches_the_change_of_variables_formula() {
     assert_eq!(det[(0, 1)], 4.0f32.tanh());
 }
 
+/// The smallest |pre-activation| of the two hidden layers of `net` at `x`: how close the inputs are to a ReLU kink
+/// (∇ₓ f jumps there, so finite differences of an input-gradient penalty are valid only away from them).
+fn smallest_preactivation(net: &Mlp, x: &DMatrix<f32>) -> f32 {
+    let mut h = x.clone();
+    let mut smallest = f32::INFINITY;
+    for layer in &net.layers[..2] {
+        let mut z = &layer.weight * &h;
+        for mut c in z.column_iter_mut() {
+            c += &layer.bias;
+        }
+        smallest = smallest.min(z.iter().fold(f32::INFINITY, |m, v| m.min(v.abs())));
+        h = z.map(|v| v.max(0.0));
+    }
+    smallest
+}
+
 #[test]
 fn input_gradient_penalty_params_match_numeric() {
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     let net = Mlp::new(&[5, 12, 9, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
     // ∇ₓ f jumps where a ReLU switches, so finite differences are only valid away from the kinks: inputs
     // whose every hidden pre-activation is at least 0.03 from 0 (a step of H moves them by < 0.01).
-    let smallest_preactivation = |x: &DMatrix<f32>| {
-        let mut h = x.clone();
-        let mut smallest = f32::INFINITY;
-        for layer in &net.layers[..2] {
-            let mut z = &layer.weight * &h;
-            for mut c in z.column_iter_mut() {
-                c += &layer.bias;
-            }
-            smallest = smallest.min(z.iter().fold(f32::INFINITY, |m, v| m.min(v.abs())));
-            h = z.map(|v| v.max(0.0));
-        }
-        smallest
-    };
     let x = (0..10_000)
         .map(|_| random(5, 4, &mut rng) * 2.0)
-        .find(|x| smallest_preactivation(x) > 0.03)
+        .find(|x| smallest_preactivation(&net, x) > 0.03)
         .expect("inputs away from the kinks");
     let weight = 10.0;
     let penalty_of = |net: &Mlp| -> f64 {
@@ -281,19 +284,6 @@ fn one_sided_gradient_penalty_params_match_numeric_and_vanish_below_the_bound() 
     let net = Mlp::new(&[5, 12, 9, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
     // Away from the ReLU kinks (as in the two-sided test) and with a clear gap between the middle
     // norms, where the bound goes, so that steps of H flip neither a mask nor the max.
-    let smallest_preactivation = |x: &DMatrix<f32>| {
-        let mut h = x.clone();
-        let mut smallest = f32::INFINITY;
-        for layer in &net.layers[..2] {
-            let mut z = &layer.weight * &h;
-            for mut c in z.column_iter_mut() {
-                c += &layer.bias;
-            }
-            smallest = smallest.min(z.iter().fold(f32::INFINITY, |m, v| m.min(v.abs())));
-            h = z.map(|v| v.max(0.0));
-        }
-        smallest
-    };
     let norms_at = |net: &Mlp, x: &DMatrix<f32>| -> Vec<f64> {
         let mut tape = MlpTape::default();
         net.forward(x, &mut tape);
@@ -317,7 +307,7 @@ fn one_sided_gradient_penalty_params_match_numeric_and_vanish_below_the_bound() 
     };
     let x = (0..10_000)
         .map(|_| random(5, 6, &mut rng) * 2.0)
-        .find(|x| smallest_preactivation(x) > 0.03 && gap(&norms_at(&net, x)) > 0.02)
+        .find(|x| smallest_preactivation(&net, x) > 0.03 && gap(&norms_at(&net, x)) > 0.02)
         .expect("inputs away from the kinks");
     let norms = |net: &Mlp| -> Vec<f64> {
         let mut tape = MlpTape::default();
