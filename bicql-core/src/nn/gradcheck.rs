@@ -309,23 +309,7 @@ fn one_sided_gradient_penalty_params_match_numeric_and_vanish_below_the_bound() 
         .map(|_| random(5, 6, &mut rng) * 2.0)
         .find(|x| smallest_preactivation(&net, x) > 0.03 && gap(&norms_at(&net, x)) > 0.02)
         .expect("inputs away from the kinks");
-    let norms = |net: &Mlp| -> Vec<f64> {
-        let mut tape = MlpTape::default();
-        net.forward(&x, &mut tape);
-        net.backward(
-            &mut tape,
-            &DMatrix::from_element(1, 6, 1.0),
-            &mut net.zero_grads(),
-            GradMode::Skip,
-            InputGrad::Compute,
-        );
-        tape.input_grad()
-            .unwrap()
-            .column_iter()
-            .map(|c| c.iter().map(|&v| (v as f64).powi(2)).sum::<f64>().sqrt())
-            .collect()
-    };
-    let g = norms(&net);
+    let g = norms_at(&net, &x);
     // A bound between the columns' norms: some are penalised, some are not.
     let mut sorted = g.clone();
     sorted.sort_by(f64::total_cmp);
