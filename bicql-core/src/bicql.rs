@@ -22,7 +22,7 @@ use crate::nn::{
     soft_update, strip_prefix, threads::keep_workers_awake, with_prefix, Activation, Adam, AdamConfig, GradMode, Init,
     InputGrad, Mlp, MlpGrads, MlpTape, NamedTensor, NnError,
 };
-use crate::reward::{BoundedMlp, RewardModel, RewardNets};
+use crate::reward::{BoundedMlp, RewardModel, RewardNets, StateInput, StateMlp};
 use crate::shaping::PotentialShaping;
 use crate::soft_value::{self, Proposal};
 use crate::stats::{mean_std, pearson, spearman};
@@ -35,6 +35,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -91,6 +92,66 @@ pub enum RewardTarget {
 impl RewardTarget {
     fn is_inverse_bellman(&self) -> bool {
         *self == RewardTarget::InverseBellman
+    }
+}
+
+/// What r_θ reads: the paper's state-action pair, or one state of the transition alone.
+///
+/// The task's reward on the locomotion tasks is mostly a function of where the body goes (forward
+/// velocity, which the observation holds, and staying up) with a small control cost; an r_θ(s, a)
+/// regressed at the demonstrations' pairs leans on the action instead (its input gradient there is
+/// mostly along a: docs/results.md, "Session 23"), so off the data it pays imitating the
+/// expert's actions more than reaching the expert's states. A reward of one state cannot: it pays
+/// an action only by where it leads. On the demonstrations the regression is the same (each
+/// state has its one action there); off them the extrapolation is over states alone. The
+/// state-only rewards of f-IRL (Ni et al., CoRL 2020), ML-IRL (Zeng et al., NeurIPS 2022) and
+/// AIRL's disentangled g(s) (Fu et al., ICLR 2018) are of this kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardInputs {
+    /// r_θ(s, a), the paper's.
+    #[default]
+    StateAction,
+    /// r_θ(s): the state the transition starts from.
+    State,
+    /// r_θ(s'): the state the transition reaches.
+    NextState,
+}
+
+impl RewardInputs {
+    fn is_state_action(&self) -> bool {
+        *self == RewardInputs::StateAction
+    }
+
+    /// The saved reward's state input, for a reward of one state (none: of `[s; a]`).
+    ///
+    /// ```
+    /// use bicql_core::bicql::RewardInputs;
+    /// use bicql_core::reward::StateInput;
+    /// assert_eq!(RewardInputs::NextState.state_input(), Some(StateInput::NextState));
+    /// assert_eq!(RewardInputs::StateAction.state_input(), None);
+    /// ```
+    pub fn state_input(self) -> Option<StateInput> {
+        match self {
+            RewardInputs::StateAction => None,
+            RewardInputs::State => Some(StateInput::State),
+            RewardInputs::NextState => Some(StateInput::NextState),
+        }
+    }
+
+    /// The reward net's inputs for transitions whose `[s; a]` are `state_actions` (the state's
+    /// `obs_dim` rows first) and whose s' are `next_obs`.
+    fn of<'a>(
+        self,
+        obs_dim: usize,
+        state_actions: &'a DMatrix<f32>,
+        next_obs: &'a DMatrix<f32>,
+    ) -> Cow<'a, DMatrix<f32>> {
+        match self {
+            RewardInputs::StateAction => Cow::Borrowed(state_actions),
+            RewardInputs::State => Cow::Owned(state_actions.rows(0, obs_dim).into_owned()),
+            RewardInputs::NextState => Cow::Borrowed(next_obs),
+        }
     }
 }
 
@@ -493,6 +554,12 @@ pub struct BiCqlConfig {
     /// inputs. Left out of a config file when off.
     #[serde(skip_serializing_if = "is_false")]
     pub input_normalisation: bool,
+    /// What r_θ reads: `[s; a]` (the paper), s or s' alone ([`RewardInputs`]). A reward of one
+    /// state is regressed at the data's transitions only, so it takes no `reward_alternatives`,
+    /// `contrast`, `reward_gradient_penalty` or `reward_bound`. Left out of a config file when it
+    /// is the paper's.
+    #[serde(skip_serializing_if = "RewardInputs::is_state_action")]
+    pub reward_inputs: RewardInputs,
     /// Which outer iteration's reward is the result.
     pub reward_selection: RewardSelection,
     /// Adam learning rate of the critic.
@@ -544,6 +611,7 @@ impl Default for BiCqlConfig {
             reward_centring: None,
             reward_gradient_penalty: None,
             input_normalisation: false,
+            reward_inputs: RewardInputs::StateAction,
             reward_selection: RewardSelection::BestHeldOutLikelihood { patience: 5 },
             q_lr: 3e-4,
             reward_lr: 3e-4,
@@ -666,6 +734,20 @@ impl BiCqlConfig {
             }
             if !(p.state_noise.is_finite() && p.state_noise >= 0.0) {
                 return bad("reward_gradient_penalty.state_noise", "must be a number ≥ 0");
+            }
+        }
+        if !self.reward_inputs.is_state_action() {
+            let offending = [
+                ("reward_alternatives", self.reward_alternatives > 0),
+                ("contrast", self.contrast.is_some()),
+                ("reward_gradient_penalty", self.reward_gradient_penalty.is_some()),
+                ("reward_bound", self.reward_bound.is_some()),
+            ];
+            if let Some((field, _)) = offending.iter().find(|(_, set)| *set) {
+                return bad(
+                    field,
+                    "works on a reward of [s; a] only; with reward_inputs \"state\" or \"next_state\" leave it out",
+                );
             }
         }
         if let RewardSelection::BestHeldOutLikelihood { patience } = self.reward_selection {
@@ -1027,7 +1109,13 @@ impl BiCqlLearner {
         let sizes: Vec<usize> =
             std::iter::once(obs_dim + act_dim).chain(config.hidden.iter().copied()).chain([1]).collect();
         let q = Mlp::new(&sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng)?;
-        let reward = Mlp::new(&sizes, Activation::Relu, Activation::Identity, Init::XavierUniform, &mut rng)?;
+        let reward_sizes: Vec<usize> = match config.reward_inputs {
+            RewardInputs::StateAction => sizes,
+            RewardInputs::State | RewardInputs::NextState => {
+                std::iter::once(obs_dim).chain(sizes[1..].iter().copied()).collect()
+            }
+        };
+        let reward = Mlp::new(&reward_sizes, Activation::Relu, Activation::Identity, Init::XavierUniform, &mut rng)?;
         Ok(BiCqlLearner {
             q_target: q.clone(),
             q_grads: q.zero_grads(),
@@ -1124,7 +1212,7 @@ impl BiCqlLearner {
 
         // y = r_θ(s, a) + γ (1 − d) V̂_φ̄(s'); with a bounded reward, V̂_φ̄(s') clipped to the values
         // such rewards can sum to, [−R, R]/(1 − γ).
-        let rewards = self.rewards(&batch.state_actions);
+        let rewards = self.rewards(&batch.state_actions, &batch.next_obs);
         let mut next_value = self.soft_value(Critic::Target, &batch.next_obs, &batch.next_actions, m, rng);
         if let Some(bound) = self.config.reward_bound {
             let limit = (bound / (1.0 - self.config.gamma)) as f32;
@@ -1264,7 +1352,9 @@ impl BiCqlLearner {
         } else {
             self.q.forward(&inputs.columns(0, regressed).into_owned(), &mut self.tapes.q_data).clone()
         };
-        let f = self.reward.forward(&inputs, &mut self.tapes.reward);
+        // (A reward of one state has no alternatives or negatives: `inputs` is the batch.)
+        let reward_inputs = self.config.reward_inputs.of(o, &inputs, &batch.next_obs);
+        let f = self.reward.forward(&reward_inputs, &mut self.tapes.reward);
         let r = match self.config.reward_bound {
             None => f.clone(),
             Some(bound) => BoundedMlp::bound_values(f.clone(), bound as f32),
@@ -1323,9 +1413,11 @@ impl BiCqlLearner {
         Ok(loss)
     }
 
-    /// r_θ on `state_actions` (`(obs + act) × n`), bounded when the configuration says so.
-    pub fn rewards(&mut self, state_actions: &DMatrix<f32>) -> DMatrix<f32> {
-        let f = self.reward.forward(state_actions, &mut self.tapes.reward).clone();
+    /// r_θ of the transitions `state_actions` (`(obs + act) × n`) → `next_obs` (`obs × n`; read
+    /// only by a reward of s'), bounded when the configuration says so.
+    pub fn rewards(&mut self, state_actions: &DMatrix<f32>, next_obs: &DMatrix<f32>) -> DMatrix<f32> {
+        let inputs = self.config.reward_inputs.of(self.obs_dim, state_actions, next_obs);
+        let f = self.reward.forward(&inputs, &mut self.tapes.reward).clone();
         match self.config.reward_bound {
             None => f,
             Some(bound) => BoundedMlp::bound_values(f, bound as f32),
@@ -1388,7 +1480,7 @@ fn diagnostics(
     });
 
     let probe = batch_of(data, &splits.probe);
-    let probe_r: Vec<f64> = learner.rewards(&probe.state_actions).iter().map(|&x| x as f64).collect();
+    let probe_r: Vec<f64> = learner.rewards(&probe.state_actions, &probe.next_obs).iter().map(|&x| x as f64).collect();
     let reward_change = previous_probe
         .as_ref()
         .map(|prev| prev.iter().zip(&probe_r).map(|(a, b)| (a - b).abs()).sum::<f64>() / probe_r.len() as f64);
@@ -1411,7 +1503,7 @@ fn diagnostics(
     };
     let (pearson_true_reward, spearman_true_reward) = if splits.held_out.len() >= 3 {
         let held = batch_of(data, &splits.held_out);
-        let r: Vec<f64> = learner.rewards(&held.state_actions).iter().map(|&x| x as f64).collect();
+        let r: Vec<f64> = learner.rewards(&held.state_actions, &held.next_obs).iter().map(|&x| x as f64).collect();
         let truth: Vec<f64> = splits.held_out.iter().map(|&i| data.rewards[i] as f64).collect();
         (Some(pearson(&r, &truth)).filter(|v| v.is_finite()), Some(spearman(&r, &truth)).filter(|v| v.is_finite()))
     } else {
@@ -1722,9 +1814,10 @@ fn reward_model(
 ) -> RewardModel {
     let json = serde_json::to_value(config).expect("a configuration serialises");
     let net = normaliser.map_or_else(|| learner.reward.clone(), |n| n.fold(&learner.reward));
-    let nets = match config.reward_bound {
-        None => RewardNets::Mlp(net),
-        Some(bound) => RewardNets::BoundedMlp(BoundedMlp { net, bound: bound as f32 }),
+    let nets = match (config.reward_inputs.state_input(), config.reward_bound) {
+        (Some(of), _) => RewardNets::StateMlp(StateMlp { net, of }),
+        (None, None) => RewardNets::Mlp(net),
+        (None, Some(bound)) => RewardNets::BoundedMlp(BoundedMlp { net, bound: bound as f32 }),
     };
     RewardModel::fitted_nets(nets, task, json, data).with_support(support.clone()).with_shaping(shaping.clone())
 }
@@ -1778,7 +1871,7 @@ mod tests {
                 }
             };
             let q = learner.q.forward(&batch.state_actions, &mut learner.tapes.q_data).clone();
-            let r = learner.rewards(&batch.state_actions);
+            let r = learner.rewards(&batch.state_actions, &batch.next_obs);
             let want = (0..n).map(|j| ((r[j] - (q[j] - value[j])) as f64).powi(2)).sum::<f64>() / n as f64;
             let got = learner.clone().reward_step(&batch, &mut draws.clone()).unwrap();
             assert!((got - want).abs() <= 1e-6 * want.max(1.0), "{target:?}: loss {got}, want {want}");
@@ -1908,8 +2001,8 @@ mod tests {
             for _ in 0..1500 {
                 learner.reward_step(&batch, &mut rng).unwrap();
             }
-            let on = learner.rewards(&batch.state_actions).mean();
-            let off = learner.rewards(&off_data).mean();
+            let on = learner.rewards(&batch.state_actions, &batch.next_obs).mean();
+            let off = learner.rewards(&off_data, &batch.next_obs).mean();
             on - off
         };
         let (plain, contrasted) = (gap(None), gap(Some(contrast(1.0, 0.05))));
@@ -1985,7 +2078,7 @@ mod tests {
             let numeric = (loss_at(&up) - loss_at(&down)) / (2.0 * h as f64);
             assert!((numeric - want as f64).abs() < 2e-3 * (1.0 + numeric.abs()), "{which}: {numeric} vs {want}");
         }
-        let r = learner.rewards(&batch.state_actions);
+        let r = learner.rewards(&batch.state_actions, &batch.next_obs);
         let f = learner.reward.forward(&batch.state_actions, &mut MlpTape::default()).clone();
         assert!(f.iter().any(|f| f.abs() > bound as f32), "the test reaches the saturation: {f}");
         for (r, f) in r.iter().zip(f.iter()) {
@@ -2005,5 +2098,97 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         let err = BiCqlConfig { reward_bound: Some(-1.0), ..BiCqlConfig::default() }.validate().unwrap_err();
         assert!(err.to_string().contains("reward_bound"), "{err}");
+    }
+
+    /// A reward of one state reads that state alone everywhere the learner uses it (the critic's target, the
+    /// reward step's regression onto the configured target, the diagnostics) and in its saved form, which pays
+    /// SAC's transitions (`RewardSource::reward`) the learner's values; other actions and, for r(s), other next
+    /// states change nothing, another s' changes r(s'). It is left out of config files when it is the paper's,
+    /// and refused beside the options that work on [s; a].
+    #[test]
+    fn a_reward_of_one_state_reads_that_state_alone_and_is_saved_so() {
+        let (o, a, n) = (5, 3, 16);
+        let batch = random_batch(o, a, n, &mut ChaCha8Rng::seed_from_u64(3));
+        let mut other_actions = batch.clone();
+        other_actions.state_actions.rows_mut(o, a).fill(0.7);
+        let other_next = random_batch(o, a, n, &mut ChaCha8Rng::seed_from_u64(5)).next_obs;
+        for (inputs, of) in [(RewardInputs::State, StateInput::State), (RewardInputs::NextState, StateInput::NextState)]
+        {
+            let config = BiCqlConfig { hidden: vec![16], reward_inputs: inputs, ..BiCqlConfig::default() };
+            config.validate().unwrap();
+            let mut learner = BiCqlLearner::new(o, a, &config).unwrap();
+            assert_eq!(learner.reward.sizes(), vec![o, 16, 1]);
+            let r = learner.rewards(&batch.state_actions, &batch.next_obs);
+            assert_eq!(learner.rewards(&other_actions.state_actions, &batch.next_obs), r, "{inputs:?}: the action");
+            let moved = learner.rewards(&batch.state_actions, &other_next);
+            match inputs {
+                RewardInputs::State => assert_eq!(moved, r, "r(s) read s'"),
+                _ => assert!(moved.iter().zip(r.iter()).all(|(x, y)| x != y), "r(s') did not read s'"),
+            }
+            let state = match inputs {
+                RewardInputs::State => batch.states(o),
+                _ => batch.next_obs.clone(),
+            };
+            assert_eq!(learner.reward.forward(&state, &mut MlpTape::default()).clone(), r);
+
+            // The step regresses exactly these rewards onto Q(s, a) − γ (1 − d) V̂(s').
+            let (m, gamma) = (config.num_samples, config.gamma as f32);
+            let draws = ChaCha8Rng::seed_from_u64(17);
+            let v = learner.soft_value(Critic::Online, &batch.next_obs, &batch.next_actions, m, &mut draws.clone());
+            let q = learner.q.forward(&batch.state_actions, &mut learner.tapes.q_data).clone();
+            let want = (0..n).map(|j| ((r[j] - (q[j] - gamma * batch.not_done[j] * v[j])) as f64).powi(2)).sum::<f64>()
+                / n as f64;
+            let mut stepped = learner.clone();
+            let got = stepped.reward_step(&batch, &mut draws.clone()).unwrap();
+            assert!((got - want).abs() <= 1e-6 * want.max(1.0), "{inputs:?}: loss {got}, want {want}");
+            assert_ne!(stepped.rewards(&batch.state_actions, &batch.next_obs), r, "the step moved nothing");
+            learner.q_step(&batch, &mut draws.clone()).unwrap();
+
+            // Saved and loaded: the same values, through the transitions' API and as SAC is paid.
+            let dir = std::env::temp_dir().join(format!("bicql-state-reward-{}-{of:?}", std::process::id()));
+            let data = crate::dataset::random_transitions(o, a, 20, &mut ChaCha8Rng::seed_from_u64(4));
+            let r = learner.rewards(&batch.state_actions, &batch.next_obs);
+            let model = reward_model(&learner, &data, None, &config, None, &None, &None);
+            model.save(&dir).unwrap();
+            let mut loaded = RewardModel::load(&dir).unwrap();
+            assert_eq!(
+                (loaded.card.kind.as_str(), &loaded.card.form),
+                ("bicql_reward_state_mlp", &crate::reward::RewardForm::StateMlp { of })
+            );
+            assert_eq!(loaded.evaluate_transitions(&batch.state_actions, &batch.next_obs), r);
+            use crate::reward::RewardSource;
+            let column = |m: &DMatrix<f32>, j: usize| m.column(j).iter().map(|&x| x as f64).collect::<Vec<f64>>();
+            for j in [0, 7] {
+                let paid = loaded.reward(
+                    &column(&batch.state_actions, j)[..o],
+                    &column(&batch.state_actions, j)[o..],
+                    &column(&batch.next_obs, j),
+                    0.0,
+                );
+                assert_eq!(paid, r[j] as f64, "{inputs:?}: transition {j}");
+            }
+            assert!(loaded.describe().contains(match of {
+                StateInput::State => "reward of the state",
+                StateInput::NextState => "reward of the next state",
+            }));
+            let json = serde_json::to_string(&config).unwrap();
+            assert_eq!(serde_json::from_str::<BiCqlConfig>(&json).unwrap(), config);
+            let card = std::fs::read_to_string(dir.join("reward.json")).unwrap();
+            std::fs::write(dir.join("reward.json"), card.replacen("\"sizes\": [\n    5,", "\"sizes\": [\n    8,", 1))
+                .unwrap();
+            let err = RewardModel::load(&dir).unwrap_err().to_string();
+            assert!(err.contains("sizes") && err.contains("obs_dim"), "{err}");
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+        assert!(!serde_json::to_string(&BiCqlConfig::default()).unwrap().contains("reward_inputs"));
+        let with = |config: BiCqlConfig| BiCqlConfig { reward_inputs: RewardInputs::NextState, ..config };
+        for (bad, field) in [
+            (with(BiCqlConfig { contrast: Some(contrast(1.0, 0.1)), ..BiCqlConfig::default() }), "contrast"),
+            (with(BiCqlConfig { reward_alternatives: 2, ..BiCqlConfig::default() }), "reward_alternatives"),
+            (with(BiCqlConfig { reward_bound: Some(1.0), ..BiCqlConfig::default() }), "reward_bound"),
+        ] {
+            let err = bad.validate().unwrap_err().to_string();
+            assert!(err.contains(field) && err.contains("reward_inputs"), "{err}");
+        }
     }
 }

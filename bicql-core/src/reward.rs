@@ -14,7 +14,7 @@
 //! sizes, task, its statistics on the data it was learned from, the learner's configuration)
 //! and a [`RewardScaling`] applied when an agent is paid with it. The card's `form`
 //! ([`RewardForm`]) says what the networks compute: an MLP r(s, a) (BiCQL-ML; every card written
-//! before the field existed), IQ-Learn's implicit r(s, a, s') = Q(s, a) − γ V^π(s'), or CSIL's
+//! before the field existed), an MLP of one state r(s) or r(s') (BiCQL-ML's `reward_inputs`), IQ-Learn's implicit r(s, a, s') = Q(s, a) − γ V^π(s'), or CSIL's
 //! r(s, a) = (1/d_a)(log π(a|s) − log p(a)); each form's evaluation lives in [`forms`]. Every
 //! reward learner of the crate writes this format, and every consumer (SAC, DAC's comparisons,
 //! the audit, `bicql eval`, [`LowestReward`]) reads it through [`RewardModel`] alone, whatever the
@@ -22,7 +22,7 @@
 
 pub mod forms;
 
-pub use forms::{BoundedMlp, RewardForm, RewardNets, SoftQReward, StationaryPolicy};
+pub use forms::{BoundedMlp, RewardForm, RewardNets, SoftQReward, StateInput, StateMlp, StationaryPolicy};
 
 use crate::dataset::Dataset;
 use crate::nn::{strip_prefix, with_prefix, Activation, Init, Mlp, MlpTape, NamedTensor, NnError, SquashedGaussian};
@@ -181,7 +181,7 @@ impl RewardSource for LowestReward {
 /// The `reward.json` of a saved reward.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RewardCard {
-    /// `"bicql_reward_mlp"`, `"bicql_reward_soft_q"` or `"bicql_reward_policy_ratio"`: the
+    /// `"bicql_reward_mlp"`, `"bicql_reward_state_mlp"`, `"bicql_reward_soft_q"`, …: the
     /// [`RewardForm::kind`] of `form` (so a program that knows only the MLP refuses the others).
     pub kind: String,
     /// The task's short name (`hopper`), when the learner knew it.
@@ -191,7 +191,8 @@ pub struct RewardCard {
     /// Action size: the last `act_dim` inputs.
     pub act_dim: usize,
     /// Layer widths, input `[s; a]` first, output 1 (of the MLP, or of the critic Q for
-    /// [`RewardForm::SoftQ`]); for [`RewardForm::PolicyRatio`] `[obs_dim, K, 2 act_dim]`.
+    /// [`RewardForm::SoftQ`]); input `obs_dim` for [`RewardForm::StateMlp`]; for
+    /// [`RewardForm::PolicyRatio`] `[obs_dim, K, 2 act_dim]`.
     pub sizes: Vec<usize>,
     /// What the networks compute and the form's constants; absent (the MLP) in older cards.
     #[serde(default, skip_serializing_if = "is_mlp")]
@@ -340,6 +341,7 @@ impl RewardModel {
         let (sizes, form) = match &nets {
             RewardNets::Mlp(net) => (net.sizes(), RewardForm::Mlp),
             RewardNets::BoundedMlp(b) => (b.net.sizes(), RewardForm::BoundedMlp { bound: b.bound as f64 }),
+            RewardNets::StateMlp(r) => (r.net.sizes(), RewardForm::StateMlp { of: r.of }),
             RewardNets::SoftQ(q) => (
                 q.critic.sizes(),
                 RewardForm::SoftQ {
@@ -400,15 +402,17 @@ impl RewardModel {
     }
 
     /// r_θ for each column of `state_actions` (`(obs_dim + act_dim) × n`), raw, for a reward of
-    /// (s, a) alone (every form but [`RewardForm::SoftQ`]).
+    /// (s, a) alone (every form but [`RewardForm::SoftQ`] and a [`RewardForm::StateMlp`] of s').
     ///
     /// # Panics
-    /// For a [`RewardForm::SoftQ`] reward, which needs s' too: use
-    /// [`RewardModel::evaluate_transitions`] (a programmer error).
+    /// For a reward that needs s' too: use [`RewardModel::evaluate_transitions`] (a programmer error).
     pub fn evaluate(&mut self, state_actions: &DMatrix<f32>) -> DMatrix<f32> {
         match &self.nets {
             RewardNets::SoftQ(_) => {
                 panic!("RewardModel::evaluate: an IQ-Learn reward needs s'; use evaluate_transitions")
+            }
+            RewardNets::StateMlp(r) if r.of == StateInput::NextState => {
+                panic!("RewardModel::evaluate: a reward of s' needs s'; use evaluate_transitions")
             }
             _ => {
                 let next = DMatrix::zeros(0, state_actions.ncols());
@@ -418,11 +422,12 @@ impl RewardModel {
     }
 
     /// r_θ for each transition, raw: column j of `state_actions` is `[s; a]`, of `next_obs` s'
-    /// (ignored, and may have 0 rows, for a reward of (s, a) alone).
+    /// (ignored, and may have 0 rows, for a reward of (s, a) or s alone).
     pub fn evaluate_transitions(&mut self, state_actions: &DMatrix<f32>, next_obs: &DMatrix<f32>) -> DMatrix<f32> {
         match &self.nets {
             RewardNets::Mlp(net) => net.forward(state_actions, &mut self.tape).clone(),
             RewardNets::BoundedMlp(b) => b.evaluate(state_actions, &mut self.tape),
+            RewardNets::StateMlp(r) => r.evaluate(state_actions, next_obs, &mut self.tape),
             RewardNets::SoftQ(q) => {
                 DMatrix::from_row_slice(1, state_actions.ncols(), &q.evaluate(state_actions, next_obs))
             }
@@ -435,6 +440,7 @@ impl RewardModel {
         match &self.nets {
             RewardNets::Mlp(net) => with_prefix("reward", net.named_tensors()),
             RewardNets::BoundedMlp(b) => with_prefix("reward", b.net.named_tensors()),
+            RewardNets::StateMlp(r) => with_prefix("reward", r.net.named_tensors()),
             RewardNets::SoftQ(q) => {
                 let mut out = with_prefix("critic", q.critic.named_tensors());
                 out.extend(with_prefix("actor", q.actor.named_tensors()));
@@ -637,6 +643,12 @@ impl RewardModel {
                 }
                 RewardNets::BoundedMlp(BoundedMlp { net: mlp(&card.sizes, "reward")?, bound: *bound as f32 })
             }
+            RewardForm::StateMlp { of } => {
+                if card.sizes.first() != Some(&o) || card.sizes.last() != Some(&1) {
+                    return Err(invalid(format!("field `sizes` {:?} does not fit obs_dim → 1", card.sizes)));
+                }
+                RewardNets::StateMlp(StateMlp { net: mlp(&card.sizes, "reward")?, of: *of })
+            }
             RewardForm::SoftQ { gamma, alpha, samples, noise_seed, actor_sizes, log_std_min, log_std_max } => {
                 if !critic_sizes_fit {
                     return Err(invalid(format!(
@@ -781,6 +793,13 @@ impl RewardSource for RewardModel {
                 add(&[b.bound]);
                 "BiCQL-ML bounded reward"
             }
+            RewardNets::StateMlp(r) => {
+                r.net.params().for_each(&mut add);
+                match r.of {
+                    StateInput::State => "BiCQL-ML reward of the state",
+                    StateInput::NextState => "BiCQL-ML reward of the next state",
+                }
+            }
             RewardNets::SoftQ(q) => {
                 q.critic.params().chain(q.actor.params()).for_each(&mut add);
                 add(q.noise.as_slice());
@@ -815,8 +834,11 @@ impl RewardSource for RewardModel {
 
     fn reward(&mut self, obs: &[f64], action: &[f64], next_obs: &[f64], _env_reward: f64) -> f64 {
         let x = DMatrix::from_iterator(obs.len() + action.len(), 1, obs.iter().chain(action).map(|&v| v as f32));
-        let next = match self.nets {
+        let next = match &self.nets {
             RewardNets::SoftQ(_) => DMatrix::from_iterator(next_obs.len(), 1, next_obs.iter().map(|&v| v as f32)),
+            RewardNets::StateMlp(r) if r.of == StateInput::NextState => {
+                DMatrix::from_iterator(next_obs.len(), 1, next_obs.iter().map(|&v| v as f32))
+            }
             _ => DMatrix::zeros(0, 1),
         };
         let raw = crate::nn::serial(|| self.evaluate_transitions(&x, &next))[0] as f64;

@@ -4,6 +4,8 @@
 //!   field `form` existed).
 //! * [`RewardForm::BoundedMlp`]: r(s, a) = R·tanh(f(s, a)/R) of an MLP f, bounded in (−R, R)
 //!   (BiCQL-ML with `reward_bound`, docs/reward-robustness.md lever 3).
+//! * [`RewardForm::StateMlp`]: r(s) or r(s') — an MLP of one state alone, the one the transition
+//!   starts from or the one it reaches (BiCQL-ML with `reward_inputs`).
 //! * [`RewardForm::SoftQ`]: the implicit reward of an inverse soft-Q learner (IQ-Learn),
 //!   ```text
 //!   r(s, a, s') = Q(s, a) − γ V^π(s'),   V^π(s') = 1/M Σ_m [ Q(s', a'_m) − α log π(a'_m | s') ]
@@ -39,6 +41,11 @@ pub enum RewardForm {
     BoundedMlp {
         /// R, the bound (positive).
         bound: f64,
+    },
+    /// r(s) or r(s'): one MLP on a state alone, the card's `sizes` (`[obs_dim, …, 1]`).
+    StateMlp {
+        /// Which state of the transition the MLP reads.
+        of: StateInput,
     },
     /// r(s, a, s') = Q(s, a) − γ V^π(s') (IQ-Learn's implicit reward).
     SoftQ {
@@ -76,6 +83,7 @@ impl RewardForm {
         match self {
             RewardForm::Mlp => "bicql_reward_mlp",
             RewardForm::BoundedMlp { .. } => "bicql_reward_bounded_mlp",
+            RewardForm::StateMlp { .. } => "bicql_reward_state_mlp",
             RewardForm::SoftQ { .. } => "bicql_reward_soft_q",
             RewardForm::PolicyRatio { .. } => "bicql_reward_policy_ratio",
         }
@@ -89,10 +97,63 @@ pub enum RewardNets {
     Mlp(Mlp),
     /// R·tanh(f(s, a)/R).
     BoundedMlp(BoundedMlp),
+    /// r(s) or r(s').
+    StateMlp(StateMlp),
     /// Q and π of an inverse soft-Q learner.
     SoftQ(SoftQReward),
     /// A stationary policy and its prior.
     PolicyRatio(StationaryPolicy),
+}
+
+/// Which state of a transition (s, a, s') a state-only reward reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateInput {
+    /// s, the state the transition starts from: r(s) pays a state whatever is done in it.
+    State,
+    /// s', the state it reaches: r(s') pays an action by where it leads.
+    NextState,
+}
+
+/// A reward of one state alone ([`RewardForm::StateMlp`]): an MLP on s or on s'.
+///
+/// ```
+/// use bicql_core::nn::{Activation, Init, Mlp};
+/// use bicql_core::reward::{StateInput, StateMlp};
+/// use nalgebra::DMatrix;
+/// let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+/// let net = Mlp::new(&[2, 8, 1], Activation::Relu, Activation::Identity, Init::XavierUniform, &mut rng).unwrap();
+/// let reward = StateMlp { net, of: StateInput::NextState };
+/// let state_actions = DMatrix::from_column_slice(3, 2, &[0.1, 0.2, -1.0, 0.1, 0.2, 1.0]); // [s; a], two actions
+/// let next_obs = DMatrix::from_column_slice(2, 2, &[0.5, 0.5, 0.5, 0.5]);
+/// let r = reward.evaluate(&state_actions, &next_obs, &mut Default::default());
+/// assert_eq!(r[0], r[1]); // the same s' pays the same, whatever the action
+/// ```
+#[derive(Debug, Clone)]
+pub struct StateMlp {
+    /// r: a state → 1, linear output.
+    pub net: Mlp,
+    /// Which state it reads.
+    pub of: StateInput,
+}
+
+impl StateMlp {
+    /// r for each transition: column j of `state_actions` is `[s; a]`, of `next_obs` s' (which may
+    /// have 0 rows for a reward of s).
+    ///
+    /// # Panics
+    /// For a reward of s' given no s' (a programmer error: [`crate::reward::RewardModel`] always
+    /// passes it).
+    pub fn evaluate(&self, state_actions: &DMatrix<f32>, next_obs: &DMatrix<f32>, tape: &mut MlpTape) -> DMatrix<f32> {
+        let o = self.net.sizes()[0];
+        match self.of {
+            StateInput::State => self.net.forward(&state_actions.rows(0, o).into_owned(), tape).clone(),
+            StateInput::NextState => {
+                assert_eq!(next_obs.nrows(), o, "a reward of s' needs the transitions' next states");
+                self.net.forward(next_obs, tape).clone()
+            }
+        }
+    }
 }
 
 /// A reward bounded in (−R, R): r = R·tanh(f/R) of an MLP f ([`RewardForm::BoundedMlp`]). Near
