@@ -1253,3 +1253,64 @@ fn reach_reads_the_budget_rule_off_true_reward_runs() {
     assert!(stderr(&out).contains("field `task`") && stderr(&out).contains("Walker2d-v4"), "{}", stderr(&out));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_reward_of_the_next_state_is_learned_audited_regated_and_optimised_from_the_command_line() {
+    let dir = scratch("state-reward");
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    let data = dir.join("demos.hdf5");
+    let out = bicql(&["dataset", "--task", "hopper", "--episodes", "1", "--out", &p(&data)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // Refused beside an option of [s; a], naming the field and the file.
+    let bad = dir.join("bad.json");
+    std::fs::write(&bad, r#"{"reward_inputs": "next_state", "reward_alternatives": 2}"#).unwrap();
+    let out = bicql(&["irl", "--data", &p(&data), "--out", &p(&dir.join("bad")), "--config", &p(&bad), "--quiet"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("reward_alternatives") && stderr(&out).contains("reward_inputs"), "{}", stderr(&out));
+    let tiny = dir.join("irl.json");
+    std::fs::write(
+        &tiny,
+        r#"{"outer_iterations": 2, "q_steps": 30, "reward_steps": 10, "hidden": [16, 16], "batch_size": 32,
+            "reward_selection": {"kind": "last"}, "reward_inputs": "next_state",
+            "support_gate": {"features": "states", "width": 3.0, "occupancy": true}}"#,
+    )
+    .unwrap();
+    let run = dir.join("irl");
+    let out = bicql(&["irl", "--data", &p(&data), "--out", &p(&run), "--config", &p(&tiny), "--quiet"]);
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    let reward = run.join("reward");
+    let card: serde_json::Value = serde_json::from_slice(&std::fs::read(reward.join("reward.json")).unwrap()).unwrap();
+    assert_eq!((card["kind"].as_str(), &card["form"]["of"]), (Some("bicql_reward_state_mlp"), &"next_state".into()));
+    assert_eq!(card["sizes"][0], 11, "{card}");
+    // The audit and `bicql gate` read it as any reward; SAC is paid it and names it.
+    let out = bicql(&["audit", "--reward", &p(&reward), "--episodes", "1", "--no-kept", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let audit: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert!(audit["sets"].as_array().unwrap().iter().all(|s| s["learned_return"].as_f64().unwrap().is_finite()));
+    let regated = dir.join("regated");
+    let out = bicql(&["gate", "--reward", &p(&reward), "--data", &p(&data), "--width", "2", "--out", &p(&regated)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let sac_config = dir.join("sac.json");
+    std::fs::write(
+        &sac_config,
+        r#"{"total_steps": 300, "learning_starts": 200, "batch_size": 32, "hidden": [16, 16], "eval_every": 0}"#,
+    )
+    .unwrap();
+    let sac = dir.join("sac");
+    let out = bicql(&[
+        "sac",
+        "--task",
+        "hopper",
+        "--quiet",
+        "--config",
+        &p(&sac_config),
+        "--reward",
+        &p(&regated),
+        "--out",
+        &p(&sac),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let config = std::fs::read_to_string(sac.join("config.json")).unwrap();
+    assert!(config.contains("BiCQL-ML reward of the next state"), "{config}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
