@@ -169,6 +169,15 @@ fn scratch(name: &str) -> PathBuf {
     dir
 }
 
+/// A fresh scratch folder holding `demos.hdf5`: one Hopper expert episode (`bicql dataset`'s defaults).
+fn scratch_with_demonstrations(name: &str) -> (PathBuf, PathBuf) {
+    let dir = scratch(name);
+    let data = dir.join("demos.hdf5");
+    let out = bicql(&["dataset", "--task", "hopper", "--episodes", "1", "--out", data.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    (dir, data)
+}
+
 #[test]
 fn sac_killed_with_sigkill_resumes_to_the_same_result() {
     let dir = scratch("sac-kill");
@@ -713,11 +722,8 @@ fn an_installed_binary_finds_the_shipped_policies_without_the_checkout() {
 
 #[test]
 fn irl_audit_writes_one_row_per_outer_iteration() {
-    let dir = scratch("irl-audit");
+    let (dir, data) = scratch_with_demonstrations("irl-audit");
     let p = |x: &PathBuf| x.to_str().unwrap().to_string();
-    let data = dir.join("demos.hdf5");
-    let out = bicql(&["dataset", "--task", "hopper", "--episodes", "1", "--out", &p(&data)]);
-    assert!(out.status.success(), "{}", stderr(&out));
     let tiny = dir.join("irl.json");
     std::fs::write(
         &tiny,
@@ -1256,11 +1262,8 @@ fn reach_reads_the_budget_rule_off_true_reward_runs() {
 
 #[test]
 fn a_reward_of_the_next_state_is_learned_audited_regated_and_optimised_from_the_command_line() {
-    let dir = scratch("state-reward");
+    let (dir, data) = scratch_with_demonstrations("state-reward");
     let p = |x: &PathBuf| x.to_str().unwrap().to_string();
-    let data = dir.join("demos.hdf5");
-    let out = bicql(&["dataset", "--task", "hopper", "--episodes", "1", "--out", &p(&data)]);
-    assert!(out.status.success(), "{}", stderr(&out));
     // Refused beside an option of [s; a], naming the field and the file.
     let bad = dir.join("bad.json");
     std::fs::write(&bad, r#"{"reward_inputs": "next_state", "reward_alternatives": 2}"#).unwrap();
