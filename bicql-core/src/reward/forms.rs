@@ -145,7 +145,7 @@ impl StateMlp {
     /// For a reward of s' given no s' (a programmer error: [`crate::reward::RewardModel`] always
     /// passes it).
     pub fn evaluate(&self, state_actions: &DMatrix<f32>, next_obs: &DMatrix<f32>, tape: &mut MlpTape) -> DMatrix<f32> {
-        let o = self.net.sizes()[0];
+        let o = self.net.input_dim();
         match self.of {
             StateInput::State => self.net.forward(&state_actions.rows(0, o).into_owned(), tape).clone(),
             StateInput::NextState => {
