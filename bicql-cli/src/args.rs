@@ -37,5 +37,7 @@ pub fn reward_and_data(
         model.card.obs_dim,
         model.card.act_dim
     );
+    // Every number finite, and some transitions at all (a NaN would be paid as NaN, silently).
+    dataset.check(data, None)?;
     Ok((model, dataset))
 }

@@ -38,9 +38,9 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
         Some(dir) => dir.clone(),
         None => bicql_core::assets::policies_dir(args.task)?,
     };
-    let expert = Policy::load(&dir.join("expert"))?;
+    let expert = Policy::load_for(&dir.join("expert"), args.task)?;
     let medium = match args.kind {
-        DatasetKind::Mixed => Some(Policy::load(&dir.join("medium"))?),
+        DatasetKind::Mixed => Some(Policy::load_for(&dir.join("medium"), args.task)?),
         DatasetKind::Expert | DatasetKind::Scripted => None,
     };
     let behaviours = args.kind.behaviours(&expert, medium.as_ref()).map_err(anyhow::Error::msg)?;

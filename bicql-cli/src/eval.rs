@@ -38,21 +38,11 @@ pub struct EvalArgs {
 
 pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
-    let policy = Policy::load(&args.policy)?;
     let task = match args.task {
         Some(t) => t,
-        None => policy.card.task.parse()?,
+        None => Policy::load(&args.policy)?.card.task.parse()?,
     };
-    anyhow::ensure!(
-        policy.card.obs_dim == task.observation_dim() && policy.card.act_dim == task.action_dim(),
-        "{}: the policy takes {} observations and gives {} actions, but {} has {} and {}",
-        args.policy.display(),
-        policy.card.obs_dim,
-        policy.card.act_dim,
-        task.gym_id(),
-        task.observation_dim(),
-        task.action_dim()
-    );
+    let policy = Policy::load_for(&args.policy, task)?;
     if !args.reward.is_empty() {
         return with_learned_reward(&args, &policy, task);
     }

@@ -173,7 +173,9 @@ pub fn run(args: SacArgs) -> anyhow::Result<ExitCode> {
                  --demonstration-share F (or set demonstration_share in --config)",
                 path.display()
             );
-            Some((path.display().to_string(), Dataset::read_hdf5(path)?))
+            let data = Dataset::read_hdf5(path)?;
+            data.check(path, Some(args.task))?;
+            Some((path.display().to_string(), data))
         }
     };
     let demonstrations = data.as_ref().map(|(name, data)| Demonstrations { data, name });

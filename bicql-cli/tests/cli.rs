@@ -1317,3 +1317,125 @@ fn a_reward_of_the_next_state_is_learned_audited_regated_and_optimised_from_the_
     assert!(config.contains("BiCQL-ML reward of the next state"), "{config}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The JSON of a run's latest checkpoint (`checkpoints/LATEST` → `state.json`), edited by `edit`.
+fn edit_latest_checkpoint(run: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
+    let latest = std::fs::read_to_string(run.join("checkpoints/LATEST")).unwrap();
+    let path = run.join("checkpoints").join(latest.trim()).join("state.json");
+    let mut state: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    edit(&mut state);
+    std::fs::write(&path, serde_json::to_vec(&state).unwrap()).unwrap();
+}
+
+/// Bad input ends with exit 1 and an error naming what is wrong, never a panic (exit 101) or an abort.
+fn refused(out: &Output, says: &[&str]) {
+    let err = stderr(out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    for s in says {
+        assert!(err.contains(s), "expected {s:?} in: {err}");
+    }
+}
+
+#[test]
+fn damaged_or_mismatched_inputs_are_errors_that_name_them_never_panics() {
+    let (dir, data) = scratch_with_demonstrations("damaged");
+    let p = |x: &Path| x.to_str().unwrap().to_string();
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let ant = root.join("assets/policies/ant");
+
+    // Another task's policies, for data or for a check of shipped experts.
+    let out = bicql(&[
+        "dataset",
+        "--task",
+        "hopper",
+        "--episodes",
+        "1",
+        "--policies",
+        &p(&ant),
+        "--out",
+        &p(&dir.join("x.hdf5")),
+    ]);
+    refused(&out, &["ant/expert", "takes 27 observations", "Hopper-v4 has 11"]);
+    let out = bicql(&["experts", "--check", &p(&ant), "--task", "hopper", "--episodes", "1"]);
+    refused(&out, &["takes 27 observations"]);
+
+    // A policy card whose sizes its weights file does not hold (here: a hidden width of 2^40).
+    let policy = dir.join("policy");
+    std::fs::create_dir_all(&policy).unwrap();
+    let expert = root.join("assets/policies/hopper/expert");
+    std::fs::copy(expert.join("policy.safetensors"), policy.join("policy.safetensors")).unwrap();
+    let mut card: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(expert.join("policy.json")).unwrap()).unwrap();
+    card["sizes"] = serde_json::json!([11, 1u64 << 40, 256, 6]);
+    std::fs::write(policy.join("policy.json"), serde_json::to_vec(&card).unwrap()).unwrap();
+    refused(&bicql(&["eval", "--policy", &p(&policy), "--episodes", "1"]), &["policy.safetensors", "layers.0.weight"]);
+
+    // A NaN in the data a reward is paid on.
+    let reward = root.join("docs/results/hopper-10traj-default-gated-seed0/reward");
+    let mut nan = bicql_core::dataset::Dataset::read_hdf5(&data).unwrap();
+    nan.observations[5] = f32::NAN;
+    let nan_path = dir.join("nan.hdf5");
+    nan.write_hdf5(&nan_path).unwrap();
+    refused(
+        &bicql(&["paid", "--reward", &p(&reward), "--data", &p(&nan_path)]),
+        &["nan.hdf5", "`observations`", "NaN"],
+    );
+
+    // A SAC checkpoint whose saved observation does not fit the task.
+    let sac_config = dir.join("sac.json");
+    std::fs::write(
+        &sac_config,
+        r#"{"total_steps": 60, "learning_starts": 10, "batch_size": 4, "hidden": [8], "eval_every": 0,
+            "checkpoint_every": 20, "log_every": 10, "buffer_size": 100}"#,
+    )
+    .unwrap();
+    let sac = dir.join("sac");
+    let out = bicql(&[
+        "sac",
+        "--task",
+        "hopper",
+        "--quiet",
+        "--config",
+        &p(&sac_config),
+        "--stop-at",
+        "40",
+        "--out",
+        &p(&sac),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    edit_latest_checkpoint(&sac, |s| s["obs"] = serde_json::json!([0.0, 1.0, 2.0]));
+    refused(&bicql(&["sac", "--task", "hopper", "--quiet", "--resume", "--out", &p(&sac)]), &["`obs`", "damaged"]);
+
+    // A BiCQL-ML checkpoint whose history does not match its iteration.
+    let irl_config = dir.join("irl.json");
+    std::fs::write(
+        &irl_config,
+        r#"{"outer_iterations": 3, "q_steps": 2, "reward_steps": 2, "hidden": [8], "batch_size": 8, "num_samples": 2}"#,
+    )
+    .unwrap();
+    let irl = dir.join("irl");
+    let out = bicql(&["irl", "--quiet", "--data", &p(&data), "--config", &p(&irl_config), "--out", &p(&irl)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    edit_latest_checkpoint(&irl, |s| {
+        s["history"].as_array_mut().unwrap().pop();
+    });
+    refused(&bicql(&["irl", "--quiet", "--data", &p(&data), "--resume", "--out", &p(&irl)]), &["history", "damaged"]);
+
+    // A proposal too wide to draw from, and a sweep of more seeds than any sweep runs.
+    std::fs::write(&irl_config, r#"{"proposal": {"kind": "mixture", "gaussian_share": 0.5, "std": 1e300}}"#).unwrap();
+    let out =
+        bicql(&["irl", "--quiet", "--data", &p(&data), "--config", &p(&irl_config), "--out", &p(&dir.join("wide"))]);
+    refused(&out, &["proposal.std"]);
+    let spec = dir.join("huge.toml");
+    std::fs::write(
+        &spec,
+        "tasks = [\"hopper\"]\ntrajectories = [1]\nseeds = 100000000000000\nmethods = [\"bicql-gated\"]\n",
+    )
+    .unwrap();
+    refused(
+        &bicql(&["sweep", &p(&spec), "--out", &p(&dir.join("sweep")), "--slurm", "--dry-run"]),
+        &["huge.toml", "seeds"],
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

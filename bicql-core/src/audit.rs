@@ -175,18 +175,7 @@ pub fn standard_bank(
     extra: &[(String, PathBuf)],
 ) -> Result<Vec<BehaviourSet>, AuditError> {
     let load = |dir: PathBuf| -> Result<(Policy, String), AuditError> {
-        let policy = Policy::load(&dir)?;
-        if (policy.card.obs_dim, policy.card.act_dim) != (task.observation_dim(), task.action_dim()) {
-            return Err(AuditError::Bank(format!(
-                "{}: the policy takes {} observations and gives {} actions, but {} has {} and {}",
-                dir.display(),
-                policy.card.obs_dim,
-                policy.card.act_dim,
-                task.gym_id(),
-                task.observation_dim(),
-                task.action_dim()
-            )));
-        }
+        let policy = Policy::load_for(&dir, task)?;
         Ok((policy, origin_of(&dir)))
     };
     let (expert, expert_origin) = load(policies.join("expert"))?;

@@ -672,6 +672,14 @@ impl BiCqlConfig {
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad("hidden", "needs at least one layer, each at least 1 wide");
         }
+        if let Some(adaptive) = self.adaptive_alpha {
+            if !(adaptive.lr.is_finite() && adaptive.lr > 0.0) {
+                return bad("adaptive_alpha.lr", "must be a positive number");
+            }
+            if !adaptive.target_gap.is_finite() {
+                return bad("adaptive_alpha.target_gap", "must be a finite number");
+            }
+        }
         if let TargetUpdate::Periodic { every: 0 } = self.target_update {
             return bad("target_update.every", "must be at least 1");
         }
@@ -1648,6 +1656,18 @@ pub fn learn(
             let refuse = |e: NnError| BiCqlError::Resume { dir: saved.dir.clone(), why: e.to_string() };
             learner.restore(&saved.tensors, saved.learner).map_err(refuse)?;
             let state = saved.state;
+            if state.history.len() != state.iteration || state.selected > state.iteration {
+                return Err(BiCqlError::Resume {
+                    dir: saved.dir.clone(),
+                    why: format!(
+                        "its state.json is damaged: `iteration` {} with {} rows of `history` and `selected` {}; \
+                         delete the run's checkpoints/ to start again",
+                        state.iteration,
+                        state.history.len(),
+                        state.selected
+                    ),
+                });
+            }
             // Rewrite the log from the checkpoint's history (rows after it were lost with the kill).
             let mut text = format!("{ITERATION_HEADER}\n");
             for s in &state.history {

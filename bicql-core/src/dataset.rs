@@ -350,7 +350,13 @@ impl Dataset {
             Ok((data, cols))
         };
         let (actions, act_dim) = rows_of("actions")?;
-        let (rewards, _) = rows_of("rewards")?;
+        let (rewards, reward_columns) = rows_of("rewards")?;
+        if reward_columns != 1 {
+            return Err(field(
+                "rewards",
+                format!("has {reward_columns} columns; it holds one reward per row (shape (N,) or (N, 1))"),
+            ));
+        }
         let (next_observations, next_dim) = rows_of("next_observations")?;
         if next_dim != obs_dim {
             return Err(field("next_observations", format!("has {next_dim} columns, the observations {obs_dim}")));
@@ -700,6 +706,19 @@ mod tests {
         drop(file);
         let err = Dataset::read_hdf5(&path).unwrap_err().to_string();
         assert!(err.contains("`actions` has 2 rows"), "{err}");
+        // Two rewards per row: a reward is one number per transition.
+        let file = hdf5::File::create(&path).unwrap();
+        for (name, cols) in [("observations", 2), ("actions", 1), ("rewards", 2), ("next_observations", 2)] {
+            let values = vec![0.0f32; 3 * cols];
+            file.new_dataset_builder()
+                .with_data(ndarray::ArrayView2::from_shape((3, cols), &values).unwrap())
+                .create(name)
+                .unwrap();
+        }
+        file.new_dataset_builder().with_data(&[false; 3]).create("terminals").unwrap();
+        drop(file);
+        let err = Dataset::read_hdf5(&path).unwrap_err().to_string();
+        assert!(err.contains("`rewards` has 2 columns"), "{err}");
         std::fs::remove_file(&path).unwrap();
     }
 }

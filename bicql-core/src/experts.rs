@@ -155,7 +155,7 @@ pub fn worst_block(blocks: &[BlockReturn]) -> f64 {
 pub fn check(dir: &Path, task: Task, episodes: usize) -> Result<(ShippedReturns, [Vec<BlockReturn>; 2]), ExpertsError> {
     let returns = load_returns(dir)?;
     let measure = |name: &str| -> Result<Vec<BlockReturn>, ExpertsError> {
-        let policy = Policy::load(&dir.join(name))?;
+        let policy = Policy::load_for(&dir.join(name), task)?;
         Ok(seed_blocks(&policy, task, episodes, SEED_BLOCKS, SHIP_SEED_BASE)?)
     };
     let blocks = [measure(&returns.expert.path)?, measure(&returns.medium.path)?];
@@ -246,7 +246,7 @@ pub fn ship(
     let mut best: Option<(&Snapshot, f64)> = None;
     let mut selection = Vec::new();
     for candidate in ranked.into_iter().take(EXPERT_CANDIDATES) {
-        let policy = Policy::load(&candidate.dir)?;
+        let policy = Policy::load_for(&candidate.dir, task)?;
         let blocks = seed_blocks(&policy, task, SELECTION_EPISODES, SELECTION_BLOCKS, SELECTION_SEED_BASE)?;
         let worst = worst_block(&blocks);
         if best.is_none_or(|(_, m)| worst > m) {
@@ -255,7 +255,7 @@ pub fn ship(
         selection.push(SelectionCandidate { env_steps: candidate.step, training_eval: candidate.eval, blocks });
     }
     let best = best.expect("not empty").0;
-    let expert = Policy::load(&best.dir)?;
+    let expert = Policy::load_for(&best.dir, task)?;
     // Block 0 of the shipped blocks is the shipping measurement itself.
     let expert_blocks = seed_blocks(&expert, task, episodes, SEED_BLOCKS, SHIP_SEED_BASE)?;
     let random = ReturnSummary::of(&random_policy_episodes(task, episodes, SHIP_SEED_BASE)?);
@@ -265,7 +265,7 @@ pub fn ship(
         .filter(|s| s.step <= best.step)
         .min_by(|a, b| (a.eval - target).abs().total_cmp(&(b.eval - target).abs()))
         .expect("the best snapshot itself qualifies");
-    let medium = Policy::load(&medium_snap.dir)?;
+    let medium = Policy::load_for(&medium_snap.dir, task)?;
     let medium_blocks = seed_blocks(&medium, task, episodes, SEED_BLOCKS, SHIP_SEED_BASE)?;
     expert.save(&out.join("expert"))?;
     medium.save(&out.join("medium"))?;

@@ -116,6 +116,16 @@ impl IqLearnConfig {
         if self.steps == 0 || self.batch_size == 0 || self.eval_episodes == 0 || self.reward_samples == 0 {
             return bad("steps, batch_size, eval_episodes and reward_samples", "must be at least 1".into());
         }
+        if self.reward_samples > crate::reward::MAX_SOFT_VALUE_SAMPLES {
+            return bad(
+                "reward_samples",
+                format!(
+                    "is {}; at most {} (a column of every reward evaluation each)",
+                    self.reward_samples,
+                    crate::reward::MAX_SOFT_VALUE_SAMPLES
+                ),
+            );
+        }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad("hidden", "must list at least one positive width".into());
         }

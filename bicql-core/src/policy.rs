@@ -9,8 +9,9 @@
 
 use crate::nn::{strip_prefix, with_prefix, Activation, Init, Mlp, MlpTape, NnError, SquashedGaussian};
 use crate::store::{self, StoreError};
+use bicql_envs::Task;
 use nalgebra::DMatrix;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -68,7 +69,7 @@ pub enum PolicyError {
     },
     /// The weights file's tensors do not fit the network the card describes (a tensor missing
     /// or of another shape).
-    #[error("{path}: {source}")]
+    #[error("{path}: the weights do not fit the card's `sizes`")]
     Weights {
         /// The weights file (`policy.safetensors`).
         path: PathBuf,
@@ -138,6 +139,36 @@ impl Policy {
         store::write_json(&dir.join(CARD_FILE), &self.card)
     }
 
+    /// [`Policy::load`], then checks that the policy acts on `task`: it takes the task's
+    /// observations and gives its actions (a policy of another task is an error naming both sizes,
+    /// never a network run on inputs of the wrong width).
+    ///
+    /// ```
+    /// use bicql_core::policy::Policy;
+    /// use bicql_envs::Task;
+    /// use std::path::Path;
+    /// let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/policies/hopper/expert");
+    /// assert!(Policy::load_for(&dir, Task::Hopper).is_ok());
+    /// let err = Policy::load_for(&dir, Task::Ant).unwrap_err().to_string();
+    /// assert!(err.contains("takes 11 observations"), "{err}");
+    /// ```
+    pub fn load_for(path: &Path, task: Task) -> Result<Policy, PolicyError> {
+        let policy = Policy::load(path)?;
+        let (o, a) = (policy.card.obs_dim, policy.card.act_dim);
+        if (o, a) != (task.observation_dim(), task.action_dim()) {
+            return Err(PolicyError::Invalid {
+                path: path.to_path_buf(),
+                message: format!(
+                    "the policy takes {o} observations and gives {a} actions, but {} has {} and {}",
+                    task.gym_id(),
+                    task.observation_dim(),
+                    task.action_dim()
+                ),
+            });
+        }
+        Ok(policy)
+    }
+
     /// Loads a policy folder (or the path of its `policy.safetensors` or `policy.json`). A card
     /// with an `obs_normalization` is refused ([`PolicyCard::obs_normalization`]).
     pub fn load(path: &Path) -> Result<Policy, PolicyError> {
@@ -171,12 +202,14 @@ impl Policy {
         }
         let weights_path = dir.join(WEIGHTS_FILE);
         let (tensors, _) = store::load_tensors(&weights_path)?;
-        // Shapes come from the card; every value is then overwritten by the file.
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        let mut net = Mlp::new(&card.sizes, card.hidden_activation, Activation::Identity, Init::TorchDefault, &mut rng)
-            .map_err(|e| invalid(e.to_string()))?;
-        net.load_named_tensors(&strip_prefix("actor", &tensors))
-            .map_err(|source| PolicyError::Weights { path: weights_path.clone(), source })?;
+        // The card's sizes are checked against the file's tensors before any network is made.
+        let net = Mlp::from_named_tensors(
+            &card.sizes,
+            card.hidden_activation,
+            Activation::Identity,
+            &strip_prefix("actor", &tensors),
+        )
+        .map_err(|source| PolicyError::Weights { path: weights_path.clone(), source })?;
         let head =
             SquashedGaussian { action_dim: card.act_dim, log_std_min: card.log_std_min, log_std_max: card.log_std_max };
         Ok(Policy { net, head, card })
@@ -186,6 +219,7 @@ impl Policy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
 
     #[test]
     fn save_and_load_round_trip() {
@@ -208,6 +242,14 @@ mod tests {
         store::write_json(&dir.join(CARD_FILE), &card).unwrap();
         let err = Policy::load(&dir).unwrap_err().to_string();
         assert!(err.contains("policy.json") && err.contains("sizes"), "{err}");
+        // A card whose sizes its weights file does not hold is refused before a network of those sizes
+        // is made (a hidden width of 2^40 would otherwise ask for terabytes).
+        let mut card = policy.card.clone();
+        card.sizes = vec![11, 1 << 40, 6];
+        store::write_json(&dir.join(CARD_FILE), &card).unwrap();
+        let err = Policy::load(&dir).unwrap_err();
+        assert!(matches!(err, PolicyError::Weights { .. }), "{err:?}");
+        assert!(err.to_string().contains("policy.safetensors"), "{err}");
         // So is one whose observation normalisation nothing would apply.
         let mut card = policy.card.clone();
         card.obs_normalization = Some((vec![0.0; 11], vec![1.0; 11]));

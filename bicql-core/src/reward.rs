@@ -25,19 +25,21 @@ pub mod forms;
 pub use forms::{BoundedMlp, RewardForm, RewardNets, SoftQReward, StateInput, StateMlp, StationaryPolicy};
 
 use crate::dataset::Dataset;
-use crate::nn::{strip_prefix, with_prefix, Activation, Init, Mlp, MlpTape, NamedTensor, NnError, SquashedGaussian};
+use crate::nn::{strip_prefix, with_prefix, Activation, Mlp, MlpTape, NamedTensor, NnError, SquashedGaussian};
 use crate::replay_buffer::{Batch, ReplayBuffer};
 use crate::shaping::{PotentialShaping, ShapingCard};
 use crate::stats::mean_std;
 use crate::store::{self, StoreError};
 use crate::support::{Support, SupportCard, SupportFeatures};
 use nalgebra::DMatrix;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
+
+/// The most action samples a soft-Q reward's V^π(s') may take ([`RewardForm::SoftQ`]'s `samples`; IQ-Learn
+/// exports 10): each sample is a column of every reward evaluation, so a card asking for more is refused.
+pub const MAX_SOFT_VALUE_SAMPLES: usize = 10_000;
 
 /// A reward for transitions `(s, a, s')`.
 pub trait RewardSource: Send {
@@ -619,12 +621,15 @@ impl RewardModel {
         let weights = dir.join("reward.safetensors");
         let (tensors, _) = store::load_tensors(&weights)?;
         let bad_weights = |message: String| RewardError::Invalid { path: weights.clone(), message };
+        // The card's sizes are checked against the file's tensors before any network is made.
         let mlp = |sizes: &[usize], prefix: &str| -> Result<Mlp, RewardError> {
-            let mut rng = ChaCha8Rng::seed_from_u64(0);
-            let mut net = Mlp::new(sizes, card.hidden_activation, Activation::Identity, Init::TorchDefault, &mut rng)
-                .map_err(|e| invalid(e.to_string()))?;
-            net.load_named_tensors(&strip_prefix(prefix, &tensors)).map_err(|e| bad_weights(e.to_string()))?;
-            Ok(net)
+            Mlp::from_named_tensors(
+                sizes,
+                card.hidden_activation,
+                Activation::Identity,
+                &strip_prefix(prefix, &tensors),
+            )
+            .map_err(|e| bad_weights(e.to_string()))
         };
         let critic_sizes_fit = card.sizes.first() == Some(&(o + a)) && card.sizes.last() == Some(&1);
         let nets = match &card.form {
@@ -665,12 +670,12 @@ impl RewardModel {
                     && *gamma < 1.0
                     && alpha.is_finite()
                     && *alpha >= 0.0
-                    && *samples >= 1
+                    && (1..=MAX_SOFT_VALUE_SAMPLES).contains(samples)
                     && log_std_min < log_std_max;
                 if !in_range {
                     return Err(invalid(format!(
                         "fields `form.gamma` {gamma} (in (0, 1)), `form.alpha` {alpha} (≥ 0), `form.samples` \
-                         {samples} (≥ 1) or the log-std range {log_std_min}..{log_std_max} are out of range"
+                         {samples} (1 to {MAX_SOFT_VALUE_SAMPLES}) or the log-std range {log_std_min}..{log_std_max} are out of range"
                     )));
                 }
                 let head = SquashedGaussian { action_dim: a, log_std_min: *log_std_min, log_std_max: *log_std_max };

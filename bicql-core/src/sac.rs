@@ -1508,6 +1508,16 @@ fn restore(
     if state.task != task {
         return Err(refuse(format!("it is a run of {}, not {}", state.task.gym_id(), task.gym_id())));
     }
+    let obs_dim = env.spec().observation_space.dim();
+    if state.obs.len() != obs_dim || state.obs.iter().any(|x| !x.is_finite()) {
+        return Err(refuse(format!(
+            "its state.json field `obs` holds {} values (finite: {}), but {} observes {obs_dim}; the checkpoint \
+             is damaged: delete the run's checkpoints/ to start again",
+            state.obs.len(),
+            state.obs.iter().all(|x| x.is_finite()),
+            task.gym_id()
+        )));
+    }
     learner.restore(&tensors, learned).map_err(|e| refuse(e.to_string()))?;
     // The buffer's states are as wide as the fresh one's (the absorbing indicator included).
     let (stored_dim, act_dim) = (buffer.obs_dim(), env.spec().action_space.dim());

@@ -45,7 +45,7 @@
 //! assert_eq!(shaping.shaping(&[1.0], &[1.0], true, 0.99), -shaping.potential(&[1.0]));
 //! ```
 
-use crate::nn::{serial, strip_prefix, with_prefix, Activation, Init, Mlp, MlpTape, NamedTensor};
+use crate::nn::{serial, strip_prefix, with_prefix, Activation, Mlp, MlpTape, NamedTensor};
 use crate::support::{Support, SupportCard, SupportFeatures};
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
@@ -121,10 +121,8 @@ impl CriticValue {
     /// The critic of a BiCQL-ML run (`q.safetensors`, tensors `q.*`) as a potential, with the
     /// constants of the reward it goes with.
     pub fn from_tensors(tensors: &[NamedTensor], card: CriticCard, act_dim: usize) -> Result<CriticValue, String> {
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let mut critic = Mlp::new(&card.sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng)
+        let critic = Mlp::from_named_tensors(&card.sizes, Activation::Relu, Activation::Identity, tensors)
             .map_err(|e| e.to_string())?;
-        critic.load_named_tensors(tensors).map_err(|e| e.to_string())?;
         CriticValue::new(critic, card, act_dim)
     }
 
@@ -285,6 +283,7 @@ impl PotentialShaping {
 #[allow(clippy::single_range_in_vec_init)]
 mod tests {
     use super::*;
+    use crate::nn::Init;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -28,6 +28,10 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+/// The widest Gaussian part a [`Proposal::Mixture`] may have, in action units: truncated to the box
+/// `[-1, 1]` it is nearly uniform there already, and its draws are made by rejection.
+pub const MAX_PROPOSAL_STD: f64 = 10.0;
+
 /// Where the `M` actions per state come from.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
@@ -58,8 +62,11 @@ impl Proposal {
                         "proposal.gaussian_share is {gaussian_share}; it must lie strictly between 0 and 1 (the uniform part keeps every action possible)"
                     ));
                 }
-                if !(std.is_finite() && std > 0.0) {
-                    return Err(format!("proposal.std is {std}; it must be a positive number"));
+                if !(std.is_finite() && std > 0.0 && std <= MAX_PROPOSAL_STD) {
+                    return Err(format!(
+                        "proposal.std is {std}; it must be a positive number at most {MAX_PROPOSAL_STD} (the box is \
+                         [-1, 1]: a wider Gaussian is the uniform part again, and is drawn by rejection)"
+                    ));
                 }
                 Ok(())
             }
@@ -166,8 +173,8 @@ fn normal_cdf(x: f64) -> f64 {
     0.5 * libm::erfc(-x / std::f64::consts::SQRT_2)
 }
 
-/// One draw of N(μ, σ) conditioned on [−1, 1], by rejection (μ lies in the box, so at least
-/// half of the draws are kept whatever σ is).
+/// One draw of N(μ, σ) conditioned on [−1, 1], by rejection. μ lies in the box, so for σ ≤ 1 at
+/// least a third of the draws are kept, and for σ up to [`MAX_PROPOSAL_STD`] about 8 % or more.
 fn truncated_normal(mu: f64, std: f64, rng: &mut impl Rng) -> f64 {
     loop {
         let z: f64 = rng.sample(StandardNormal);
@@ -223,6 +230,18 @@ mod tests {
         assert!(input.rows(0, 2).iter().all(|&x| x == 0.0), "the states go into every column");
         assert!(input.rows(2, d).iter().all(|&x| (-1.0..=1.0).contains(&x)), "actions stay in the box");
         (input, log_q)
+    }
+
+    #[test]
+    fn a_gaussian_part_too_wide_to_draw_by_rejection_is_refused() {
+        let wide = Proposal::Mixture { gaussian_share: 0.5, std: 1e300 };
+        let err = wide.validate().unwrap_err();
+        assert!(err.contains("proposal.std") && err.contains("at most"), "{err}");
+        // The widest allowed one still draws (about one draw in twelve is kept).
+        let widest = Proposal::Mixture { gaussian_share: 0.5, std: MAX_PROPOSAL_STD };
+        assert!(widest.validate().is_ok());
+        let (x, _) = draw(widest, &[1.0, -1.0, 0.0], 3, 8, 2);
+        assert!(x.iter().all(|v| v.is_finite()));
     }
 
     #[test]

@@ -194,7 +194,8 @@ impl Support {
         if scratch.is_empty() {
             return self.gate(x);
         }
-        let needed = self.capacity.map_or(1, |c| (1.0 / c).ceil() as usize + 1).min(scratch.len());
+        // (Saturating: a capacity of 1e-30 asks for every point, not for an overflow.)
+        let needed = self.capacity.map_or(1, |c| ((1.0 / c).ceil() as usize).saturating_add(1)).min(scratch.len());
         let by_distance = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
         scratch.select_nth_unstable_by(needed - 1, by_distance);
         scratch[..needed].sort_unstable_by(by_distance);
@@ -347,7 +348,13 @@ mod tests {
         assert_eq!(s.gate(&points[0]), 1.0);
         // Card round trip keeps the capacity.
         let (card, tensor) = s.to_parts();
-        assert_eq!(Support::from_parts(&card, &[tensor]).unwrap(), s);
+        assert_eq!(Support::from_parts(&card, std::slice::from_ref(&tensor)).unwrap(), s);
+        // A card's capacity so small that one step needs more points than there are (a damaged or
+        // hand-made card) couples the step to every point rather than overflowing the count.
+        let tiny = Support::from_parts(&SupportCard { capacity: Some(1e-30), ..card }, &[tensor]).unwrap();
+        let mut remaining = tiny.fresh_capacity();
+        let gate = tiny.coupled_gate(&points[0], &mut remaining, &mut scratch);
+        assert!((0.0..=1.0).contains(&gate), "{gate}");
     }
 
     #[test]

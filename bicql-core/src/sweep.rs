@@ -278,6 +278,9 @@ pub struct SweepSpec {
     pub overrides: Overrides,
 }
 
+/// The most seeds a `seeds = N` count may ask for (the paper's grid has 42).
+pub const MAX_SEED_COUNT: usize = 10_000;
+
 impl SweepSpec {
     /// Reads and checks a spec file.
     pub fn read(path: &Path) -> Result<SweepSpec, SweepError> {
@@ -295,7 +298,13 @@ impl SweepSpec {
         let bad = |message: String| SweepError::Spec { file: file.to_string(), message };
         let raw: RawSpec = toml::from_str(text).map_err(|e| bad(e.to_string().trim_end().to_string()))?;
         let seeds = match &raw.seeds {
-            toml::Value::Integer(n) if *n >= 1 => (0..*n as u64).collect(),
+            toml::Value::Integer(n) if (1..=MAX_SEED_COUNT as i64).contains(n) => (0..*n as u64).collect(),
+            toml::Value::Integer(n) if *n > MAX_SEED_COUNT as i64 => {
+                return Err(bad(format!(
+                    "seeds: {n} is more than a sweep runs ({MAX_SEED_COUNT} at most: each seed is a job per cell); \
+                     give fewer, or a list of the seeds you want"
+                )))
+            }
             toml::Value::Array(list) => list
                 .iter()
                 .map(|v| v.as_integer().filter(|s| *s >= 0).map(|s| s as u64))
@@ -1402,6 +1411,14 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("seeds"), "{e}");
+        // A count no sweep runs is refused before any list of that length is made.
+        let e = SweepSpec::parse(
+            "tasks = [\"hopper\"]\ntrajectories = [1]\nseeds = 100000000000000\nmethods = [\"bicql-gated\"]",
+            "s.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("seeds") && e.contains("10000"), "{e}");
     }
 
     #[test]

@@ -3,10 +3,11 @@
 //! Names follow PyTorch's `state_dict` style, `layers.{i}.weight` (shape `[out, in]`, row-major data as PyTorch
 //! and safetensors store it) and `layers.{i}.bias` (shape `[out]`), so a saved network reads the same in both.
 
-use super::dense::DenseGrads;
+use super::dense::{Dense, DenseGrads};
 use super::error::NnError;
 use super::mlp::{Mlp, MlpGrads};
-use nalgebra::DMatrix;
+use super::Activation;
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 /// One named tensor with row-major data (the safetensors/PyTorch convention).
@@ -63,30 +64,81 @@ impl Mlp {
     /// Overwrites the parameters with tensors of the same names and shapes (extra tensors are ignored, so one set
     /// can hold several networks under different names after [`with_prefix`]).
     pub fn load_named_tensors(&mut self, tensors: &[NamedTensor]) -> Result<(), NnError> {
-        let find = |name: &str, shape: &[usize]| -> Result<&NamedTensor, NnError> {
-            let t = tensors.iter().find(|t| t.name == name).ok_or_else(|| NnError::MissingTensor(name.into()))?;
-            if t.shape != shape || t.data.len() != shape.iter().product::<usize>() {
-                return Err(NnError::ShapeMismatch {
-                    name: name.into(),
-                    expected: shape.to_vec(),
-                    found: t.shape.clone(),
-                });
-            }
-            Ok(t)
-        };
         // Check everything before changing anything, so a failed load leaves the network as it was.
-        let mut found = Vec::with_capacity(self.layers.len());
-        for (i, l) in self.layers.iter().enumerate() {
-            let w = find(&format!("layers.{i}.weight"), &[l.fan_out(), l.fan_in()])?;
-            let b = find(&format!("layers.{i}.bias"), &[l.fan_out()])?;
-            found.push((w, b));
-        }
+        let shapes: Vec<(usize, usize)> = self.layers.iter().map(|l| (l.fan_in(), l.fan_out())).collect();
+        let found = find_layers(&shapes, tensors)?;
         for (l, (w, b)) in self.layers.iter_mut().zip(found) {
             l.weight = DMatrix::from_row_slice(l.fan_out(), l.fan_in(), &w.data);
             l.bias.as_mut_slice().copy_from_slice(&b.data);
         }
         Ok(())
     }
+
+    /// The network of layer widths `sizes` (input first) whose parameters are `tensors` (names and shapes as
+    /// [`Mlp::named_tensors`] writes them; extra tensors are ignored). Every tensor is checked against `sizes`
+    /// before anything is allocated, so a description whose sizes do not fit its weights file is an error, never
+    /// a network of the description's sizes.
+    ///
+    /// ```
+    /// use bicql_core::nn::{Activation, Init, Mlp};
+    /// use rand::SeedableRng;
+    /// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    /// let net = Mlp::new(&[3, 4, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap();
+    /// let saved = net.named_tensors();
+    /// let back = Mlp::from_named_tensors(&[3, 4, 1], Activation::Relu, Activation::Identity, &saved).unwrap();
+    /// assert_eq!(back, net);
+    /// // Sizes the file does not hold are refused, however large.
+    /// assert!(Mlp::from_named_tensors(&[3, 1 << 40, 1], Activation::Relu, Activation::Identity, &saved).is_err());
+    /// ```
+    pub fn from_named_tensors(
+        sizes: &[usize],
+        hidden_activation: Activation,
+        output_activation: Activation,
+        tensors: &[NamedTensor],
+    ) -> Result<Mlp, NnError> {
+        if sizes.len() < 2 || sizes.contains(&0) {
+            return Err(NnError::InvalidConfig(format!(
+                "an MLP needs an input and an output width, all positive, got {sizes:?}"
+            )));
+        }
+        let shapes: Vec<(usize, usize)> = sizes.windows(2).map(|w| (w[0], w[1])).collect();
+        let found = find_layers(&shapes, tensors)?;
+        let layers = shapes
+            .iter()
+            .zip(found)
+            .map(|(&(fan_in, fan_out), (w, b))| Dense {
+                weight: DMatrix::from_row_slice(fan_out, fan_in, &w.data),
+                bias: DVector::from_column_slice(&b.data),
+            })
+            .collect();
+        Ok(Mlp { layers, hidden_activation, output_activation })
+    }
+}
+
+/// The weight and bias tensors of each `(fan_in, fan_out)` layer, checked for their names and shapes (and that
+/// each holds as many values as its shape says).
+fn find_layers<'t>(
+    shapes: &[(usize, usize)],
+    tensors: &'t [NamedTensor],
+) -> Result<Vec<(&'t NamedTensor, &'t NamedTensor)>, NnError> {
+    let find = |name: &str, shape: &[usize]| -> Result<&'t NamedTensor, NnError> {
+        let t = tensors.iter().find(|t| t.name == name).ok_or_else(|| NnError::MissingTensor(name.into()))?;
+        // Compared shape by shape (never multiplied out first: a description's sizes may be anything).
+        if t.shape != shape || Some(t.data.len()) != shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)) {
+            return Err(NnError::ShapeMismatch { name: name.into(), expected: shape.to_vec(), found: t.shape.clone() });
+        }
+        Ok(t)
+    };
+    shapes
+        .iter()
+        .enumerate()
+        .map(|(i, &(fan_in, fan_out))| {
+            Ok((
+                find(&format!("layers.{i}.weight"), &[fan_out, fan_in])?,
+                find(&format!("layers.{i}.bias"), &[fan_out])?,
+            ))
+        })
+        .collect()
 }
 
 /// The same tensors with `prefix` and a dot put before every name (e.g. `"critic1"`).
