@@ -1293,29 +1293,22 @@ fn a_reward_of_the_next_state_is_learned_audited_regated_and_optimised_from_the_
     let regated = dir.join("regated");
     let out = bicql(&["gate", "--reward", &p(&reward), "--data", &p(&data), "--width", "2", "--out", &p(&regated)]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let sac_config = dir.join("sac.json");
-    std::fs::write(
-        &sac_config,
-        r#"{"total_steps": 300, "learning_starts": 200, "batch_size": 32, "hidden": [16, 16], "eval_every": 0}"#,
-    )
-    .unwrap();
-    let sac = dir.join("sac");
-    let out = bicql(&[
-        "sac",
-        "--task",
-        "hopper",
-        "--quiet",
-        "--config",
-        &p(&sac_config),
-        "--reward",
-        &p(&regated),
-        "--out",
-        &p(&sac),
-    ]);
+    let tiny = r#"{"total_steps": 300, "learning_starts": 200, "batch_size": 32, "hidden": [16, 16], "eval_every": 0}"#;
+    let (sac, out) = hopper_sac(&dir, tiny, &["--reward", &p(&regated)]);
     assert!(out.status.success(), "{}", stderr(&out));
     let config = std::fs::read_to_string(sac.join("config.json")).unwrap();
     assert!(config.contains("BiCQL-ML reward of the next state"), "{config}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `bicql sac --task hopper --quiet --config DIR/sac.json ARGS --out DIR/sac`, with `config` (SacConfig fields as
+/// JSON) written to DIR/sac.json first: the run's folder and what the command gave.
+fn hopper_sac(dir: &Path, config: &str, args: &[&str]) -> (PathBuf, Output) {
+    let (file, sac) = (dir.join("sac.json"), dir.join("sac"));
+    std::fs::write(&file, config).unwrap();
+    let head = ["sac", "--task", "hopper", "--quiet", "--config", file.to_str().unwrap()];
+    let out = bicql(&[&head[..], args, &["--out", sac.to_str().unwrap()]].concat());
+    (sac, out)
 }
 
 /// The JSON of a run's latest checkpoint (`checkpoints/LATEST` → `state.json`), edited by `edit`.
@@ -1383,26 +1376,9 @@ fn damaged_or_mismatched_inputs_are_errors_that_name_them_never_panics() {
     );
 
     // A SAC checkpoint whose saved observation does not fit the task.
-    let sac_config = dir.join("sac.json");
-    std::fs::write(
-        &sac_config,
-        r#"{"total_steps": 60, "learning_starts": 10, "batch_size": 4, "hidden": [8], "eval_every": 0,
-            "checkpoint_every": 20, "log_every": 10, "buffer_size": 100}"#,
-    )
-    .unwrap();
-    let sac = dir.join("sac");
-    let out = bicql(&[
-        "sac",
-        "--task",
-        "hopper",
-        "--quiet",
-        "--config",
-        &p(&sac_config),
-        "--stop-at",
-        "40",
-        "--out",
-        &p(&sac),
-    ]);
+    let tiny = r#"{"total_steps": 60, "learning_starts": 10, "batch_size": 4, "hidden": [8], "eval_every": 0,
+            "checkpoint_every": 20, "log_every": 10, "buffer_size": 100}"#;
+    let (sac, out) = hopper_sac(&dir, tiny, &["--stop-at", "40"]);
     assert!(out.status.success(), "{}", stderr(&out));
     edit_latest_checkpoint(&sac, |s| s["obs"] = serde_json::json!([0.0, 1.0, 2.0]));
     refused(&bicql(&["sac", "--task", "hopper", "--quiet", "--resume", "--out", &p(&sac)]), &["`obs`", "damaged"]);
