@@ -43,7 +43,8 @@ pub fn run(args: ShapeArgs) -> anyhow::Result<ExitCode> {
         args.out.display()
     );
     if let Some(critic) = &args.critic {
-        anyhow::ensure!(args.samples >= 1, "--samples must be at least 1");
+        let most = bicql_core::reward::MAX_SOFT_VALUE_SAMPLES;
+        anyhow::ensure!((1..=most).contains(&args.samples), "--samples is {}; it must be 1 to {most}", args.samples);
         let model = RewardModel::load(&args.reward)?;
         let shaping = model.critic_shaping(critic, args.scale, args.samples)?;
         println!("potential of {} × the soft value of the critic {}", shaping.scale, critic.display());

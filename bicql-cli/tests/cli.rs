@@ -1380,8 +1380,55 @@ fn damaged_or_mismatched_inputs_are_errors_that_name_them_never_panics() {
             "checkpoint_every": 20, "log_every": 10, "buffer_size": 100}"#;
     let (sac, out) = hopper_sac(&dir, tiny, &["--stop-at", "40"]);
     assert!(out.status.success(), "{}", stderr(&out));
+    let latest = std::fs::read_to_string(sac.join("checkpoints/LATEST")).unwrap();
+    let good = std::fs::read(sac.join("checkpoints").join(latest.trim()).join("state.json")).unwrap();
     edit_latest_checkpoint(&sac, |s| s["obs"] = serde_json::json!([0.0, 1.0, 2.0]));
     refused(&bicql(&["sac", "--task", "hopper", "--quiet", "--resume", "--out", &p(&sac)]), &["`obs`", "damaged"]);
+    // …or whose replay buffer is not the run's (a capacity of 0 against its buffer_size of 100).
+    std::fs::write(sac.join("checkpoints").join(latest.trim()).join("state.json"), &good).unwrap();
+    edit_latest_checkpoint(&sac, |s| s["buffer"]["capacity"] = serde_json::json!(0));
+    refused(
+        &bicql(&["sac", "--task", "hopper", "--quiet", "--resume", "--out", &p(&sac)]),
+        &["buffer_size is 100", "damaged"],
+    );
+
+    // Sizes no machine holds, in any learner's configuration, are refused before anything is allocated.
+    std::fs::write(dir.join("bc.json"), r#"{"hidden": [1000000000000]}"#).unwrap();
+    let out = bicql(&["bc", "--data", &p(&data), "--config", &p(&dir.join("bc.json")), "--out", &p(&dir.join("bc"))]);
+    refused(&out, &["hidden", "1 to 16384"]);
+    std::fs::write(dir.join("dac.json"), r#"{"batch_size": 1000000000000}"#).unwrap();
+    let out =
+        bicql(&["dac", "--data", &p(&data), "--config", &p(&dir.join("dac.json")), "--out", &p(&dir.join("dac"))]);
+    refused(&out, &["batch_size"]);
+    let q = root.join("docs/results/hopper-10traj-default-gated-seed0/reward");
+    let critic = p(&dir.join("q.safetensors"));
+    let out = bicql(&[
+        "shape",
+        "--reward",
+        &p(&q),
+        "--critic",
+        &critic,
+        "--samples",
+        "1000000000000",
+        "--scale",
+        "1",
+        "--out",
+        &p(&dir.join("shaped")),
+    ]);
+    refused(&out, &["--samples"]);
+    // A run whose SAC is never evaluated would have no result to report.
+    std::fs::write(dir.join("noeval.json"), r#"{"eval_every": 0}"#).unwrap();
+    let out = bicql(&[
+        "run",
+        "--quiet",
+        "--trajectories",
+        "1",
+        "--sac-config",
+        &p(&dir.join("noeval.json")),
+        "--out",
+        &p(&dir.join("run")),
+    ]);
+    refused(&out, &["eval_every"]);
 
     // A BiCQL-ML checkpoint whose history does not match its iteration.
     let irl_config = dir.join("irl.json");

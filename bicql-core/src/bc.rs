@@ -150,6 +150,12 @@ pub fn train(
     if !(config.lr.is_finite() && config.lr > 0.0) {
         return Err(BcError::Config(format!("lr is {}; it must be a positive number", config.lr)));
     }
+    if let Some(why) = crate::nn::hidden_problem(&config.hidden) {
+        return Err(BcError::Config(format!("hidden {why}")));
+    }
+    if let Some(why) = crate::nn::batch_problem(config.batch_size) {
+        return Err(BcError::Config(format!("batch_size {why}")));
+    }
     let rows = data.demonstrations_for(task).map_err(BcError::Data)?;
     let (o, d) = (task.observation_dim(), task.action_dim());
     let _lock = store::OutputLock::acquire(out)?;

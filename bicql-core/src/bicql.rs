@@ -669,8 +669,12 @@ impl BiCqlConfig {
                 return bad(field, "must be a positive number");
             }
         }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad("hidden", "needs at least one layer, each at least 1 wide");
+        if let Some(why) = crate::nn::hidden_problem(&self.hidden) {
+            return bad("hidden", &why);
+        }
+        let critic_rows = self.batch_size.saturating_mul(self.num_samples);
+        if let Some(why) = crate::nn::batch_problem(critic_rows) {
+            return bad("batch_size × num_samples (the rows of a critic step)", &why);
         }
         if let Some(adaptive) = self.adaptive_alpha {
             if !(adaptive.lr.is_finite() && adaptive.lr > 0.0) {

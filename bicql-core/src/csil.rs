@@ -103,6 +103,15 @@ impl CsilConfig {
         if self.steps == 0 || self.batch_size == 0 || self.centres == 0 || self.log_every == 0 {
             return bad("steps, batch_size, centres and log_every", "must be at least 1".into());
         }
+        if let Some(why) = crate::nn::batch_problem(self.batch_size) {
+            return bad("batch_size", why);
+        }
+        if self.centres > crate::nn::MAX_WIDTH {
+            return bad(
+                "centres",
+                format!("is {}; at most {} (a layer of the policy)", self.centres, crate::nn::MAX_WIDTH),
+            );
+        }
         for (field, v) in [
             ("lr", self.lr),
             ("lengthscale_scale", self.lengthscale_scale),

@@ -153,11 +153,11 @@ impl DacConfig {
         if !(self.gradient_penalty.is_finite() && self.gradient_penalty >= 0.0) {
             return Err(format!("gradient_penalty is {}; it must be a non-negative number", self.gradient_penalty));
         }
-        if self.batch_size == 0 {
-            return Err("batch_size must be at least 1".into());
+        if let Some(why) = crate::nn::batch_problem(self.batch_size) {
+            return Err(format!("batch_size {why}"));
         }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return Err("hidden must list at least one positive width".into());
+        if let Some(why) = crate::nn::hidden_problem(&self.hidden) {
+            return Err(format!("hidden {why}"));
         }
         Ok(())
     }

@@ -126,8 +126,11 @@ impl IqLearnConfig {
                 ),
             );
         }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad("hidden", "must list at least one positive width".into());
+        if let Some(why) = crate::nn::hidden_problem(&self.hidden) {
+            return bad("hidden", why);
+        }
+        if let Some(why) = crate::nn::batch_problem(self.batch_size) {
+            return bad("batch_size", why);
         }
         if !(self.gamma > 0.0 && self.gamma < 1.0) {
             return bad("gamma", format!("is {}; it must lie in (0, 1)", self.gamma));

@@ -422,6 +422,12 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     if plan.trajectories == 0 {
         return Err(PipelineError::Plan("trajectories must be at least 1".into()));
     }
+    // The run's result is SAC's last evaluation: without evaluations there is nothing to report.
+    if plan.sac.eval_every == 0 {
+        return Err(PipelineError::Plan(
+            "SAC's eval_every is 0, but a run reports SAC's evaluated true return: give it eval_every > 0".into(),
+        ));
+    }
     let task = plan.task;
     let policies = crate::assets::policies_dir(task)?;
     let returns = load_returns(&policies).map_err(|source| PipelineError::NoExpert {

@@ -125,13 +125,18 @@ fn draw_panel(s: &mut String, (x0, y0, w, h): (f64, f64, f64, f64), title: &str,
         let _ = writeln!(s, r#"<text x="{:.1}" y="{}" text-anchor="middle">{}</text>"#, px(x), bottom + 18.0, human(x));
     }
     // Round y ticks (1, 2 or 5 times a power of ten apart), about five of them.
+    // Counted, not accumulated: a range narrower than the float spacing of its values (1e8 and
+    // the next float) would otherwise never pass y_max. At most a dozen.
     let step = nice_step((y_max - y_min) / 5.0);
-    let mut y = (y_min / step).ceil() * step;
-    while y <= y_max {
+    let first = (y_min / step).ceil() * step;
+    for k in 0..12 {
+        let y = first + k as f64 * step;
+        if y.partial_cmp(&y_max).is_none_or(|o| o.is_gt()) {
+            break;
+        }
         let _ =
             writeln!(s, r#"<text x="{}" y="{:.1}" text-anchor="end">{}</text>"#, left - 6.0, py(y) + 4.0, human_y(y));
         let _ = writeln!(s, r##"<line x1="{left}" y1="{:.1}" x2="{right}" y2="{:.1}" stroke="#eee"/>"##, py(y), py(y));
-        y += step;
     }
     let _ = writeln!(
         s,
@@ -247,6 +252,16 @@ mod tests {
         assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
         assert_eq!(svg.matches("<polyline").count(), 2);
         assert!(svg.contains("SAC on r_θ") && svg.contains("Hopper &lt;test&gt;") && svg.contains("5k"));
+    }
+
+    #[test]
+    fn a_range_narrower_than_its_float_spacing_still_ends() {
+        // 1e8 and the next float: the tick step is below the spacing, so y += step never moved.
+        let next = f64::from_bits(1e8f64.to_bits() + 1);
+        let svg = svg_plot("flat", &[Series::curve("r", "#000", vec![(0.0, 1e8), (1.0, next)])]);
+        assert!(svg.trim_end().ends_with("</svg>") && svg.matches("stroke=\"#eee\"").count() <= 12);
+        let svg = svg_plot("nan", &[Series::curve("r", "#000", vec![(0.0, f64::NAN), (1.0, 1.0)])]);
+        assert!(svg.trim_end().ends_with("</svg>"));
     }
 
     #[test]

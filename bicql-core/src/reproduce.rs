@@ -436,6 +436,14 @@ where
         bands.iter().flat_map(|(_, b)| b.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2])).chain(levels.iter().map(|l| l.1));
     let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| (lo.min(y), hi.max(y)));
     let pad = ((hi - lo) * 0.05).max(1.0);
+    // (A curve of ±1e308 makes its band infinite, and the axis would never be laid out.)
+    if !((lo - pad).is_finite() && (hi + pad).is_finite()) {
+        return Err(format!(
+            "{task}: the returns to draw reach {lo:e} to {hi:e}, beyond what a figure's axis can hold; \
+             a run's evals.csv or result.json holds a number no return is"
+        )
+        .into());
+    }
     let name = task.parse::<bicql_envs::Task>().map_or(task.to_string(), |t| t.gym_id().to_string());
     let seeds = methods.values().map(|s| s.len()).max().unwrap_or(0);
     let mut chart = ChartBuilder::on(area)

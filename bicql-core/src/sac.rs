@@ -313,8 +313,11 @@ impl SacConfig {
         if !(self.initial_alpha.is_finite() && self.initial_alpha > 0.0) {
             return bad("initial_alpha", "must be a positive number");
         }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad("hidden", "needs at least one layer, each at least 1 wide");
+        if let Some(why) = crate::nn::hidden_problem(&self.hidden) {
+            return bad("hidden", &why);
+        }
+        if let Some(why) = crate::nn::batch_problem(self.batch_size) {
+            return bad("batch_size", &why);
         }
         if self.eval_every > 0 && self.eval_episodes == 0 {
             return bad("eval_episodes", "must be at least 1 when eval_every > 0");
@@ -1519,8 +1522,17 @@ fn restore(
         )));
     }
     learner.restore(&tensors, learned).map_err(|e| refuse(e.to_string()))?;
-    // The buffer's states are as wide as the fresh one's (the absorbing indicator included).
+    // The buffer's states are as wide as the fresh one's (the absorbing indicator included), and it
+    // holds as many transitions as the run's configuration says.
     let (stored_dim, act_dim) = (buffer.obs_dim(), env.spec().action_space.dim());
+    if state.buffer.capacity != buffer.capacity() {
+        return Err(refuse(format!(
+            "its replay buffer holds {} transitions, the run's buffer_size is {}; the checkpoint is damaged: \
+             delete the run's checkpoints/ to start again",
+            state.buffer.capacity,
+            buffer.capacity()
+        )));
+    }
     *buffer =
         ReplayBuffer::from_tensors(stored_dim, act_dim, &tensors, state.buffer).map_err(|e| refuse(e.to_string()))?;
     env.restore(&state.env)?;

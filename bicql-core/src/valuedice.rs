@@ -102,8 +102,11 @@ impl ValueDiceConfig {
         if self.steps == 0 || self.batch_size == 0 || self.eval_episodes == 0 {
             return bad("steps, batch_size and eval_episodes", "must be at least 1");
         }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad("hidden", "must list at least one positive width");
+        if let Some(why) = crate::nn::hidden_problem(&self.hidden) {
+            return bad("hidden", &why);
+        }
+        if let Some(why) = crate::nn::batch_problem(self.batch_size) {
+            return bad("batch_size", &why);
         }
         if !(self.gamma > 0.0 && self.gamma < 1.0) {
             return bad("gamma", &format!("is {}; it must lie in (0, 1)", self.gamma));

@@ -40,6 +40,31 @@ pub mod threads;
 mod gradcheck;
 
 pub use activation::Activation;
+
+/// The widest layer a configuration may ask for: a 16,384² layer is 1 GiB of f32 weights (its Adam
+/// moments twice that) on a machine of 24 GiB; wider is a typo, refused before anything is allocated.
+pub const MAX_WIDTH: usize = 16_384;
+
+/// The most rows one batch may have (2^20; BiCQL-ML's critic step counts `batch_size × num_samples`).
+pub const MAX_BATCH: usize = 1 << 20;
+
+/// What is wrong with a configuration's hidden widths (`None`: each is 1 to [`MAX_WIDTH`], and there is
+/// at least one), said as the field's value and the rule.
+///
+/// ```
+/// assert!(bicql_core::nn::hidden_problem(&[256, 256]).is_none());
+/// assert!(bicql_core::nn::hidden_problem(&[]).is_some());
+/// assert!(bicql_core::nn::hidden_problem(&[256, 1 << 40]).unwrap().contains("1 to 16384"));
+/// ```
+pub fn hidden_problem(hidden: &[usize]) -> Option<String> {
+    (hidden.is_empty() || hidden.iter().any(|&w| w == 0 || w > MAX_WIDTH))
+        .then(|| format!("is {hidden:?}; it needs at least one layer, each 1 to {MAX_WIDTH} wide"))
+}
+
+/// What is wrong with a batch size (`None`: 1 to [`MAX_BATCH`] rows).
+pub fn batch_problem(rows: usize) -> Option<String> {
+    (rows == 0 || rows > MAX_BATCH).then(|| format!("is {rows}; it must be 1 to {MAX_BATCH} rows"))
+}
 pub use adam::{soft_update, Adam, AdamConfig};
 pub use dense::{Dense, DenseGrads, GradMode};
 pub use error::NnError;
