@@ -38,11 +38,12 @@ pub struct EvalArgs {
 
 pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    let policy = Policy::load(&args.policy)?;
     let task = match args.task {
         Some(t) => t,
-        None => Policy::load(&args.policy)?.card.task.parse()?,
+        None => policy.card.task.parse()?,
     };
-    let policy = Policy::load_for(&args.policy, task)?;
+    policy.check_fits(&args.policy, task)?;
     if !args.reward.is_empty() {
         return with_learned_reward(&args, &policy, task);
     }

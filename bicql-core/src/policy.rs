@@ -154,7 +154,14 @@ impl Policy {
     /// ```
     pub fn load_for(path: &Path, task: Task) -> Result<Policy, PolicyError> {
         let policy = Policy::load(path)?;
-        let (o, a) = (policy.card.obs_dim, policy.card.act_dim);
+        policy.check_fits(path, task)?;
+        Ok(policy)
+    }
+
+    /// Whether this policy (loaded from `path`, named in the error) takes `task`'s observations
+    /// and gives its actions ([`Policy::load_for`]).
+    pub fn check_fits(&self, path: &Path, task: Task) -> Result<(), PolicyError> {
+        let (o, a) = (self.card.obs_dim, self.card.act_dim);
         if (o, a) != (task.observation_dim(), task.action_dim()) {
             return Err(PolicyError::Invalid {
                 path: path.to_path_buf(),
@@ -166,7 +173,7 @@ impl Policy {
                 ),
             });
         }
-        Ok(policy)
+        Ok(())
     }
 
     /// Loads a policy folder (or the path of its `policy.safetensors` or `policy.json`). A card
