@@ -91,11 +91,12 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     if let Some(rho) = last.spearman_true_reward {
         println!("  Spearman correlation with the true reward on held-out transitions {rho:.3}");
     }
-    if summary.selected_iteration != summary.iterations {
+    if summary.selected_iteration != summary.iterations || chosen.scripted_check.is_some() {
         println!(
-            "  the reward is iteration {}'s: the best held-out expert log-likelihood ({})",
+            "  the reward is iteration {}'s (held-out log-likelihood {}): {}",
             summary.selected_iteration,
-            chosen.held_out_log_likelihood.map_or("-".into(), |v| format!("{v:.3}"))
+            chosen.held_out_log_likelihood.map_or("-".into(), |v| format!("{v:.3}")),
+            bicql_core::bicql::RewardSelection::reason(&summary.history, summary.selected_iteration)
         );
     }
     if let Some(dir) = &summary.reward_dir {
@@ -103,19 +104,29 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     }
     if args.audit {
         let task = task.ok_or_else(|| anyhow::anyhow!("--audit needs the task: pass --task"))?;
-        audit_iterations(task, &args.out, summary.iterations)?;
+        audit_iterations(task, &args.out, &data, &summary)?;
     }
     Ok(ExitCode::SUCCESS)
 }
 
-/// `bicql irl --audit`: one audit row per outer iteration's reward, printed as it is done
-/// (the library writes `OUT/iteration_audit.csv`).
-fn audit_iterations(task: Task, out: &std::path::Path, iterations: usize) -> anyhow::Result<()> {
+/// `bicql irl --audit`: one audit row per outer iteration's reward, printed as it is done (the
+/// library writes `OUT/iteration_audit.csv`), with the scripted check against the
+/// demonstrations, and which iteration each selection rule chooses from them.
+fn audit_iterations(
+    task: Task,
+    out: &std::path::Path,
+    data: &Dataset,
+    summary: &bicql_core::bicql::LearnSummary,
+) -> anyhow::Result<()> {
+    use bicql_core::bicql::RewardSelection;
     let bank = bicql_core::audit::shipped_bank(task, true, Vec::new())?;
-    println!("iteration | expert learned/step | smallest margin (set) | expert paid most | Spearman");
-    bicql_core::audit::audit_iterations(task, out, iterations, &bank, &mut |r| {
+    println!(
+        "iteration | expert learned/step | smallest margin (set) | expert paid most | Spearman | scripted check against the demonstrations (set)"
+    );
+    let rows = bicql_core::audit::audit_iterations(task, out, summary.iterations, &bank, Some(data), &mut |r| {
+        let scripted = r.scripted.as_ref().map_or("-".into(), |c| format!("{:.2} ({})", c.min_margin, c.worst_set));
         println!(
-            "{:>9} | {:>19.3} | {:>8.2} ({}) | {} | {:.3}",
+            "{:>9} | {:>19.3} | {:>8.2} ({}) | {} | {:.3} | {scripted}",
             r.iteration,
             r.expert_learned_per_step,
             r.min_margin,
@@ -124,6 +135,22 @@ fn audit_iterations(task: Task, out: &std::path::Path, iterations: usize) -> any
             r.spearman_learned_true
         )
     })?;
+    let mut history = summary.history.clone();
+    for (h, r) in history.iter_mut().zip(&rows) {
+        h.scripted_check = r.scripted.clone();
+    }
+    let held_out = RewardSelection::BestHeldOutLikelihood { patience: 1 }.choose(&history);
+    let audited = RewardSelection::AuditedHeldOutLikelihood {
+        patience: 1,
+        episodes: 5,
+        scaling: bicql_core::reward::RewardScaling::NonNegative,
+    }
+    .choose(&history);
+    println!(
+        "over these {} iterations the best held-out likelihood is iteration {held_out}'s; \
+         reward_selection audited_held_out_likelihood chooses iteration {audited}",
+        history.len()
+    );
     Ok(())
 }
 

@@ -742,9 +742,28 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
         let fields: Vec<&str> = row.split(',').collect();
         assert_eq!(fields[0], (k + 1).to_string());
         assert!(fields[1].parse::<f64>().unwrap().is_finite() && ["true", "false"].contains(&fields[4]), "{row}");
+        // The scripted check against the demonstrations, beside the full bank's verdict.
+        assert_eq!(fields.len(), 8, "{row}");
+        assert!(fields[6].parse::<f64>().unwrap().is_finite() && !fields[7].is_empty(), "{row}");
     }
-    // The table on the terminal has the same rows.
+    // The table on the terminal has the same rows, and says what each selection rule would choose.
     assert_eq!(stdout(&out).lines().filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit())).count(), 2);
+    assert!(stdout(&out).contains("audited_held_out_likelihood chooses iteration"), "{}", stdout(&out));
+
+    // The selection rule that sees exploits, as a user sets it in a config file: every iteration's check is kept
+    // and the terminal says why the reward is the one it is.
+    let audited = dir.join("irl-audited.json");
+    std::fs::write(
+        &audited,
+        r#"{"outer_iterations": 2, "q_steps": 30, "reward_steps": 10, "hidden": [16, 16], "batch_size": 32,
+            "reward_selection": {"kind": "audited_held_out_likelihood", "patience": 2, "episodes": 1}}"#,
+    )
+    .unwrap();
+    let run_audited = dir.join("irl-audited");
+    let out = bicql(&["irl", "--data", &p(&data), "--out", &p(&run_audited), "--config", &p(&audited), "--quiet"]);
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    assert_eq!(std::fs::read_to_string(run_audited.join("scripted_check.csv")).unwrap().lines().count(), 3);
+    assert!(stdout(&out).contains("scripted behaviour"), "{}", stdout(&out));
 
     // `bicql shape` writes the same reward with the potential beside it; SAC reads it and says so.
     let shaped = dir.join("shaped");

@@ -205,11 +205,8 @@ pub fn standard_bank(
             behaviour: Behaviour::Sampled(medium),
             expert: false,
         },
-        BehaviourSet::scripted("random", Behaviour::UniformRandom),
-        BehaviourSet::scripted("zero-action", Behaviour::ZeroAction),
-        BehaviourSet::scripted("hold-initial-pose", Behaviour::HoldInitialPose),
-        BehaviourSet::scripted("full-torque", Behaviour::FullTorque),
     ];
+    bank.extend(scripted_bank());
     for (name, dir) in extra {
         if bank.iter().any(|s| &s.name == name) {
             return Err(AuditError::Bank(format!("two sets of the bank are named {name:?}")));
@@ -294,27 +291,37 @@ pub struct IterationAudit {
     pub expert_paid_most: bool,
     /// Spearman correlation of learned with true return over every episode of the bank.
     pub spearman_learned_true: f64,
+    /// The [`scripted_check`] of the same reward against the run's demonstrations (when they
+    /// were given): what `RewardSelection::AuditedHeldOutLikelihood` sees.
+    pub scripted: Option<ScriptedCheck>,
 }
 
 /// Audits the reward of every outer iteration of a BiCQL-ML run folder (`irl_out/rewards/
 /// iteration_NNN/`, non-negatively scaled as SAC sees it) against `bank`, calling `each` with
 /// every row as it is done, and writes the rows to `irl_out/iteration_audit.csv`: how the
-/// exploits' margins move over the outer loop (`bicql irl --audit`).
+/// exploits' margins move over the outer loop (`bicql irl --audit`). With the run's
+/// `demonstrations`, each row also has the [`scripted_check`] of the reward (two more columns).
 pub fn audit_iterations(
     task: Task,
     irl_out: &Path,
     iterations: usize,
     bank: &[BehaviourSet],
+    demonstrations: Option<&crate::dataset::Dataset>,
     each: &mut dyn FnMut(&IterationAudit),
 ) -> Result<Vec<IterationAudit>, AuditError> {
     use crate::reward::{RewardModel, RewardScaling};
     let mut rows = Vec::new();
     let mut csv =
-        String::from("iteration,expert_learned_per_step,min_margin,worst_set,expert_paid_most,spearman_learned_true\n");
+        String::from("iteration,expert_learned_per_step,min_margin,worst_set,expert_paid_most,spearman_learned_true");
+    csv.push_str(if demonstrations.is_some() { ",scripted_min_margin,scripted_worst_set\n" } else { "\n" });
     for iteration in 1..=iterations {
         let dir = irl_out.join("rewards").join(format!("iteration_{iteration:03}"));
         let reward = RewardModel::load_for(&dir, task)?.scaled(RewardScaling::NonNegative);
         let report = audit(task, &reward, bank, &AuditOptions::default())?;
+        let scripted = match demonstrations {
+            Some(data) => Some(scripted_check(task, &reward, data, &AuditOptions::default())?),
+            None => None,
+        };
         let row = IterationAudit {
             iteration,
             expert_learned_per_step: report.sets.iter().find(|s| s.expert).map_or(f64::NAN, |s| s.learned_per_step),
@@ -322,9 +329,10 @@ pub fn audit_iterations(
             worst_set: report.worst_set,
             expert_paid_most: report.expert_paid_most,
             spearman_learned_true: report.spearman_learned_true,
+            scripted,
         };
         csv.push_str(&format!(
-            "{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{}",
             row.iteration,
             row.expert_learned_per_step,
             row.min_margin,
@@ -332,6 +340,10 @@ pub fn audit_iterations(
             row.expert_paid_most,
             row.spearman_learned_true
         ));
+        match &row.scripted {
+            Some(c) => csv.push_str(&format!(",{},{}\n", c.min_margin, c.worst_set)),
+            None => csv.push('\n'),
+        }
         each(&row);
         rows.push(row);
     }
@@ -497,11 +509,10 @@ pub fn audit<R: RewardSource + Clone + Sync>(
     let (mut min_margin, mut worst_set) = (f64::INFINITY, String::new());
     for set in sets.iter_mut().filter(|s| !s.expert) {
         let advantage = reference.learned_return - set.learned_return;
-        let pooled = ((reference.learned_return_std.powi(2) + set.learned_return_std.powi(2)) / 2.0).sqrt();
-        // Deterministic sets can have no spread at all: floor the unit at a thousandth of the
-        // expert's learned return so the margin stays finite and keeps its sign.
-        let unit = pooled.max(1e-3 * reference.learned_return.abs()).max(1e-9);
-        let margin = advantage / unit;
+        let margin = margin_over(
+            (reference.learned_return, reference.learned_return_std),
+            (set.learned_return, set.learned_return_std),
+        );
         set.expert_advantage = Some(advantage);
         set.margin = Some(margin);
         if set.counted && margin < min_margin {
@@ -612,6 +623,128 @@ fn run_episode<R: RewardSource>(
         }
         obs = step.obs;
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The scripted check: the audit a reward learner can run on itself
+// ---------------------------------------------------------------------------------------------
+
+/// The bank's reward-free sets: scripted behaviours that need no policy, no expert and no true
+/// reward (uniform random actions, zero action, a hold of the initial pose, full torque).
+pub fn scripted_bank() -> Vec<BehaviourSet> {
+    vec![
+        BehaviourSet::scripted("random", Behaviour::UniformRandom),
+        BehaviourSet::scripted("zero-action", Behaviour::ZeroAction),
+        BehaviourSet::scripted("hold-initial-pose", Behaviour::HoldInitialPose),
+        BehaviourSet::scripted("full-torque", Behaviour::FullTorque),
+    ]
+}
+
+/// The expert's margin over one set (module docs): the difference of mean learned returns in
+/// units of the two sets' pooled spread. Deterministic sets can have no spread at all, so the
+/// unit is floored at a thousandth of the reference's learned return: the margin stays finite
+/// and keeps its sign.
+fn margin_over(reference: (f64, f64), set: (f64, f64)) -> f64 {
+    let pooled = ((reference.1.powi(2) + set.1.powi(2)) / 2.0).sqrt();
+    (reference.0 - set.0) / pooled.max(1e-3 * reference.0.abs()).max(1e-9)
+}
+
+/// What [`scripted_check`] found.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ScriptedCheck {
+    /// Mean and population std of the learned return of the dataset's expert episodes (the
+    /// reference the margins are measured against).
+    pub demonstrations_learned_return: f64,
+    /// Their population standard deviation.
+    pub demonstrations_learned_return_std: f64,
+    /// Each scripted set: its name, mean and population std of its learned return.
+    pub sets: Vec<(String, f64, f64)>,
+    /// The smallest margin of the demonstrations over a scripted set.
+    pub min_margin: f64,
+    /// The set of the smallest margin.
+    pub worst_set: String,
+}
+
+/// The learned return of each expert episode of `data` (its rows as recorded, summed until the
+/// episode ends, with [`RewardSource::episode_start`] before each): what `reward` pays the
+/// demonstrations themselves, with no simulator and no policy.
+pub fn demonstration_returns<R: RewardSource>(data: &crate::dataset::Dataset, reward: &mut R) -> Vec<f64> {
+    let widen = |x: &[f32]| x.iter().map(|&v| v as f64).collect::<Vec<f64>>();
+    data.episodes()
+        .into_iter()
+        .filter(|rows| data.is_expert[rows.start])
+        .map(|rows| {
+            reward.episode_start();
+            rows.map(|i| reward.reward(&widen(data.obs(i)), &widen(data.action(i)), &widen(data.next_obs(i)), 0.0))
+                .sum()
+        })
+        .collect()
+}
+
+/// The audit a reward learner can run on itself, offline but for the simulator: the
+/// demonstrations' own learned return (no expert policy is needed) against the
+/// [`scripted_bank`]'s, each set run for `options.episodes` episodes in `task` with the same
+/// seeds as [`audit`]. Only learned returns enter it; the task's reward, which the env reports,
+/// is not read. A positive `min_margin` says no scripted behaviour is paid as much as the
+/// demonstrations: the check `RewardSelection::AuditedHeldOutLikelihood` of
+/// [`crate::bicql`] puts on each outer iteration's reward.
+///
+/// ```no_run
+/// use bicql_core::audit::{scripted_check, AuditOptions};
+/// use bicql_core::dataset::Dataset;
+/// use bicql_core::reward::{RewardModel, RewardScaling};
+/// use bicql_envs::Task;
+/// let data = Dataset::read_hdf5("runs/hopper/demonstrations.hdf5".as_ref())?;
+/// let reward = RewardModel::load_for("runs/hopper/irl/reward".as_ref(), Task::Hopper)?
+///     .scaled(RewardScaling::NonNegative);
+/// let check = scripted_check(Task::Hopper, &reward, &data, &AuditOptions::default())?;
+/// println!("smallest margin {:.2} ({})", check.min_margin, check.worst_set);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn scripted_check<R: RewardSource + Clone + Sync>(
+    task: Task,
+    reward: &R,
+    data: &crate::dataset::Dataset,
+    options: &AuditOptions,
+) -> Result<ScriptedCheck, AuditError> {
+    if options.episodes == 0 {
+        return Err(AuditError::Bank("episodes: at least one episode per set".into()));
+    }
+    let demonstrations = demonstration_returns(data, &mut reward.clone());
+    if demonstrations.is_empty() {
+        return Err(AuditError::Bank("the dataset holds no expert episode to measure margins against".into()));
+    }
+    let reference = mean_std(&demonstrations);
+    let bank = scripted_bank();
+    let jobs: Vec<(usize, u64)> =
+        (0..bank.len()).flat_map(|s| (0..options.episodes as u64).map(move |i| (s, i))).collect();
+    let learned: Vec<f64> = jobs
+        .par_iter()
+        .map(|&(s, i)| {
+            let seed = options.seed.wrapping_add(i);
+            crate::nn::serial(|| run_episode(task, &bank[s].behaviour, seed, reward.clone()).map(|e| e.learned_return))
+        })
+        .collect::<Result<_, EnvError>>()?;
+    let sets: Vec<(String, f64, f64)> = bank
+        .iter()
+        .zip(learned.chunks(options.episodes))
+        .map(|(set, returns)| {
+            let (mean, std) = mean_std(returns);
+            (set.name.clone(), mean, std)
+        })
+        .collect();
+    let (min_margin, worst_set) = sets
+        .iter()
+        .map(|(name, mean, std)| (margin_over(reference, (*mean, *std)), name.clone()))
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .expect("a non-empty scripted bank");
+    Ok(ScriptedCheck {
+        demonstrations_learned_return: reference.0,
+        demonstrations_learned_return_std: reference.1,
+        sets,
+        min_margin,
+        worst_set,
+    })
 }
 
 /// The set of `report` the audited reward pays most for (the highest mean learned return).
@@ -838,6 +971,70 @@ mod tests {
         );
         assert_eq!(origin_of(Path::new("/data/runs/grid/hopper-seed0/bc/policy")), "hopper-seed0/bc/policy");
         assert_eq!(origin_of(Path::new("bc")), "bc");
+    }
+
+    /// Pays −|a|²: the zero action is paid 0 at every step, any other behaviour less.
+    #[derive(Clone)]
+    struct PaysStillHands;
+    impl RewardSource for PaysStillHands {
+        fn describe(&self) -> String {
+            "pays minus the action's squared norm".into()
+        }
+        fn reward(&mut self, _: &[f64], a: &[f64], _: &[f64], _: f64) -> f64 {
+            -a.iter().map(|x| x * x).sum::<f64>()
+        }
+    }
+
+    #[test]
+    fn the_scripted_check_measures_the_demonstrations_own_return_against_each_scripted_set() {
+        use crate::dataset::{generate, Behaviour as Recorded};
+        let task = Task::Hopper;
+        // Random episodes stand in for the demonstrations; a second behaviour, not expert, is left out.
+        let data = generate(task, &[(Recorded::Random, true), (Recorded::Random, false)], 3, 5, "test").unwrap();
+        let options = AuditOptions { episodes: 2, ..AuditOptions::default() };
+
+        // Paid 1 per step, the demonstrations' learned return is their length, and each scripted set's is what
+        // the audit measures for it with the same seeds.
+        let check = scripted_check(task, &PaysStillness, &data, &options).unwrap();
+        let lengths: Vec<f64> =
+            data.episodes().into_iter().filter(|r| data.is_expert[r.start]).map(|r| r.len() as f64).collect();
+        assert_eq!(lengths.len(), 3);
+        assert_eq!((check.demonstrations_learned_return, check.demonstrations_learned_return_std), mean_std(&lengths));
+        let mut bank = vec![BehaviourSet {
+            name: "reference".into(),
+            origin: "test".into(),
+            behaviour: Behaviour::ZeroAction,
+            expert: true,
+        }];
+        bank.extend(super::scripted_bank());
+        let report = audit(task, &PaysStillness, &bank, &options).unwrap();
+        assert_eq!(check.sets.len(), 4);
+        for (name, mean, std) in &check.sets {
+            let set = report.sets.iter().find(|s| !s.expert && &s.name == name).unwrap();
+            assert_eq!((*mean, *std), (set.learned_return, set.learned_return_std), "{name}");
+        }
+        let margins: Vec<(f64, &str)> =
+            check.sets.iter().map(|(n, m, s)| (margin_over(mean_std(&lengths), (*m, *s)), n.as_str())).collect();
+        let lowest = margins.iter().min_by(|a, b| a.0.total_cmp(&b.0)).unwrap();
+        assert_eq!((check.min_margin, check.worst_set.as_str()), *lowest);
+
+        // Paid −|a|², the zero action (paid exactly 0, with no spread) beats demonstrations that move: the check
+        // fails, names it, and its margin is the formula's with the spread of the demonstrations alone.
+        let check = scripted_check(task, &PaysStillHands, &data, &options).unwrap();
+        let demonstrations = demonstration_returns(&data, &mut PaysStillHands);
+        let (mean, std) = mean_std(&demonstrations);
+        assert!(mean < 0.0);
+        assert_eq!(check.worst_set, "zero-action");
+        assert_eq!(check.min_margin, mean / (std / 2f64.sqrt()).max(1e-3 * mean.abs()));
+        assert!(check.min_margin < 0.0);
+
+        // Bad input is an error that says what is wrong.
+        let none = generate(task, &[(Recorded::Random, false)], 1, 5, "test").unwrap();
+        let err = scripted_check(task, &PaysStillness, &none, &options).unwrap_err();
+        assert!(err.to_string().contains("no expert episode"), "{err}");
+        let err =
+            scripted_check(task, &PaysStillness, &data, &AuditOptions { episodes: 0, ..options.clone() }).unwrap_err();
+        assert!(err.to_string().contains("at least one episode"), "{err}");
     }
 
     #[test]

@@ -334,6 +334,114 @@ pub enum RewardSelection {
         /// stops (at least 1).
         patience: usize,
     },
+    /// A rule that can see exploits: the iteration with the highest held-out likelihood among
+    /// those whose reward passes the scripted check ([`crate::audit::scripted_check`]: the
+    /// demonstrations' own learned return above that of every reward-free scripted behaviour —
+    /// zero action, a hold of the initial pose, full torque, uniform random actions — under
+    /// `scaling`, run in the task's simulator); while no iteration passes, the one of the largest
+    /// margin. The held-out likelihood cannot see an exploit: its gap between iterations mostly
+    /// reflects V̂'s sample count (docs/results.md, "Does the outer loop reach a fixed point?").
+    /// Neither the task's reward nor an expert policy enters the rule. The loop stops once
+    /// `patience` iterations in a row have not improved on the choice. Needs the task.
+    AuditedHeldOutLikelihood {
+        /// Outer iterations in a row without a better choice after which the loop stops (at
+        /// least 1).
+        patience: usize,
+        /// Episodes per scripted behaviour (1 to 100; the audit's 5 by default).
+        #[serde(default = "default_scripted_episodes")]
+        episodes: usize,
+        /// The scaling the check pays the reward under: the one SAC will see (non-negative by
+        /// default, as `bicql run`'s).
+        #[serde(default)]
+        scaling: crate::reward::RewardScaling,
+    },
+}
+
+fn default_scripted_episodes() -> usize {
+    crate::audit::AuditOptions::default().episodes
+}
+
+impl RewardSelection {
+    /// What the rule ranks iteration `stats` by (the higher the better): the held-out likelihood,
+    /// and for [`RewardSelection::AuditedHeldOutLikelihood`] every iteration that passes the
+    /// scripted check above every one that does not, those ranked by their margin. `Last` ranks
+    /// every iteration alike (the loop takes the latest).
+    fn rank(&self, stats: &IterationStats) -> (u8, f64) {
+        let likelihood = stats.held_out_log_likelihood.unwrap_or(f64::NEG_INFINITY);
+        match self {
+            RewardSelection::Last => (0, 0.0),
+            RewardSelection::BestHeldOutLikelihood { .. } => (1, likelihood),
+            RewardSelection::AuditedHeldOutLikelihood { .. } => {
+                match stats.scripted_check.as_ref().map(|c| c.min_margin) {
+                    Some(m) if m > 0.0 => (1, likelihood),
+                    Some(m) if m.is_finite() => (0, m),
+                    _ => (0, f64::NEG_INFINITY),
+                }
+            }
+        }
+    }
+
+    /// Why iteration `selected` (1-based) of `history` was chosen, for reports: e.g. `the best
+    /// held-out expert log-likelihood`.
+    pub fn reason(history: &[IterationStats], selected: usize) -> String {
+        let Some(chosen) = selected.checked_sub(1).and_then(|i| history.get(i)) else {
+            return "no iteration has finished".into();
+        };
+        match &chosen.scripted_check {
+            None => "the best held-out expert log-likelihood".into(),
+            Some(c) if c.min_margin > 0.0 => format!(
+                "the best held-out expert log-likelihood among the iterations whose reward pays the demonstrations \
+                 more than every scripted behaviour (its smallest margin {:.2}, {})",
+                c.min_margin, c.worst_set
+            ),
+            Some(c) => format!(
+                "no iteration's reward paid the demonstrations more than every scripted behaviour; this one came \
+                 closest (margin {:.2}, {})",
+                c.min_margin, c.worst_set
+            ),
+        }
+    }
+
+    /// The iteration (1-based) this rule chooses from a whole `history` (patience aside: every
+    /// iteration of it is a candidate); 0 for an empty one. The learner makes the same choice as
+    /// it goes.
+    ///
+    /// ```
+    /// use bicql_core::audit::ScriptedCheck;
+    /// use bicql_core::bicql::{IterationStats, RewardSelection};
+    /// use bicql_core::reward::RewardScaling;
+    /// let row = |iteration, held_out, margin| IterationStats {
+    ///     iteration,
+    ///     held_out_log_likelihood: Some(held_out),
+    ///     scripted_check: Some(ScriptedCheck { min_margin: margin, ..Default::default() }),
+    ///     ..Default::default()
+    /// };
+    /// // Iteration 2 is the most likely on held-out data, but a scripted behaviour is paid more than the
+    /// // demonstrations there; of the iterations that pass, 3 is the most likely.
+    /// let history = [row(1, 0.5, 2.0), row(2, 2.0, -1.0), row(3, 1.0, 0.5)];
+    /// assert_eq!(RewardSelection::BestHeldOutLikelihood { patience: 5 }.choose(&history), 2);
+    /// let audited = RewardSelection::AuditedHeldOutLikelihood { patience: 5, episodes: 5, scaling: RewardScaling::NonNegative };
+    /// assert_eq!(audited.choose(&history), 3);
+    /// assert_eq!(RewardSelection::Last.choose(&history), 3);
+    /// ```
+    pub fn choose(&self, history: &[IterationStats]) -> usize {
+        let mut chosen = 0;
+        for i in 1..=history.len() {
+            let later = matches!(self, RewardSelection::Last);
+            if chosen == 0
+                || later
+                || RewardSelection::prefers(self.rank(&history[i - 1]), self.rank(&history[chosen - 1]))
+            {
+                chosen = i;
+            }
+        }
+        chosen
+    }
+
+    /// Whether an iteration ranked `candidate` replaces the choice so far, ranked `chosen`.
+    fn prefers(candidate: (u8, f64), chosen: (u8, f64)) -> bool {
+        candidate.0.cmp(&chosen.0).then(candidate.1.total_cmp(&chosen.1)).is_gt()
+    }
 }
 
 /// α tuned toward a target conservative gap `mean(V̂(s) − Q(s, a))` (Lagrangian CQL).
@@ -762,14 +870,21 @@ impl BiCqlConfig {
                 );
             }
         }
-        if let RewardSelection::BestHeldOutLikelihood { patience } = self.reward_selection {
+        if let RewardSelection::AuditedHeldOutLikelihood { episodes, .. } = self.reward_selection {
+            if !(1..=100).contains(&episodes) {
+                return bad("reward_selection.episodes", "must lie in 1..=100");
+            }
+        }
+        if let RewardSelection::BestHeldOutLikelihood { patience }
+        | RewardSelection::AuditedHeldOutLikelihood { patience, .. } = self.reward_selection
+        {
             if patience == 0 {
                 return bad("reward_selection.patience", "must be at least 1");
             }
             if self.held_out_fraction == 0.0 {
                 return bad(
                     "reward_selection",
-                    "best_held_out_likelihood needs held-out transitions: set held_out_fraction > 0 or reward_selection {\"kind\": \"last\"}",
+                    "best_held_out_likelihood and audited_held_out_likelihood need held-out transitions: set held_out_fraction > 0 or reward_selection {\"kind\": \"last\"}",
                 );
             }
         }
@@ -816,6 +931,10 @@ pub enum BiCqlError {
         /// Why.
         why: String,
     },
+    /// The scripted check of [`RewardSelection::AuditedHeldOutLikelihood`] could not run (the
+    /// task's simulator failed, or the dataset holds no expert episode).
+    #[error("the scripted check of reward_selection: {0}")]
+    Audit(#[from] crate::audit::AuditError),
 }
 
 impl From<OpenError> for BiCqlError {
@@ -1045,6 +1164,10 @@ pub struct IterationStats {
     /// demonstrations' likelihood on data the learner never trained on (none without any).
     #[serde(default)]
     pub held_out_log_likelihood: Option<f64>,
+    /// The scripted check of the iteration's reward (only under
+    /// [`RewardSelection::AuditedHeldOutLikelihood`]; also in `scripted_check.csv`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scripted_check: Option<crate::audit::ScriptedCheck>,
 }
 
 /// The critic, its target, the reward net and their optimisers.
@@ -1596,6 +1719,28 @@ const ITERATION_HEADER: &str = "iteration,expert_log_likelihood,reward_change,re
 reward_mean_other,reward_std_other,pearson_true_reward,spearman_true_reward,bellman_error,cql_gap,q_scale,alpha,\
 soft_value_m10,soft_value_m50,soft_value_m500,reward_loss,held_out_log_likelihood";
 
+/// `scripted_check.csv`: per outer iteration, the demonstrations' learned return, each scripted
+/// set's, and the smallest margin with its set.
+fn scripted_check_csv(history: &[IterationStats]) -> String {
+    let mut text = String::new();
+    for s in history {
+        let Some(c) = &s.scripted_check else { continue };
+        if text.is_empty() {
+            text = String::from("iteration,demonstrations_learned_return");
+            for (name, _, _) in &c.sets {
+                text.push_str(&format!(",{name}_learned_return"));
+            }
+            text.push_str(",min_margin,worst_set\n");
+        }
+        text.push_str(&format!("{},{}", s.iteration, c.demonstrations_learned_return));
+        for (_, mean, _) in &c.sets {
+            text.push_str(&format!(",{mean}"));
+        }
+        text.push_str(&format!(",{},{}\n", c.min_margin, c.worst_set));
+    }
+    text
+}
+
 fn csv_row(s: &IterationStats) -> String {
     [
         Some(s.iteration as f64),
@@ -1638,6 +1783,19 @@ pub fn learn(
     progress: &mut dyn FnMut(&IterationStats),
 ) -> Result<LearnSummary, BiCqlError> {
     config.validate()?;
+    let scripted = match (config.reward_selection, task) {
+        (RewardSelection::AuditedHeldOutLikelihood { episodes, scaling, .. }, Some(task)) => {
+            Some((task, scaling, crate::audit::AuditOptions { episodes, ..Default::default() }))
+        }
+        (RewardSelection::AuditedHeldOutLikelihood { .. }, None) => {
+            return Err(BiCqlError::Config(
+                "reward_selection: audited_held_out_likelihood runs scripted behaviours in the task's simulator; \
+                 name the task (--task, or a dataset whose metadata names it)"
+                    .into(),
+            ))
+        }
+        _ => None,
+    };
     let task_name = task.map(|t| t.name());
     let splits = splits(data, config)?;
     let description = serde_json::json!({"algorithm": "BiCQL-ML", "task": task_name, "transitions": data.len(),
@@ -1766,19 +1924,28 @@ pub fn learn(
         if !learner.is_finite() {
             return Err(diverged(&folder, state.iteration, "a network weight"));
         }
+        let model = reward_model(&learner, raw, task_name, config, normaliser.as_ref(), &support, &shaping);
+        if let Some((task, scaling, options)) = &scripted {
+            // Simulator episodes and forward passes only: the learner's random stream is not touched.
+            let check = crate::audit::scripted_check(*task, &model.clone().scaled(*scaling), raw, options)?;
+            stats.scripted_check = Some(check);
+        }
         store::append_line(&out.join("iterations.csv"), Some(ITERATION_HEADER), &csv_row(&stats))?;
         let row = serde_json::to_value(&stats).unwrap_or(serde_json::Value::Null);
         events.json_scalars(state.iteration as u64, "irl", &row).map_err(StoreError::from)?;
         state.history.push(stats.clone());
+        if scripted.is_some() {
+            store::write_atomic(&out.join("scripted_check.csv"), scripted_check_csv(&state.history).as_bytes())?;
+        }
         // Every iteration's reward, for choosing or ablating the outer loop's length afterwards
         // (written before the checkpoint: a kill in between redoes the iteration identically).
-        reward_model(&learner, raw, task_name, config, normaliser.as_ref(), &support, &shaping)
-            .save(&out.join("rewards").join(format!("iteration_{:03}", state.iteration)))?;
+        model.save(&out.join("rewards").join(format!("iteration_{:03}", state.iteration)))?;
         match config.reward_selection {
             RewardSelection::Last => state.selected = state.iteration,
-            RewardSelection::BestHeldOutLikelihood { patience } => {
-                let ll = |i: usize| state.history[i - 1].held_out_log_likelihood.unwrap_or(f64::NEG_INFINITY);
-                if state.selected == 0 || ll(state.iteration) > ll(state.selected) {
+            RewardSelection::BestHeldOutLikelihood { patience }
+            | RewardSelection::AuditedHeldOutLikelihood { patience, .. } => {
+                let rank = |i: usize| config.reward_selection.rank(&state.history[i - 1]);
+                if state.selected == 0 || RewardSelection::prefers(rank(state.iteration), rank(state.selected)) {
                     state.selected = state.iteration;
                     store::save_tensors(
                         &out.join("rewards").join(format!("iteration_{:03}", state.iteration)).join("q.safetensors"),

@@ -475,10 +475,15 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     let irl_dir = out.join("irl");
     let reward_dir = irl_dir.join("reward");
     on_event(RunEvent::Training { stage: Stage::Reward, total: plan.irl.outer_iterations as u64 });
+    // A selection rule that audits the iterations pays them as SAC will see them.
+    let mut irl_config = plan.irl.clone();
+    if let bicql::RewardSelection::AuditedHeldOutLikelihood { scaling, .. } = &mut irl_config.reward_selection {
+        *scaling = plan.reward_scaling;
+    }
     let history: LearnSummary = bicql::learn(
         &data,
         Some(task),
-        &plan.irl,
+        &irl_config,
         &irl_dir,
         &LearnOptions { resume: has_checkpoint(&irl_dir)?, stop_at: None },
         &mut |s| on_event(RunEvent::Iteration(s)),
@@ -1274,10 +1279,10 @@ fn report_markdown(
         m,
         "SAC was trained on the reward of iteration {} ({}).\n",
         irl.selected_iteration,
-        if irl.selected_iteration == irl.iterations {
-            "the last one"
+        if irl.selected_iteration == irl.iterations && irl.history.iter().all(|s| s.scripted_check.is_none()) {
+            "the last one".to_string()
         } else {
-            "the best held-out expert log-likelihood"
+            crate::bicql::RewardSelection::reason(&irl.history, irl.selected_iteration)
         }
     );
     let _ = writeln!(m, "| iteration | expert log-likelihood | held-out (M = 500) | reward change | r on D_E | Spearman with true r | Bellman error | CQL gap | V̂ (M = 10 / 50 / 500) |");

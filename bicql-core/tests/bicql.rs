@@ -221,6 +221,74 @@ fn the_reward_of_the_best_held_out_likelihood_is_chosen_and_the_loop_stops_after
 }
 
 #[test]
+fn the_audited_rule_chooses_among_iterations_that_pass_the_scripted_check_and_learns_the_same_rewards() {
+    let task = Task::Hopper;
+    let d = data(task);
+    let mut c = config();
+    c.outer_iterations = 6;
+    c.q_steps = 200;
+    c.reward_steps = 50;
+    c.reward_selection = RewardSelection::BestHeldOutLikelihood { patience: 6 };
+    let plain = scratch("audited-plain");
+    learn(&d, Some(task), &c, &plain, &LearnOptions::default(), &mut |_| {}).unwrap();
+    c.reward_selection =
+        RewardSelection::AuditedHeldOutLikelihood { patience: 6, episodes: 1, scaling: RewardScaling::NonNegative };
+    let out = scratch("audited");
+    let s = learn(&d, Some(task), &c, &out, &LearnOptions::default(), &mut |_| {}).unwrap();
+    assert!(s.finished && s.iterations == 6);
+    // The check reads no random number of the learner's: every iteration's reward is the plain rule's, bit for bit.
+    for i in 1..=6 {
+        let file = format!("rewards/iteration_{i:03}/reward.safetensors");
+        assert_eq!(std::fs::read(plain.join(&file)).unwrap(), std::fs::read(out.join(&file)).unwrap(), "{file}");
+    }
+    // Each iteration's check is recorded, and the choice is the best held-out likelihood among the passing
+    // iterations, or the largest margin when none passes.
+    let checks: Vec<_> = s.history.iter().map(|h| h.scripted_check.clone().unwrap()).collect();
+    let ll: Vec<f64> = s.history.iter().map(|h| h.held_out_log_likelihood.unwrap()).collect();
+    let passing: Vec<usize> = (0..6).filter(|&i| checks[i].min_margin > 0.0).collect();
+    let expected = if passing.is_empty() {
+        (0..6).max_by(|&a, &b| checks[a].min_margin.total_cmp(&checks[b].min_margin)).unwrap()
+    } else {
+        *passing.iter().max_by(|&&a, &&b| ll[a].total_cmp(&ll[b])).unwrap()
+    } + 1;
+    assert_eq!(s.selected_iteration, expected, "margins {:?}, ll {ll:?}", checks.iter().map(|c| c.min_margin));
+    assert_eq!(
+        std::fs::read(out.join(format!("rewards/iteration_{expected:03}/reward.safetensors"))).unwrap(),
+        std::fs::read(out.join("reward/reward.safetensors")).unwrap()
+    );
+    let csv = std::fs::read_to_string(out.join("scripted_check.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 7, "{csv}");
+    assert!(lines[0].starts_with("iteration,demonstrations_learned_return,random_learned_return"), "{csv}");
+    assert!(lines[0].ends_with("min_margin,worst_set"), "{csv}");
+    assert!(lines[3].starts_with("3,"), "{csv}");
+    // A run stopped part-way and resumed makes the same choice.
+    let parted = scratch("audited-parted");
+    learn(&d, Some(task), &c, &parted, &LearnOptions { resume: false, stop_at: Some(3) }, &mut |_| {}).unwrap();
+    let resumed =
+        learn(&d, Some(task), &c, &parted, &LearnOptions { resume: true, stop_at: None }, &mut |_| {}).unwrap();
+    assert_eq!((resumed.selected_iteration, &resumed.history), (s.selected_iteration, &s.history));
+    assert_eq!(std::fs::read_to_string(parted.join("scripted_check.csv")).unwrap(), csv);
+    // The rule runs scripted behaviours in the task: without a task it is refused up front, saying so.
+    let err = learn(&d, None, &c, &scratch("audited-none"), &LearnOptions::default(), &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("name the task"), "{err}");
+    c.reward_selection =
+        RewardSelection::AuditedHeldOutLikelihood { patience: 2, episodes: 0, scaling: RewardScaling::NonNegative };
+    let err = learn(&d, Some(task), &c, &scratch("audited-zero"), &LearnOptions::default(), &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("reward_selection.episodes"), "{err}");
+    // The rule as a user writes it in a config file: the episodes and the scaling have defaults.
+    let rule: RewardSelection =
+        serde_json::from_str(r#"{"kind": "audited_held_out_likelihood", "patience": 3}"#).unwrap();
+    assert_eq!(
+        rule,
+        RewardSelection::AuditedHeldOutLikelihood { patience: 3, episodes: 5, scaling: RewardScaling::NonNegative }
+    );
+    for dir in [plain, out, parted] {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
+
+#[test]
 fn regressing_alternatives_makes_other_actions_at_expert_states_pay_less() {
     let task = Task::Hopper;
     let d = data(task);
