@@ -453,18 +453,7 @@ pub fn audit<R: RewardSource + Clone + Sync>(
     if bank.iter().filter(|s| s.expert).count() != 1 {
         return Err(AuditError::Bank("the bank needs exactly one expert set to measure margins against".into()));
     }
-    if options.episodes == 0 {
-        return Err(AuditError::Bank("episodes: at least one episode per set".into()));
-    }
-    let jobs: Vec<(usize, u64)> =
-        (0..bank.len()).flat_map(|s| (0..options.episodes as u64).map(move |i| (s, i))).collect();
-    let episodes: Vec<AuditEpisode> = jobs
-        .par_iter()
-        .map(|&(s, i)| {
-            let seed = options.seed.wrapping_add(i);
-            crate::nn::serial(|| run_episode(task, &bank[s].behaviour, seed, reward.clone()))
-        })
-        .collect::<Result<_, EnvError>>()?;
+    let episodes = run_bank(task, reward, bank, options)?;
     let mut sets: Vec<SetAudit> = bank
         .iter()
         .zip(episodes.chunks(options.episodes))
@@ -600,6 +589,29 @@ impl<'a> Actor<'a> {
     }
 }
 
+/// Every set of `bank` for `options.episodes` episodes, set by set (episode i of each with seed
+/// `options.seed + i`), in parallel; the result does not depend on the thread count.
+fn run_bank<R: RewardSource + Clone + Sync>(
+    task: Task,
+    reward: &R,
+    bank: &[BehaviourSet],
+    options: &AuditOptions,
+) -> Result<Vec<AuditEpisode>, AuditError> {
+    if options.episodes == 0 {
+        return Err(AuditError::Bank("episodes: at least one episode per set".into()));
+    }
+    let jobs: Vec<(usize, u64)> =
+        (0..bank.len()).flat_map(|s| (0..options.episodes as u64).map(move |i| (s, i))).collect();
+    let episodes = jobs
+        .par_iter()
+        .map(|&(s, i)| {
+            let seed = options.seed.wrapping_add(i);
+            crate::nn::serial(|| run_episode(task, &bank[s].behaviour, seed, reward.clone()))
+        })
+        .collect::<Result<_, EnvError>>()?;
+    Ok(episodes)
+}
+
 fn run_episode<R: RewardSource>(
     task: Task,
     behaviour: &Behaviour,
@@ -707,24 +719,13 @@ pub fn scripted_check<R: RewardSource + Clone + Sync>(
     data: &crate::dataset::Dataset,
     options: &AuditOptions,
 ) -> Result<ScriptedCheck, AuditError> {
-    if options.episodes == 0 {
-        return Err(AuditError::Bank("episodes: at least one episode per set".into()));
-    }
     let demonstrations = demonstration_returns(data, &mut reward.clone());
     if demonstrations.is_empty() {
         return Err(AuditError::Bank("the dataset holds no expert episode to measure margins against".into()));
     }
     let reference = mean_std(&demonstrations);
     let bank = scripted_bank();
-    let jobs: Vec<(usize, u64)> =
-        (0..bank.len()).flat_map(|s| (0..options.episodes as u64).map(move |i| (s, i))).collect();
-    let learned: Vec<f64> = jobs
-        .par_iter()
-        .map(|&(s, i)| {
-            let seed = options.seed.wrapping_add(i);
-            crate::nn::serial(|| run_episode(task, &bank[s].behaviour, seed, reward.clone()).map(|e| e.learned_return))
-        })
-        .collect::<Result<_, EnvError>>()?;
+    let learned: Vec<f64> = run_bank(task, reward, &bank, options)?.iter().map(|e| e.learned_return).collect();
     let sets: Vec<(String, f64, f64)> = bank
         .iter()
         .zip(learned.chunks(options.episodes))
