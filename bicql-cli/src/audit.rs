@@ -40,6 +40,12 @@ pub struct AuditArgs {
     /// with the true and the learned return drawn (e.g. to see what an exploit looks like).
     #[arg(long, value_name = "FILE.gif")]
     render_top: Option<PathBuf>,
+    /// Also the scripted check against these demonstrations (an HDF5 dataset of the task): what
+    /// the reward pays the demonstrations as recorded against each reward-free scripted behaviour
+    /// (random, zero action, initial-pose hold, full torque) — the part of the audit that needs no
+    /// expert policy. With --json, under `scripted_check`.
+    #[arg(long, value_name = "FILE.hdf5")]
+    demonstrations: Option<PathBuf>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -73,9 +79,21 @@ pub fn run(args: AuditArgs) -> anyhow::Result<ExitCode> {
         let is_gif = out.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif"));
         anyhow::ensure!(is_gif, "--render-top {}: the clip is an animated GIF; name the file *.gif", out.display());
     }
+    let demonstrations = match &args.demonstrations {
+        Some(path) => {
+            let data = bicql_core::dataset::Dataset::read_hdf5(path)?;
+            data.check(path, Some(task))?;
+            Some(data)
+        }
+        None => None,
+    };
     let bank = shipped_bank(task, !args.no_kept, extra)?;
     let options = AuditOptions { episodes: args.episodes, seed: args.seed };
     let report = audit(task, &reward, &bank, &options)?;
+    let scripted = match &demonstrations {
+        Some(data) => Some(bicql_core::audit::scripted_check(task, &reward, data, &options)?),
+        None => None,
+    };
     if let Some(out) = &args.render_top {
         let top = top_set(&report).expect("a bank has sets");
         let config = ClipConfig { steps: 300, every: 2, ..ClipConfig::default() };
@@ -89,9 +107,16 @@ pub fn run(args: AuditArgs) -> anyhow::Result<ExitCode> {
         );
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        let mut value = serde_json::to_value(&report)?;
+        if let Some(check) = &scripted {
+            value["scripted_check"] = serde_json::to_value(check)?;
+        }
+        println!("{}", serde_json::to_string_pretty(&value)?);
     } else {
         print!("{}", table(&report));
+        if let Some(check) = &scripted {
+            print!("{}", bicql_core::audit::scripted_table(check));
+        }
     }
     match args.require_margin {
         Some(m) if report.min_margin.is_nan() || report.min_margin <= m => {

@@ -651,6 +651,27 @@ fn audit_reports_every_set_and_refuses_bad_policy_specs() {
     assert!(stdout(&out).contains("FAIL") && stderr(&out).contains("margin"), "{}", stdout(&out));
     let out = bicql(&["audit", "--reward", &reward, "--policy", "no-equals-sign"]);
     assert!(!out.status.success() && stderr(&out).contains("NAME=DIR"), "{}", stderr(&out));
+
+    // With demonstrations, the reward-free part of the audit against them too: on the terminal and in the JSON.
+    let (dir, data) = scratch_with_demonstrations("audit-demonstrations");
+    let data = data.display().to_string();
+    let out = bicql(&["audit", "--reward", &reward, "--episodes", "1", "--no-kept", "--demonstrations", &data]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("Scripted check against the demonstrations"), "{}", stdout(&out));
+    assert!(stdout(&out).contains("| demonstrations (as recorded) |"), "{}", stdout(&out));
+    let out =
+        bicql(&["audit", "--reward", &reward, "--episodes", "1", "--no-kept", "--demonstrations", &data, "--json"]);
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("valid JSON");
+    let check = &json["scripted_check"];
+    assert_eq!(check["sets"].as_array().unwrap().len(), 4, "{check}");
+    assert!(check["min_margin"].as_f64().unwrap().is_finite() && check["worst_set"].is_string(), "{check}");
+    // Demonstrations of another task are refused, naming the file.
+    let other = dir.join("cheetah.hdf5");
+    let made = bicql(&["dataset", "--task", "halfcheetah", "--episodes", "1", "--out", other.to_str().unwrap()]);
+    assert!(made.status.success(), "{}", stderr(&made));
+    let out = bicql(&["audit", "--reward", &reward, "--demonstrations", other.to_str().unwrap()]);
+    assert!(!out.status.success() && stderr(&out).contains("cheetah.hdf5"), "{}", stderr(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

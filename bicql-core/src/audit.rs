@@ -677,6 +677,21 @@ pub struct ScriptedCheck {
     pub worst_set: String,
 }
 
+/// The scripted check as a markdown table: the demonstrations' learned return, each scripted
+/// set's, and the demonstrations' margin over it.
+pub fn scripted_table(check: &ScriptedCheck) -> String {
+    let reference = (check.demonstrations_learned_return, check.demonstrations_learned_return_std);
+    let mut t = String::from("\nScripted check against the demonstrations (no expert policy, no true reward):\n\n");
+    t.push_str("| set | learned return | demonstrations' margin |\n|---|---|---|\n");
+    t.push_str(&format!("| demonstrations (as recorded) | {:.1} ± {:.1} | — |\n", reference.0, reference.1));
+    for (name, mean, std) in &check.sets {
+        t.push_str(&format!("| {name} | {mean:.1} ± {std:.1} | {:.2} |\n", margin_over(reference, (*mean, *std))));
+    }
+    let verdict = if check.min_margin > 0.0 { "passes" } else { "fails" };
+    t.push_str(&format!("\nThe check {verdict}: smallest margin {:.2} ({}).\n", check.min_margin, check.worst_set));
+    t
+}
+
 /// The learned return of each expert episode of `data` (its rows as recorded, summed until the
 /// episode ends, with [`RewardSource::episode_start`] before each): what `reward` pays the
 /// demonstrations themselves, with no simulator and no policy.
