@@ -364,13 +364,12 @@ fn default_scripted_episodes() -> usize {
 impl RewardSelection {
     /// What the rule ranks iteration `stats` by (the higher the better): the held-out likelihood,
     /// and for [`RewardSelection::AuditedHeldOutLikelihood`] every iteration that passes the
-    /// scripted check above every one that does not, those ranked by their margin. `Last` ranks
-    /// every iteration alike (the loop takes the latest).
+    /// scripted check above every one that does not, those ranked by their margin (`Last` takes
+    /// the latest, whatever its rank).
     fn rank(&self, stats: &IterationStats) -> (u8, f64) {
         let likelihood = stats.held_out_log_likelihood.unwrap_or(f64::NEG_INFINITY);
         match self {
-            RewardSelection::Last => (0, 0.0),
-            RewardSelection::BestHeldOutLikelihood { .. } => (1, likelihood),
+            RewardSelection::Last | RewardSelection::BestHeldOutLikelihood { .. } => (1, likelihood),
             RewardSelection::AuditedHeldOutLikelihood { .. } => {
                 match stats.scripted_check.as_ref().map(|c| c.min_margin) {
                     Some(m) if m > 0.0 => (1, likelihood),
@@ -425,22 +424,18 @@ impl RewardSelection {
     /// assert_eq!(RewardSelection::Last.choose(&history), 3);
     /// ```
     pub fn choose(&self, history: &[IterationStats]) -> usize {
-        let mut chosen = 0;
+        if matches!(self, RewardSelection::Last) {
+            return history.len();
+        }
+        // The first of the best: a later iteration must rank strictly higher to be chosen.
+        let mut chosen: usize = 0;
         for i in 1..=history.len() {
-            let later = matches!(self, RewardSelection::Last);
-            if chosen == 0
-                || later
-                || RewardSelection::prefers(self.rank(&history[i - 1]), self.rank(&history[chosen - 1]))
-            {
+            let (candidate, best) = (self.rank(&history[i - 1]), chosen.checked_sub(1).map(|c| self.rank(&history[c])));
+            if best.is_none_or(|b| candidate.0.cmp(&b.0).then(candidate.1.total_cmp(&b.1)).is_gt()) {
                 chosen = i;
             }
         }
         chosen
-    }
-
-    /// Whether an iteration ranked `candidate` replaces the choice so far, ranked `chosen`.
-    fn prefers(candidate: (u8, f64), chosen: (u8, f64)) -> bool {
-        candidate.0.cmp(&chosen.0).then(candidate.1.total_cmp(&chosen.1)).is_gt()
     }
 }
 
@@ -1944,8 +1939,7 @@ pub fn learn(
             RewardSelection::Last => state.selected = state.iteration,
             RewardSelection::BestHeldOutLikelihood { patience }
             | RewardSelection::AuditedHeldOutLikelihood { patience, .. } => {
-                let rank = |i: usize| config.reward_selection.rank(&state.history[i - 1]);
-                if state.selected == 0 || RewardSelection::prefers(rank(state.iteration), rank(state.selected)) {
+                if config.reward_selection.choose(&state.history) == state.iteration {
                     state.selected = state.iteration;
                     store::save_tensors(
                         &out.join("rewards").join(format!("iteration_{:03}", state.iteration)).join("q.safetensors"),
