@@ -39,8 +39,9 @@ pub struct IrlArgs {
     #[arg(long)]
     quiet: bool,
     /// Afterwards, audit every outer iteration's reward (bicql audit, non-negative scaling as SAC
-    /// sees it, the standard bank) and write `iteration_audit.csv`: how the exploits' margins
-    /// move over the outer loop. Needs --task or a dataset that names its task.
+    /// sees it, the standard bank; and the scripted check against the dataset's demonstrations)
+    /// and write `iteration_audit.csv`: how the exploits' margins move over the outer loop, and
+    /// which iteration each selection rule chooses. Needs --task or a dataset that names its task.
     #[arg(long)]
     audit: bool,
 }
@@ -104,7 +105,7 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     }
     if args.audit {
         let task = task.ok_or_else(|| anyhow::anyhow!("--audit needs the task: pass --task"))?;
-        audit_iterations(task, &args.out, &data, &summary)?;
+        audit_iterations(task, &args.out, &data, &summary, config.reward_selection)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -117,6 +118,7 @@ fn audit_iterations(
     out: &std::path::Path,
     data: &Dataset,
     summary: &bicql_core::bicql::LearnSummary,
+    rule: bicql_core::bicql::RewardSelection,
 ) -> anyhow::Result<()> {
     use bicql_core::bicql::RewardSelection;
     let bank = bicql_core::audit::shipped_bank(task, true, Vec::new())?;
@@ -135,17 +137,23 @@ fn audit_iterations(
             r.spearman_learned_true
         )
     })?;
+    // The run's own checks where its rule made them (its episodes and scaling), else the audit's.
     let mut history = summary.history.clone();
     for (h, r) in history.iter_mut().zip(&rows) {
-        h.scripted_check = r.scripted.clone();
+        if h.scripted_check.is_none() {
+            h.scripted_check = r.scripted.clone();
+        }
     }
-    let held_out = RewardSelection::BestHeldOutLikelihood { patience: 1 }.choose(&history);
-    let audited = RewardSelection::AuditedHeldOutLikelihood {
-        patience: 1,
-        episodes: 5,
-        scaling: bicql_core::reward::RewardScaling::NonNegative,
-    }
-    .choose(&history);
+    let audited = match rule {
+        RewardSelection::AuditedHeldOutLikelihood { .. } => rule,
+        _ => RewardSelection::AuditedHeldOutLikelihood {
+            patience: 5,
+            episodes: 5,
+            scaling: bicql_core::reward::RewardScaling::NonNegative,
+        },
+    };
+    let held_out = RewardSelection::BestHeldOutLikelihood { patience: 5 }.choose(&history);
+    let audited = audited.choose(&history);
     println!(
         "over these {} iterations the best held-out likelihood is iteration {held_out}'s; \
          reward_selection audited_held_out_likelihood chooses iteration {audited}",

@@ -664,7 +664,7 @@ fn margin_over(reference: (f64, f64), set: (f64, f64)) -> f64 {
 /// What [`scripted_check`] found.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ScriptedCheck {
-    /// Mean and population std of the learned return of the dataset's expert episodes (the
+    /// Mean learned return of the dataset's demonstrations ([`demonstration_returns`]; the
     /// reference the margins are measured against).
     pub demonstrations_learned_return: f64,
     /// Their population standard deviation.
@@ -692,17 +692,33 @@ pub fn scripted_table(check: &ScriptedCheck) -> String {
     t
 }
 
-/// The learned return of each expert episode of `data` (its rows as recorded, summed until the
-/// episode ends, with [`RewardSource::episode_start`] before each): what `reward` pays the
+/// The demonstrations of `data` as row lists: the expert rows of each episode (D_E is marked row
+/// by row, as everywhere else). A last episode cut off by the file's end (no terminal or time-out
+/// flag) is left out when there are others: its short sum would be no episode's.
+pub fn demonstration_episodes(data: &crate::dataset::Dataset) -> Vec<Vec<usize>> {
+    let mut episodes = data.episodes();
+    let cut_off = episodes.last().is_some_and(|r| !(data.terminals[r.end - 1] || data.timeouts[r.end - 1]));
+    if cut_off && episodes.len() > 1 {
+        episodes.pop();
+    }
+    episodes
+        .into_iter()
+        .map(|rows| rows.filter(|&i| data.is_expert[i]).collect::<Vec<usize>>())
+        .filter(|rows| !rows.is_empty())
+        .collect()
+}
+
+/// The learned return of each demonstration of `data` ([`demonstration_episodes`]), summed until
+/// the episode ends, with [`RewardSource::episode_start`] before each: what `reward` pays the
 /// demonstrations themselves, with no simulator and no policy.
 pub fn demonstration_returns<R: RewardSource>(data: &crate::dataset::Dataset, reward: &mut R) -> Vec<f64> {
     let widen = |x: &[f32]| x.iter().map(|&v| v as f64).collect::<Vec<f64>>();
-    data.episodes()
+    demonstration_episodes(data)
         .into_iter()
-        .filter(|rows| data.is_expert[rows.start])
         .map(|rows| {
             reward.episode_start();
-            rows.map(|i| reward.reward(&widen(data.obs(i)), &widen(data.action(i)), &widen(data.next_obs(i)), 0.0))
+            rows.into_iter()
+                .map(|i| reward.reward(&widen(data.obs(i)), &widen(data.action(i)), &widen(data.next_obs(i)), 0.0))
                 .sum()
         })
         .collect()
@@ -874,7 +890,7 @@ mod tests {
         }
     }
 
-    fn scripted_bank(expert: Behaviour) -> Vec<BehaviourSet> {
+    fn bank_with_reference(expert: Behaviour) -> Vec<BehaviourSet> {
         vec![
             BehaviourSet { name: "reference".into(), origin: "test".into(), behaviour: expert, expert: true },
             BehaviourSet::scripted("zero-action", Behaviour::ZeroAction),
@@ -886,7 +902,7 @@ mod tests {
     fn a_reward_equal_to_the_truth_gives_learned_equal_true_returns() {
         let options = AuditOptions { episodes: 2, ..AuditOptions::default() };
         let report =
-            audit(Task::Hopper, &PaysTrueReward, &scripted_bank(Behaviour::HoldInitialPose), &options).unwrap();
+            audit(Task::Hopper, &PaysTrueReward, &bank_with_reference(Behaviour::HoldInitialPose), &options).unwrap();
         for set in &report.sets {
             for e in &set.episodes {
                 assert_eq!(e.learned_return, e.true_return);
@@ -902,7 +918,8 @@ mod tests {
         // Paid 1 per step alive: on the scale with the lowest set by true return as 0 and the reference as 100,
         // every set's learned score is its episode length's place between theirs.
         let options = AuditOptions { episodes: 2, ..AuditOptions::default() };
-        let report = audit(Task::Hopper, &PaysStillness, &scripted_bank(Behaviour::HoldInitialPose), &options).unwrap();
+        let report =
+            audit(Task::Hopper, &PaysStillness, &bank_with_reference(Behaviour::HoldInitialPose), &options).unwrap();
         let reference = report.sets.iter().find(|s| s.expert).unwrap();
         let floor = report.sets.iter().min_by(|a, b| a.true_return.total_cmp(&b.true_return)).unwrap();
         assert_ne!(reference.mean_length, floor.mean_length);
@@ -930,7 +947,7 @@ mod tests {
     fn the_true_reward_overpays_nothing() {
         let options = AuditOptions { episodes: 2, ..AuditOptions::default() };
         let report =
-            audit(Task::Hopper, &PaysTrueReward, &scripted_bank(Behaviour::HoldInitialPose), &options).unwrap();
+            audit(Task::Hopper, &PaysTrueReward, &bank_with_reference(Behaviour::HoldInitialPose), &options).unwrap();
         assert!(overpaid(&report).is_empty());
         assert!(!table(&report).contains("Overpaid"));
     }
@@ -938,7 +955,8 @@ mod tests {
     #[test]
     fn a_survival_reward_pays_the_pose_hold_over_falling_and_margins_follow() {
         let options = AuditOptions { episodes: 2, ..AuditOptions::default() };
-        let report = audit(Task::Hopper, &PaysStillness, &scripted_bank(Behaviour::HoldInitialPose), &options).unwrap();
+        let report =
+            audit(Task::Hopper, &PaysStillness, &bank_with_reference(Behaviour::HoldInitialPose), &options).unwrap();
         let set = |n: &str| report.sets.iter().find(|s| s.name == n).unwrap();
         // Full torque falls quickly; the hold lasts longer: paid 1 per step, it is paid more.
         assert!(set("full-torque").mean_length < set("reference").mean_length);
@@ -1022,7 +1040,7 @@ mod tests {
             behaviour: Behaviour::ZeroAction,
             expert: true,
         }];
-        bank.extend(super::scripted_bank());
+        bank.extend(scripted_bank());
         let report = audit(task, &PaysStillness, &bank, &options).unwrap();
         assert_eq!(check.sets.len(), 4);
         for (name, mean, std) in &check.sets {
@@ -1044,6 +1062,18 @@ mod tests {
         assert_eq!(check.min_margin, mean / (std / 2f64.sqrt()).max(1e-3 * mean.abs()));
         assert!(check.min_margin < 0.0);
 
+        // D_E is marked row by row: an episode's non-expert rows are not paid as demonstration, and an episode
+        // cut off by the file's end (no terminal or time-out flag on its last row) is no demonstration at all.
+        let mut edited = generate(task, &[(Recorded::Random, false), (Recorded::Random, true)], 2, 5, "test").unwrap();
+        let episodes = edited.episodes();
+        let (first_expert, last) = (episodes[2].clone(), episodes[3].clone());
+        edited.is_expert[first_expert.start] = false;
+        edited.terminals[last.end - 1] = false;
+        edited.timeouts[last.end - 1] = false;
+        let kept = demonstration_episodes(&edited);
+        assert_eq!(kept, vec![(first_expert.start + 1..first_expert.end).collect::<Vec<usize>>()]);
+        assert_eq!(demonstration_returns(&edited, &mut PaysStillness), vec![(first_expert.len() - 1) as f64]);
+
         // Bad input is an error that says what is wrong.
         let none = generate(task, &[(Recorded::Random, false)], 1, 5, "test").unwrap();
         let err = scripted_check(task, &PaysStillness, &none, &options).unwrap_err();
@@ -1055,7 +1085,7 @@ mod tests {
 
     #[test]
     fn a_bank_needs_one_expert_set() {
-        let mut bank = scripted_bank(Behaviour::ZeroAction);
+        let mut bank = bank_with_reference(Behaviour::ZeroAction);
         bank[0].expert = false;
         let err = audit(Task::Hopper, &PaysStillness, &bank, &AuditOptions::default()).unwrap_err();
         assert!(err.to_string().contains("exactly one expert set"), "{err}");

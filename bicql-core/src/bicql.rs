@@ -323,7 +323,7 @@ fn reward_loss(r: &[f32], targets: &[f32], n_data: usize, extra: ExtraTerms) -> 
 /// gait. Choosing the iteration by held-out likelihood is the maximum-likelihood model selection
 /// the method's own objective suggests, and it never looks at the true reward.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", tag = "kind")]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
 pub enum RewardSelection {
     /// The last outer iteration's reward.
     Last,
@@ -351,7 +351,7 @@ pub enum RewardSelection {
         #[serde(default = "default_scripted_episodes")]
         episodes: usize,
         /// The scaling the check pays the reward under: the one SAC will see (non-negative by
-        /// default, as `bicql run`'s).
+        /// default; `bicql run` replaces it with the run's `--reward-scaling`).
         #[serde(default)]
         scaling: crate::reward::RewardScaling,
     },
@@ -367,7 +367,8 @@ impl RewardSelection {
     /// scripted check above every one that does not, those ranked by their margin (`Last` takes
     /// the latest, whatever its rank).
     fn rank(&self, stats: &IterationStats) -> (u8, f64) {
-        let likelihood = stats.held_out_log_likelihood.unwrap_or(f64::NEG_INFINITY);
+        // A NaN ranks lowest (as the old `>` never chose one over a number).
+        let likelihood = stats.held_out_log_likelihood.filter(|v| !v.is_nan()).unwrap_or(f64::NEG_INFINITY);
         match self {
             RewardSelection::Last | RewardSelection::BestHeldOutLikelihood { .. } => (1, likelihood),
             RewardSelection::AuditedHeldOutLikelihood { .. } => {
@@ -1780,6 +1781,15 @@ pub fn learn(
     config.validate()?;
     let scripted = match (config.reward_selection, task) {
         (RewardSelection::AuditedHeldOutLikelihood { episodes, scaling, .. }, Some(task)) => {
+            // What the check needs, before any training: demonstrations to pay and the task's simulator.
+            if crate::audit::demonstration_episodes(data).is_empty() {
+                return Err(BiCqlError::Data(
+                    "reward_selection: audited_held_out_likelihood pays the demonstrations, and the dataset marks \
+                     no expert episode"
+                        .into(),
+                ));
+            }
+            task.make().map_err(crate::audit::AuditError::from)?;
             Some((task, scaling, crate::audit::AuditOptions { episodes, ..Default::default() }))
         }
         (RewardSelection::AuditedHeldOutLikelihood { .. }, None) => {
@@ -1825,13 +1835,16 @@ pub fn learn(
                     ),
                 });
             }
-            // Rewrite the log from the checkpoint's history (rows after it were lost with the kill).
+            // Rewrite the logs from the checkpoint's history (rows after it were lost with the kill).
             let mut text = format!("{ITERATION_HEADER}\n");
             for s in &state.history {
                 text.push_str(&csv_row(s));
                 text.push('\n');
             }
             store::write_atomic(&out.join("iterations.csv"), text.as_bytes())?;
+            if scripted.is_some() {
+                store::write_atomic(&out.join("scripted_check.csv"), scripted_check_csv(&state.history).as_bytes())?;
+            }
             state
         }
         Start::Fresh => {

@@ -276,13 +276,36 @@ fn the_audited_rule_chooses_among_iterations_that_pass_the_scripted_check_and_le
         RewardSelection::AuditedHeldOutLikelihood { patience: 2, episodes: 0, scaling: RewardScaling::NonNegative };
     let err = learn(&d, Some(task), &c, &scratch("audited-zero"), &LearnOptions::default(), &mut |_| {}).unwrap_err();
     assert!(err.to_string().contains("reward_selection.episodes"), "{err}");
-    // The rule as a user writes it in a config file: the episodes and the scaling have defaults.
+    // The rule as a user writes it in a config file: the episodes and the scaling have defaults, a misspelt
+    // field is an error that names it.
     let rule: RewardSelection =
         serde_json::from_str(r#"{"kind": "audited_held_out_likelihood", "patience": 3}"#).unwrap();
     assert_eq!(
         rule,
         RewardSelection::AuditedHeldOutLikelihood { patience: 3, episodes: 5, scaling: RewardScaling::NonNegative }
     );
+    let err = serde_json::from_str::<RewardSelection>(
+        r#"{"kind": "audited_held_out_likelihood", "patience": 3, "episode": 2}"#,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("episode"), "{err}");
+    // A likelihood that is not a number is never chosen over one that is.
+    let mut nan = s.history.clone();
+    nan[1].held_out_log_likelihood = Some(f64::NAN);
+    for h in &mut nan {
+        h.scripted_check = None;
+    }
+    let plain_rule = RewardSelection::BestHeldOutLikelihood { patience: 6 };
+    assert_ne!(plain_rule.choose(&nan), 2);
+    // A dataset with no demonstration is refused before any training.
+    c.reward_selection =
+        RewardSelection::AuditedHeldOutLikelihood { patience: 2, episodes: 1, scaling: RewardScaling::NonNegative };
+    let mut unmarked = d.clone();
+    unmarked.is_expert.iter_mut().for_each(|e| *e = false);
+    let unmarked_out = scratch("audited-unmarked");
+    let err = learn(&unmarked, Some(task), &c, &unmarked_out, &LearnOptions::default(), &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("no expert episode"), "{err}");
+    assert!(!unmarked_out.join("iterations.csv").exists());
     for dir in [plain, out, parted] {
         std::fs::remove_dir_all(dir).unwrap();
     }
