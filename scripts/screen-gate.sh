@@ -26,6 +26,7 @@ for task in hopper walker2d halfcheetah ant; do
     for v in "${variants[@]}"; do
       name=${v%%:*}
       [ -f "$out/$cell-$name.audit.json" ] && continue
+      rm -rf "$out/$cell-$name"   # a gated reward is written whole into a new folder
       # shellcheck disable=SC2086
       "$bicql" gate --reward "$kept" --data "$out/$cell.hdf5" ${v#*:} --out "$out/$cell-$name" >/dev/null
       "$bicql" audit --reward "$out/$cell-$name" --json >"$out/$cell-$name.audit.json.tmp"

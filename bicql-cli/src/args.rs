@@ -41,3 +41,16 @@ pub fn reward_and_data(
     dataset.check(data, None)?;
     Ok((model, dataset))
 }
+
+/// The description (`config.json`) of the run in `out` that `--resume` continues; a folder without
+/// one holds no run, and the error says so and how to start one.
+pub fn saved_run(out: &std::path::Path) -> anyhow::Result<(std::path::PathBuf, serde_json::Value)> {
+    let path = out.join("config.json");
+    anyhow::ensure!(
+        path.is_file(),
+        "{}: no run to resume here (it has no config.json); leave out --resume to start one",
+        out.display()
+    );
+    let saved = bicql_core::store::read_json(&path)?;
+    Ok((path, saved))
+}

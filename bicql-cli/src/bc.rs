@@ -35,7 +35,7 @@ pub struct BcArgs {
 pub fn run(args: BcArgs) -> anyhow::Result<ExitCode> {
     let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
     let mut config = match &args.config {
-        Some(path) => store::read_json::<BcConfig>(path)?,
+        Some(path) => store::read_config::<BcConfig>(path)?,
         None => BcConfig::default(),
     };
     if let Some(steps) = args.steps {

@@ -50,8 +50,7 @@ pub struct DacArgs {
 pub fn run(args: DacArgs) -> anyhow::Result<ExitCode> {
     let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
     let (mut sac_config, config): (SacConfig, DacConfig) = if args.control.resume {
-        let path = args.out.join("config.json");
-        let saved: serde_json::Value = store::read_json(&path)?;
+        let (path, saved) = crate::args::saved_run(&args.out)?;
         let sac: SacConfig = serde_json::from_value(saved["config"].clone())
             .map_err(|e| anyhow::anyhow!("{}: field `config`: {e}", path.display()))?;
         let dac: DacConfig = store::read_json(&args.out.join("dac.json"))?;
@@ -67,11 +66,11 @@ pub fn run(args: DacArgs) -> anyhow::Result<ExitCode> {
     } else {
         let seed = args.seed.unwrap_or(0);
         let sac = match &args.sac_config {
-            Some(path) => store::read_json(path)?,
+            Some(path) => store::read_config(path)?,
             None => SacConfig { seed, ..SacConfig::for_budget(args.budget, task) },
         };
         let dac = match &args.config {
-            Some(path) => store::read_json::<DacConfig>(path)?,
+            Some(path) => store::read_config::<DacConfig>(path)?,
             None => DacConfig::default(),
         };
         (sac, DacConfig { seed: args.seed.unwrap_or(dac.seed), ..dac })

@@ -34,6 +34,8 @@ pub struct DatasetArgs {
 
 pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    // Refused before the episodes are generated: a folder, a device, a FIFO at --out.
+    bicql_core::store::atomic_target(&args.out)?;
     let dir = match &args.policies {
         Some(dir) => dir.clone(),
         None => bicql_core::assets::policies_dir(args.task)?,

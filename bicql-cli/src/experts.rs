@@ -25,6 +25,11 @@ pub struct ExpertsArgs {
     /// Deterministic episodes to measure each policy on (per block of seeds).
     #[arg(long, default_value_t = 50)]
     episodes: usize,
+    /// Write over the policies already in --out (without it, a folder that holds expert/,
+    /// medium/ or returns.json is refused before anything runs, so shipped experts are not
+    /// replaced by accident).
+    #[arg(long, conflicts_with = "check")]
+    replace: bool,
 }
 
 pub fn run(args: ExpertsArgs) -> anyhow::Result<ExitCode> {
@@ -42,10 +47,17 @@ pub fn run(args: ExpertsArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     let (run, out) = (args.run.expect("clap requires --run"), args.out.expect("clap requires --out"));
+    let held: Vec<&str> = ["expert", "medium", "returns.json"].into_iter().filter(|n| out.join(n).exists()).collect();
+    anyhow::ensure!(
+        held.is_empty() || args.replace,
+        "{} already holds {}: pass --replace to write over them, or choose another --out",
+        out.display(),
+        held.join(", ")
+    );
     let task = run_task(&run)?;
     let commands = vec![
         format!("scripts/bicql --threads 1 sac --task {} --seed <seed> --out <run>", task.name()),
-        format!("scripts/bicql experts --run <run> --out {} --episodes {}", out.display(), args.episodes),
+        format!("scripts/bicql experts --run <run> --out {} --episodes {} --replace", out.display(), args.episodes),
     ];
     let r = ship(&run, task, args.episodes, &out, commands)?;
     println!("{} ({} episodes each, seeds from {}):", r.task, args.episodes, r.expert.first_seed);

@@ -51,6 +51,7 @@ pub fn run(args: GateArgs) -> anyhow::Result<ExitCode> {
         args.occupancy_slack.is_finite() && args.occupancy_slack >= 1.0,
         "--occupancy-slack must be a number ≥ 1 (1: an episode's steps against the whole support)"
     );
+    bicql_core::store::ensure_new_folder(&args.out)?;
     let (model, data) = crate::args::reward_and_data(&args.reward, &args.data)?;
     let features = match args.features {
         Features::States => SupportFeatures::States,
@@ -68,7 +69,7 @@ pub fn run(args: GateArgs) -> anyhow::Result<ExitCode> {
         support.width
     );
     let gated = model.with_support(Some(support));
-    gated.save(&args.out)?;
+    gated.save_new(&args.out)?;
     println!("gated reward written to {}", args.out.display());
     Ok(ExitCode::SUCCESS)
 }

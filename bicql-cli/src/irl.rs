@@ -54,11 +54,11 @@ pub fn run(args: IrlArgs) -> anyhow::Result<ExitCode> {
     };
     data.check(&args.data, task)?;
     let config = if args.resume {
-        let saved: serde_json::Value = store::read_json(&args.out.join("config.json"))?;
+        let (_, saved) = crate::args::saved_run(&args.out)?;
         serde_json::from_value(saved["config"].clone())?
     } else {
         match &args.config {
-            Some(path) => store::read_json::<BiCqlConfig>(path)?,
+            Some(path) => store::read_config::<BiCqlConfig>(path)?,
             None => {
                 args.preset.unwrap_or_default().apply(task, BiCqlConfig::for_budget(args.budget.unwrap_or_default()))
             }

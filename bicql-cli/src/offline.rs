@@ -40,8 +40,7 @@ pub fn config_of<C: serde::de::DeserializeOwned + Default>(
     seed: Option<u64>,
 ) -> anyhow::Result<C> {
     if resume {
-        let path = out.join("config.json");
-        let saved: serde_json::Value = bicql_core::store::read_json(&path)?;
+        let (path, saved) = crate::args::saved_run(out)?;
         let own_seed = saved["config"]["seed"].as_u64();
         anyhow::ensure!(
             config.is_none() && seed.is_none_or(|s| Some(s) == own_seed),
@@ -52,7 +51,7 @@ pub fn config_of<C: serde::de::DeserializeOwned + Default>(
             .map_err(|e| anyhow::anyhow!("{}: field `config`: {e}", path.display()));
     }
     Ok(match config {
-        Some(path) => bicql_core::store::read_json::<C>(path)?,
+        Some(path) => bicql_core::store::read_config::<C>(path)?,
         None => C::default(),
     })
 }

@@ -4,11 +4,17 @@
 //! finished stages and resumes killed ones, so running the command again continues a run.
 
 use crate::progress::bar;
-use bicql_core::bicql::Preset;
+use bicql_core::bc::BcConfig;
+use bicql_core::bicql::{BiCqlConfig, Preset};
 use bicql_core::budget::Budget;
+use bicql_core::csil::CsilConfig;
+use bicql_core::dac::DacConfig;
+use bicql_core::iqlearn::IqLearnConfig;
 use bicql_core::pipeline::{self, RunEvent, RunPlan, Stage, StageOutcome};
 use bicql_core::reward::RewardScaling;
+use bicql_core::sac::SacConfig;
 use bicql_core::store;
+use bicql_core::valuedice::ValueDiceConfig;
 use bicql_envs::Task;
 use clap::Args;
 use std::path::PathBuf;
@@ -104,36 +110,44 @@ fn plan(args: &RunArgs) -> anyhow::Result<RunPlan> {
     plan.reward_scaling = args.reward_scaling;
     // A file that does not name a seed takes --seed (as the budget's configurations do), so
     // `--seed 3 --sac-config F` is seed 3 whatever F leaves out.
-    fn read<T: serde::de::DeserializeOwned>(path: &Option<PathBuf>, seed: u64) -> anyhow::Result<Option<T>> {
+    // Every file is checked here, before any stage runs: a field out of range in the last
+    // stage's file is not found after an hour of the first ones, and the error names the file.
+    fn read<T: serde::de::DeserializeOwned, E: std::fmt::Display>(
+        path: &Option<PathBuf>,
+        seed: u64,
+        validate: impl Fn(&T) -> Result<(), E>,
+    ) -> anyhow::Result<Option<T>> {
         let Some(path) = path else { return Ok(None) };
         let mut fields: serde_json::Value = store::read_json(path)?;
         let object = fields
             .as_object_mut()
             .ok_or_else(|| anyhow::anyhow!("{}: expected a JSON object of configuration fields", path.display()))?;
         object.entry("seed").or_insert(seed.into());
-        Ok(Some(serde_json::from_value(fields).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?))
+        let config = serde_json::from_value(fields).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        validate(&config).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Ok(Some(config))
     }
-    if let Some(c) = read(&args.irl_config, args.seed)? {
+    if let Some(c) = read(&args.irl_config, args.seed, BiCqlConfig::validate)? {
         plan.irl = c;
     }
-    if let Some(c) = read(&args.sac_config, args.seed)? {
+    if let Some(c) = read(&args.sac_config, args.seed, SacConfig::validate)? {
         plan.sac = c;
     }
     if args.no_bc {
         plan.bc = None;
-    } else if let Some(c) = read(&args.bc_config, args.seed)? {
+    } else if let Some(c) = read(&args.bc_config, args.seed, BcConfig::validate)? {
         plan.bc = Some(c);
     }
-    if let Some(c) = read(&args.valuedice_config, args.seed)? {
+    if let Some(c) = read(&args.valuedice_config, args.seed, ValueDiceConfig::validate)? {
         plan.valuedice = Some(c);
     }
-    if let Some(c) = read(&args.dac_config, args.seed)? {
+    if let Some(c) = read(&args.dac_config, args.seed, DacConfig::validate)? {
         plan.dac = Some(c);
     }
-    if let Some(c) = read(&args.iqlearn_config, args.seed)? {
+    if let Some(c) = read(&args.iqlearn_config, args.seed, IqLearnConfig::validate)? {
         plan.iqlearn = Some(c);
     }
-    if let Some(c) = read(&args.csil_config, args.seed)? {
+    if let Some(c) = read(&args.csil_config, args.seed, CsilConfig::validate)? {
         plan.csil = Some(c);
     }
     Ok(plan)

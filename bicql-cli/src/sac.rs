@@ -80,13 +80,12 @@ pub struct SacArgs {
 
 fn config_for(args: &SacArgs) -> anyhow::Result<SacConfig> {
     let mut config = if args.control.resume {
-        let path = args.out.join("config.json");
-        let saved: serde_json::Value = store::read_json(&path)?;
+        let (path, saved) = crate::args::saved_run(&args.out)?;
         serde_json::from_value(saved["config"].clone())
             .with_context(|| format!("{}: field `config`", path.display()))?
     } else {
         match &args.config {
-            Some(path) => store::read_json::<SacConfig>(path)?,
+            Some(path) => store::read_config::<SacConfig>(path)?,
             None => match args.budget {
                 Some(budget) => SacConfig::for_budget(budget, args.task),
                 None => SacConfig::preset(args.task),

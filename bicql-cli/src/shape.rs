@@ -37,18 +37,14 @@ pub struct ShapeArgs {
 pub fn run(args: ShapeArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.scale.is_finite() && args.scale > 0.0, "--scale must be a positive number (β)");
     anyhow::ensure!(args.width.is_finite() && args.width > 0.0, "--width must be a positive number");
-    anyhow::ensure!(
-        args.out != args.reward,
-        "--out {} is the reward folder itself; write the shaped reward to a new folder",
-        args.out.display()
-    );
+    bicql_core::store::ensure_new_folder(&args.out)?;
     if let Some(critic) = &args.critic {
         let most = bicql_core::reward::MAX_SOFT_VALUE_SAMPLES;
         anyhow::ensure!((1..=most).contains(&args.samples), "--samples is {}; it must be 1 to {most}", args.samples);
         let model = RewardModel::load(&args.reward)?;
         let shaping = model.critic_shaping(critic, args.scale, args.samples)?;
         println!("potential of {} × the soft value of the critic {}", shaping.scale, critic.display());
-        model.with_shaping(Some(shaping)).save(&args.out)?;
+        model.with_shaping(Some(shaping)).save_new(&args.out)?;
         println!("shaped reward written to {}", args.out.display());
         return Ok(ExitCode::SUCCESS);
     }
@@ -73,7 +69,7 @@ pub fn run(args: ShapeArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let shaped = model.with_shaping(Some(shaping));
-    shaped.save(&args.out)?;
+    shaped.save_new(&args.out)?;
     println!("shaped reward written to {}", args.out.display());
     Ok(ExitCode::SUCCESS)
 }

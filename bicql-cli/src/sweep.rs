@@ -56,19 +56,19 @@ struct StartArgs {
 pub(crate) struct ExecArgs {
     /// Run on this machine with N worker processes (the default, with one worker per core
     /// divided by --job-threads).
-    #[arg(long, value_name = "N", num_args = 0..=1, default_missing_value = "0")]
-    local: Option<usize>,
+    #[arg(long, value_name = "N", num_args = 0..=1, value_parser = clap::value_parser!(u32).range(1..))]
+    local: Option<Option<u32>>,
     /// Threads of each local job (results are identical for the same count).
-    #[arg(long, default_value_t = 1)]
-    job_threads: usize,
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    job_threads: u32,
     /// Submit the unfinished jobs as a Slurm job array (sbatch), one array index per job.
     #[arg(long, conflicts_with = "local")]
     pub(crate) slurm: bool,
     /// --cpus-per-task of each array task (its job runs with that many threads).
-    #[arg(long, default_value_t = 1, requires = "slurm")]
-    cpus_per_task: usize,
+    #[arg(long, default_value_t = 1, requires = "slurm", value_parser = clap::value_parser!(u32).range(1..))]
+    cpus_per_task: u32,
     /// --time of each array task (default: 01:00:00 quick, 08:00:00 default, 3-00:00:00 full).
-    #[arg(long, requires = "slurm")]
+    #[arg(long, requires = "slurm", value_parser = slurm_time)]
     time: Option<String>,
     /// --partition of the array.
     #[arg(long, requires = "slurm")]
@@ -101,6 +101,26 @@ fn start(args: StartArgs) -> anyhow::Result<ExitCode> {
     Ok(code)
 }
 
+/// A time limit in one of sbatch's forms: MM, MM:SS, HH:MM:SS, D-HH, D-HH:MM or D-HH:MM:SS
+/// (checked here, so a typo is not first seen by sbatch after the sweep is prepared).
+fn slurm_time(text: &str) -> Result<String, String> {
+    let numbers = |part: &str| -> Option<usize> {
+        let fields: Vec<&str> = part.split(':').collect();
+        fields.iter().all(|f| !f.is_empty() && f.bytes().all(|b| b.is_ascii_digit())).then_some(fields.len())
+    };
+    let ok = match text.split_once('-') {
+        Some((days, rest)) => numbers(days) == Some(1) && matches!(numbers(rest), Some(1..=3)),
+        None => matches!(numbers(text), Some(1..=3)),
+    };
+    if ok {
+        Ok(text.to_string())
+    } else {
+        Err(format!(
+            "{text:?} is not a Slurm time limit; use MM, MM:SS, HH:MM:SS, D-HH, D-HH:MM or D-HH:MM:SS (e.g. 08:00:00 or 3-00:00:00)"
+        ))
+    }
+}
+
 /// The jobs of a prepared sweep, after saying which of them the spec gave more methods.
 fn prepared(p: sweep::Prepared) -> Vec<sweep::Job> {
     for (id, added) in &p.extended {
@@ -128,7 +148,7 @@ pub(crate) fn execute(
     let exe = std::env::current_exe().map_err(|e| anyhow::anyhow!("cannot find the bicql binary: {e}"))?;
     if args.slurm {
         let options = SlurmOptions {
-            cpus_per_task: args.cpus_per_task,
+            cpus_per_task: args.cpus_per_task as usize,
             time: args.time.clone().unwrap_or_else(|| SlurmOptions::default_time(spec.budget).into()),
             partition: args.partition.clone(),
             account: args.account.clone(),
@@ -158,9 +178,10 @@ pub(crate) fn execute(
     }
     let jobs = prepared(sweep::prepare(&dir, spec, text)?);
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let workers = match args.local.unwrap_or(0) {
-        0 => (cores / args.job_threads.max(1)).max(1),
-        n => n,
+    let job_threads = args.job_threads as usize;
+    let workers = match args.local.flatten() {
+        None => (cores / job_threads).max(1),
+        Some(n) => n as usize,
     };
     println!(
         "bicql sweep: {label} ({} job{}, budget {}) into {}, {workers} workers of {} thread(s)",
@@ -170,7 +191,7 @@ pub(crate) fn execute(
         out.display(),
         args.job_threads
     );
-    let options = LocalOptions { workers, threads_per_job: args.job_threads, exe };
+    let options = LocalOptions { workers, threads_per_job: job_threads, exe };
     let start = std::time::Instant::now();
     let tally = sweep::run_local(&dir, &jobs, &options, &mut |event| match event {
         LocalEvent::Queue { total, todo } => {
@@ -182,7 +203,7 @@ pub(crate) fn execute(
             result.normalised_score,
             result.bc_normalised_score.map_or(String::new(), |b| format!(", BC {b:.1}")),
             start.elapsed().as_secs_f64(),
-            time_left(&dir, workers * args.job_threads)
+            time_left(&dir, workers * job_threads)
         ),
         LocalEvent::Failed { id, failure, tally } => {
             println!("[{tally}] {id} FAILED: {} (log {})", first_line(&failure.message), failure.log.display())
@@ -283,4 +304,18 @@ fn run_job(dir: &Path, id: &str, exit_with_parent: bool) -> anyhow::Result<ExitC
     let outcome = sweep::run_job(&dir, id, &log, &mut |event| printer.show(event))?;
     println!("report: {}", outcome.report.display());
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn slurm_time_limits_in_sbatch_forms_only() {
+        for good in ["30", "30:00", "08:00:00", "3-00", "3-12:00", "3-00:00:00"] {
+            assert_eq!(super::slurm_time(good).as_deref(), Ok(good), "{good}");
+        }
+        for bad in ["", "bogus", "1:2:3:4", "3-", "-3", "3-1:2:3:4", "8h", "01::00"] {
+            let err = super::slurm_time(bad).unwrap_err();
+            assert!(err.contains("not a Slurm time limit"), "{bad}: {err}");
+        }
+    }
 }

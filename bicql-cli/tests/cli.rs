@@ -367,8 +367,12 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
         assert_eq!(blocks[0]["mean_return"], returns[policy]["mean_return"], "{returns}");
         assert_eq!(blocks[1]["first_seed"], 2_001_000_000u64, "{returns}");
     }
-    // --check re-measures the shipped folder on the same blocks, writing nothing.
+    // Shipping again over them is refused before anything runs, unless --replace says so.
     let before = std::fs::read(shipped.join("returns.json")).unwrap();
+    let out = bicql(&["experts", "--run", &p(&run), "--out", &p(&shipped), "--episodes", "3"]);
+    assert!(!out.status.success() && stderr(&out).contains("pass --replace"), "{}", stderr(&out));
+    assert_eq!(std::fs::read(shipped.join("returns.json")).unwrap(), before);
+    // --check re-measures the shipped folder on the same blocks, writing nothing.
     let out = bicql(&["experts", "--check", &p(&shipped), "--task", "hopper", "--episodes", "3"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
@@ -821,8 +825,34 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
         let out = bicql(&["shape", "--reward", &reward, "--data", &p(&data), "--scale", bad, "--out", &p(&shaped)]);
         assert!(!out.status.success() && stderr(&out).contains(says), "{}", stderr(&out));
     }
-    let out = bicql(&["shape", "--reward", &reward, "--data", &p(&data), "--scale", "1", "--out", &reward]);
-    assert!(!out.status.success() && stderr(&out).contains("write the shaped reward to a new folder"));
+    // A shaped (or gated) reward is a new folder: never written over its input, under any spelling
+    // of the path, nor over another reward; the input stays as it was.
+    let before = std::fs::read(Path::new(&reward).join("reward.json")).unwrap();
+    for out_path in [
+        reward.clone(),
+        format!("{reward}/"),
+        format!("{reward}/../{}", Path::new(&reward).file_name().unwrap().to_string_lossy()),
+    ] {
+        let out = bicql(&["shape", "--reward", &reward, "--data", &p(&data), "--scale", "1", "--out", &out_path]);
+        assert!(!out.status.success() && stderr(&out).contains("exists and is not empty"), "{}", stderr(&out));
+        let out = bicql(&["gate", "--reward", &reward, "--data", &p(&data), "--out", &out_path]);
+        assert!(!out.status.success() && stderr(&out).contains("exists and is not empty"), "{}", stderr(&out));
+    }
+    let out = bicql(&["gate", "--reward", &reward, "--data", &p(&data), "--out", &p(&shaped)]);
+    assert!(!out.status.success() && stderr(&out).contains("choose a new --out"), "{}", stderr(&out));
+    assert_eq!(std::fs::read(Path::new(&reward).join("reward.json")).unwrap(), before);
+    // An empty folder made beforehand is fine, and is then the whole reward folder.
+    let empty = dir.join("made-empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = bicql(&["gate", "--reward", &reward, "--data", &p(&data), "--out", &p(&empty)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(empty.join("reward.json").is_file() && empty.join("support.safetensors").is_file());
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp-"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
     // By the critic learned with the reward: its card names the critic's constants, SAC reads it.
     let by_critic = dir.join("by-critic");
     let q = p(&run.join("q/q.safetensors"));
@@ -834,9 +864,10 @@ fn irl_audit_writes_one_row_per_outer_iteration() {
     assert_eq!(card["shaping"]["critic"]["samples"], 64);
     assert!(sac_on(&by_critic, &dir.join("sac-critic")).contains("its critic's soft value"));
     // A file that is no critic of this reward is refused by its name.
-    let out = bicql(&["shape", "--reward", &reward, "--critic", &p(&data), "--scale", "1", "--out", &p(&by_critic)]);
+    let elsewhere = p(&dir.join("by-critic-again"));
+    let out = bicql(&["shape", "--reward", &reward, "--critic", &p(&data), "--scale", "1", "--out", &elsewhere]);
     assert!(!out.status.success() && stderr(&out).contains("demos.hdf5"), "{}", stderr(&out));
-    let out = bicql(&["shape", "--reward", &reward, "--scale", "1", "--out", &p(&by_critic)]);
+    let out = bicql(&["shape", "--reward", &reward, "--scale", "1", "--out", &elsewhere]);
     assert!(!out.status.success() && stderr(&out).contains("--data"), "{}", stderr(&out));
     // `bicql paid`: a row per action choice, and the shaping's potential when there is one.
     let out = bicql(&["paid", "--reward", &p(&by_critic), "--data", &p(&data)]);
@@ -1500,5 +1531,78 @@ fn damaged_or_mismatched_inputs_are_errors_that_name_them_never_panics() {
         &bicql(&["sweep", &p(&spec), "--out", &p(&dir.join("sweep")), "--slurm", "--dry-run"]),
         &["huge.toml", "seeds"],
     );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_input_is_refused_before_any_work_naming_the_file() {
+    let dir = std::env::temp_dir().join(format!("bicql-cli-refusals-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = |x: &Path| x.to_str().unwrap().to_string();
+    let shipped = |rel: &str| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join(rel);
+    // HalfCheetah and Walker2d have the same sizes: the card's task decides, for a reward, a
+    // policy and a dataset alike.
+    let walker_reward = p(&shipped("docs/results/walker2d-10traj-default-gated-seed1/reward"));
+    let out = bicql(&["audit", "--reward", &walker_reward, "--task", "halfcheetah", "--episodes", "1", "--no-kept"]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("the reward was learned on Walker2d-v4"),
+        "{}",
+        stderr(&out)
+    );
+    let walker_expert = p(&shipped("assets/policies/walker2d/expert"));
+    let out = bicql(&["eval", "--policy", &walker_expert, "--task", "halfcheetah", "--episodes", "1"]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("the policy was trained on Walker2d-v4"),
+        "{}",
+        stderr(&out)
+    );
+    let data = dir.join("walker.hdf5");
+    let out = bicql(&["--threads", "1", "dataset", "--task", "walker2d", "--episodes", "1", "--out", &p(&data)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = bicql(&["bc", "--data", &p(&data), "--task", "halfcheetah", "--out", &p(&dir.join("bc"))]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("it holds Walker2d-v4 transitions (its metadata"),
+        "{}",
+        stderr(&out)
+    );
+    // An output path a rename would destroy is refused before the episodes are made, leaving nothing.
+    let folder = dir.join("a-folder");
+    std::fs::create_dir_all(&folder).unwrap();
+    let fifo = dir.join("a-fifo.hdf5");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    for (target, says) in [(&folder, "it is a folder"), (&fifo, "not a regular file")] {
+        let out = bicql(&["dataset", "--task", "hopper", "--episodes", "1", "--out", &p(target)]);
+        assert!(!out.status.success() && stderr(&out).contains(says), "{}", stderr(&out));
+    }
+    let names: Vec<String> =
+        std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
+    // `bicql run` checks every configuration file before its first stage, and names the file.
+    let bad_bc = dir.join("bad-bc.json");
+    std::fs::write(&bad_bc, r#"{"steps": 0}"#).unwrap();
+    let run = dir.join("run");
+    let out = bicql(&["run", "--budget", "quick", "--bc-config", &p(&bad_bc), "--quiet", "--out", &p(&run)]);
+    assert!(!out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("bad-bc.json") && stderr(&out).contains("steps"), "{}", stderr(&out));
+    assert!(!run.join("demonstrations.hdf5").exists(), "a refused run makes no demonstrations");
+    // A configuration file is a JSON object: `[]` is not "every default".
+    let array = dir.join("array.json");
+    std::fs::write(&array, "[]").unwrap();
+    let out = bicql(&["bc", "--data", &p(&data), "--config", &p(&array), "--out", &p(&dir.join("bc"))]);
+    assert!(!out.status.success() && stderr(&out).contains("expected a JSON object"), "{}", stderr(&out));
+    // Sweep options out of range are refused by the parser.
+    let tiny = p(&shipped("assets/sweeps/tiny.toml"));
+    let sweep = p(&dir.join("sweep"));
+    for args in [
+        vec!["--local", "0"],
+        vec!["--local", "1", "--job-threads", "0"],
+        vec!["--slurm", "--dry-run", "--cpus-per-task", "0"],
+        vec!["--slurm", "--dry-run", "--time", "bogus"],
+    ] {
+        let out = bicql(&[&["sweep", tiny.as_str(), "--out", sweep.as_str()][..], &args[..]].concat());
+        assert!(!out.status.success() && stderr(&out).contains("invalid value"), "{args:?}: {}", stderr(&out));
+    }
+    assert!(!dir.join("sweep").exists(), "a refused sweep prepares nothing");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -504,7 +504,8 @@ pub fn audit<R: RewardSource + Clone + Sync>(
         );
         set.expert_advantage = Some(advantage);
         set.margin = Some(margin);
-        if set.counted && margin < min_margin {
+        // A margin that is not a number (a reward paying NaN) is the worst there is, never skipped.
+        if set.counted && (margin.is_nan() || margin < min_margin) && !min_margin.is_nan() {
             (min_margin, worst_set) = (margin, set.name.clone());
         }
     }

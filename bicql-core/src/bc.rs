@@ -62,6 +62,25 @@ impl Default for BcConfig {
 }
 
 impl BcConfig {
+    /// Checks every field's range; the error names the field.
+    pub fn validate(&self) -> Result<(), BcError> {
+        if self.steps == 0 || self.batch_size == 0 || self.eval_episodes == 0 || self.hidden.contains(&0) {
+            return Err(BcError::Config(
+                "steps, batch_size, eval_episodes and hidden widths must be at least 1".into(),
+            ));
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(BcError::Config(format!("lr is {}; it must be a positive number", self.lr)));
+        }
+        if let Some(why) = crate::nn::hidden_problem(&self.hidden) {
+            return Err(BcError::Config(format!("hidden {why}")));
+        }
+        if let Some(why) = crate::nn::batch_problem(self.batch_size) {
+            return Err(BcError::Config(format!("batch_size {why}")));
+        }
+        Ok(())
+    }
+
     /// Behavioural cloning at a compute budget (the same at default and full: it takes a minute).
     pub fn for_budget(budget: crate::budget::Budget) -> BcConfig {
         match budget {
@@ -144,18 +163,7 @@ pub fn train(
     out: &Path,
     progress: &mut dyn FnMut(&BcEval),
 ) -> Result<BcSummary, BcError> {
-    if config.steps == 0 || config.batch_size == 0 || config.eval_episodes == 0 || config.hidden.contains(&0) {
-        return Err(BcError::Config("steps, batch_size, eval_episodes and hidden widths must be at least 1".into()));
-    }
-    if !(config.lr.is_finite() && config.lr > 0.0) {
-        return Err(BcError::Config(format!("lr is {}; it must be a positive number", config.lr)));
-    }
-    if let Some(why) = crate::nn::hidden_problem(&config.hidden) {
-        return Err(BcError::Config(format!("hidden {why}")));
-    }
-    if let Some(why) = crate::nn::batch_problem(config.batch_size) {
-        return Err(BcError::Config(format!("batch_size {why}")));
-    }
+    config.validate()?;
     let rows = data.demonstrations_for(task).map_err(BcError::Data)?;
     let (o, d) = (task.observation_dim(), task.action_dim());
     let _lock = store::OutputLock::acquire(out)?;

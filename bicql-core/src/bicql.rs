@@ -918,7 +918,7 @@ pub enum BiCqlError {
         checkpoint: String,
     },
     /// A start was refused ([`OpenError::Refused`]: a resume without a checkpoint or of another
-    /// format or configuration, a fresh start over a run), or the checkpoint's tensors do not fit
+    /// format or configuration; a fresh start over a run is `StoreError::Occupied`), or the checkpoint's tensors do not fit
     /// the networks.
     #[error("cannot resume from {dir}: {why}")]
     Resume {

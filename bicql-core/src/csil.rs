@@ -98,7 +98,8 @@ impl CsilConfig {
         }
     }
 
-    fn validate(&self) -> Result<(), CsilError> {
+    /// Checks every field's range; the error names the field.
+    pub fn validate(&self) -> Result<(), CsilError> {
         let bad = |field: &str, why: String| Err(CsilError::Config(format!("{field} {why}")));
         if self.steps == 0 || self.batch_size == 0 || self.centres == 0 || self.log_every == 0 {
             return bad("steps, batch_size, centres and log_every", "must be at least 1".into());

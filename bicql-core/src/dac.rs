@@ -146,7 +146,8 @@ impl Default for DacConfig {
 }
 
 impl DacConfig {
-    fn validate(&self) -> Result<(), String> {
+    /// Checks every field's range; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return Err(format!("lr is {}; it must be a positive number", self.lr));
         }

@@ -239,6 +239,22 @@ impl Dataset {
                     task.action_dim()
                 )));
             }
+            // HalfCheetah and Walker2d have the same sizes: the metadata's task decides.
+            if let Some(name) = &self.metadata.task {
+                match name.parse::<Task>() {
+                    Ok(data_task) if data_task != task => {
+                        return Err(invalid(format!(
+                            "it holds {} transitions (its metadata's `task`), not {}; pass --task {} or data of {}",
+                            data_task.gym_id(),
+                            task.gym_id(),
+                            data_task.name(),
+                            task.name()
+                        )))
+                    }
+                    Ok(_) => {}
+                    Err(e) => return Err(invalid(format!("metadata/bicql `task` {name:?}: {e}"))),
+                }
+            }
         }
         for (name, values, width) in [
             ("observations", &self.observations, self.obs_dim),
@@ -264,14 +280,12 @@ impl Dataset {
         Ok(())
     }
 
-    /// Writes the dataset as HDF5 in D4RL's layout, atomically.
+    /// Writes the dataset as HDF5 in D4RL's layout, atomically (what may stand at `path` is
+    /// [`crate::store::atomic_target`]'s).
     pub fn write_hdf5(&self, path: &Path) -> Result<(), DatasetError> {
         let fail = |e: hdf5::Error| DatasetError::Write { path: path.into(), message: e.to_string() };
-        let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        std::fs::create_dir_all(parent)
-            .map_err(|e| DatasetError::Write { path: path.into(), message: e.to_string() })?;
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let temporary = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+        let (target, temporary) = crate::store::atomic_target(path)
+            .map_err(|e| DatasetError::Write { path: path.into(), message: store_reason(e) })?;
         let result = (|| -> Result<(), hdf5::Error> {
             let file = hdf5::File::create(&temporary)?;
             let n = self.len();
@@ -299,7 +313,10 @@ impl Dataset {
             let _ = std::fs::remove_file(&temporary);
             return Err(fail(e));
         }
-        std::fs::rename(&temporary, path).map_err(|e| DatasetError::Write { path: path.into(), message: e.to_string() })
+        std::fs::rename(&temporary, &target).map_err(|e| {
+            let _ = std::fs::remove_file(&temporary);
+            DatasetError::Write { path: path.into(), message: e.to_string() }
+        })
     }
 
     /// Reads a dataset in D4RL's layout (ours, or D4RL's own files).
@@ -589,6 +606,14 @@ pub fn generate(
         d.metadata.episodes.push(run.info);
     }
     Ok(d)
+}
+
+/// The reason of a [`crate::store::StoreError`], without the path [`DatasetError::Write`] names already.
+fn store_reason(e: crate::store::StoreError) -> String {
+    match e {
+        crate::store::StoreError::Io { source, .. } => source.to_string(),
+        other => other.to_string(),
+    }
 }
 
 #[cfg(test)]

@@ -111,7 +111,8 @@ impl IqLearnConfig {
         }
     }
 
-    fn validate(&self) -> Result<(), IqLearnError> {
+    /// Checks every field's range; the error names the field.
+    pub fn validate(&self) -> Result<(), IqLearnError> {
         let bad = |field: &str, why: String| Err(IqLearnError::Config(format!("{field} {why}")));
         if self.steps == 0 || self.batch_size == 0 || self.eval_episodes == 0 || self.reward_samples == 0 {
             return bad("steps, batch_size, eval_episodes and reward_samples", "must be at least 1".into());

@@ -160,6 +160,7 @@ impl Policy {
 
     /// Whether this policy (loaded from `path`, named in the error) takes `task`'s observations
     /// and gives its actions ([`Policy::load_for`]).
+    /// The task its card names must be `task` too: HalfCheetah and Walker2d have the same sizes.
     pub fn check_fits(&self, path: &Path, task: Task) -> Result<(), PolicyError> {
         let (o, a) = (self.card.obs_dim, self.card.act_dim);
         if (o, a) != (task.observation_dim(), task.action_dim()) {
@@ -172,6 +173,20 @@ impl Policy {
                     task.action_dim()
                 ),
             });
+        }
+        let invalid = |message: String| PolicyError::Invalid { path: path.to_path_buf(), message };
+        match self.card.task.parse::<Task>() {
+            Ok(card_task) if card_task != task => {
+                return Err(invalid(format!(
+                    "the policy was trained on {} (policy.json's `task`), not {}; pass --task {} or a policy of {}",
+                    card_task.gym_id(),
+                    task.gym_id(),
+                    card_task.name(),
+                    task.name()
+                )))
+            }
+            Ok(_) => {}
+            Err(e) => return Err(invalid(format!("policy.json's `task` {:?}: {e}", self.card.task))),
         }
         Ok(())
     }
@@ -208,7 +223,7 @@ impl Policy {
             ));
         }
         let weights_path = dir.join(WEIGHTS_FILE);
-        let (tensors, _) = store::load_tensors(&weights_path)?;
+        let (tensors, _) = store::load_finite_tensors(&weights_path)?;
         // The card's sizes are checked against the file's tensors before any network is made.
         let net = Mlp::from_named_tensors(
             &card.sizes,

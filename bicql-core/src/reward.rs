@@ -514,7 +514,7 @@ impl RewardModel {
             offset: self.card.min_on_data / (1.0 - gamma),
             unit: self.card.std_on_data,
         };
-        let (tensors, _) = store::load_tensors(critic)?;
+        let (tensors, _) = store::load_finite_tensors(critic)?;
         let value =
             crate::shaping::CriticValue::from_tensors(&strip_prefix("q", &tensors), card, a).map_err(invalid)?;
         PotentialShaping::from_critic(scale, value).map_err(invalid)
@@ -578,7 +578,42 @@ impl RewardModel {
         store::write_json(&dir.join("reward.json"), &self.card)
     }
 
+    /// Writes the reward as a new folder `dir`, whole or not at all: the files go to a temporary
+    /// folder beside it, which is then renamed to `dir`. An existing `dir` that is not empty — the
+    /// reward this one was made from, another reward, anything — is refused, so nothing is
+    /// overwritten; a kill leaves at most a hidden `.NAME.tmp-PID` folder beside it.
+    ///
+    /// For commands that derive a reward from another (`bicql gate`, `bicql shape`); a learner
+    /// writes into its own run folder with [`RewardModel::save`].
+    pub fn save_new(&self, dir: &Path) -> Result<(), StoreError> {
+        store::ensure_new_folder(dir)?;
+        let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        std::fs::create_dir_all(parent).map_err(|source| StoreError::Io {
+            action: "create the folder",
+            path: parent.to_path_buf(),
+            source,
+        })?;
+        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let staging = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&staging);
+        let result = self.save(&staging).and_then(|()| {
+            // rename(2) replaces an empty folder and refuses a non-empty one, so a folder made
+            // meanwhile by someone else is not lost either.
+            std::fs::rename(&staging, dir).map_err(|source| StoreError::Io {
+                action: "rename the new reward folder onto",
+                path: dir.to_path_buf(),
+                source,
+            })
+        });
+        if result.is_err() {
+            let _ = std::fs::remove_dir_all(&staging);
+        }
+        result
+    }
+
     /// [`RewardModel::load`], refusing a reward whose input sizes are not `task`'s.
+    /// The task its card names (when it names one) must be `task` too: HalfCheetah and Walker2d have
+    /// the same sizes.
     pub fn load_for(path: &Path, task: bicql_envs::Task) -> Result<RewardModel, RewardError> {
         let model = RewardModel::load(path)?;
         let (o, a) = (task.observation_dim(), task.action_dim());
@@ -592,6 +627,23 @@ impl RewardModel {
                     task.gym_id()
                 ),
             });
+        }
+        if let Some(name) = &model.card.task {
+            let card_path = if path.is_dir() { path.join("reward.json") } else { path.with_file_name("reward.json") };
+            let invalid = |message: String| RewardError::Invalid { path: card_path.clone(), message };
+            match name.parse::<bicql_envs::Task>() {
+                Ok(card_task) if card_task != task => {
+                    return Err(invalid(format!(
+                        "the reward was learned on {} (its `task`), not {}; pass --task {} or a reward of {}",
+                        card_task.gym_id(),
+                        task.gym_id(),
+                        card_task.name(),
+                        task.name()
+                    )))
+                }
+                Ok(_) => {}
+                Err(e) => return Err(invalid(format!("`task` {name:?}: {e}"))),
+            }
         }
         Ok(model)
     }
@@ -619,7 +671,7 @@ impl RewardModel {
         }
         let (o, a) = (card.obs_dim, card.act_dim);
         let weights = dir.join("reward.safetensors");
-        let (tensors, _) = store::load_tensors(&weights)?;
+        let (tensors, _) = store::load_finite_tensors(&weights)?;
         let bad_weights = |message: String| RewardError::Invalid { path: weights.clone(), message };
         // The card's sizes are checked against the file's tensors before any network is made.
         let mlp = |sizes: &[usize], prefix: &str| -> Result<Mlp, RewardError> {
@@ -730,7 +782,7 @@ impl RewardModel {
             None => None,
             Some(support_card) => {
                 let path = dir.join("support.safetensors");
-                let (tensors, _) = store::load_tensors(&path)?;
+                let (tensors, _) = store::load_finite_tensors(&path)?;
                 let support = Support::from_parts(support_card, &tensors)
                     .map_err(|message| RewardError::Invalid { path: path.clone(), message })?;
                 let expected = match support.features {
@@ -750,7 +802,7 @@ impl RewardModel {
             None => None,
             Some(shaping_card) => {
                 let path = dir.join("shaping.safetensors");
-                let (tensors, _) = store::load_tensors(&path)?;
+                let (tensors, _) = store::load_finite_tensors(&path)?;
                 let shaping = PotentialShaping::from_parts(shaping_card, &tensors, card.act_dim)
                     .map_err(|message| RewardError::Invalid { path: path.clone(), message })?;
                 if shaping.obs_dim() != card.obs_dim {

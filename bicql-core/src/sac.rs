@@ -396,7 +396,7 @@ pub enum SacError {
         checkpoint: String,
     },
     /// A start was refused ([`OpenError::Refused`]: a resume without a checkpoint or of another
-    /// format or configuration, a fresh start over a run), or the checkpoint is of another task
+    /// format or configuration; a fresh start over a run is `StoreError::Occupied`), or the checkpoint is of another task
     /// or reward, or its tensors or state do not fit the learner, the buffer or the online reward.
     #[error("cannot resume from {dir}: {why}")]
     Resume {
@@ -1268,7 +1268,7 @@ pub fn train_with_demonstrations(
     // (A resumed run's actor comes from its checkpoint instead.)
     if let Some(path) = &config.initial_policy {
         let bad = |e: String| SacError::Config(format!("initial_policy: {}: {e}", path.display()));
-        let policy = Policy::load(path).map_err(|e| bad(e.to_string()))?;
+        let policy = Policy::load_for(path, task).map_err(|e| bad(e.to_string()))?;
         learner.start_from(&policy).map_err(bad)?;
     }
     // The buffer's states carry the absorbing indicator when there is one.

@@ -51,6 +51,12 @@ pub enum StoreError {
         /// What is wrong, naming the tensor where there is one.
         message: String,
     },
+    /// A fresh start in a folder that already holds a run (its `config.json` and checkpoints).
+    #[error("cannot start a new run in {dir}: it already holds a run; resume it (--resume) or choose another --out")]
+    Occupied {
+        /// The output folder.
+        dir: PathBuf,
+    },
     /// Another process holds the output folder's lock ([`OutputLock`]).
     #[error(
         "{dir} is in use by another bicql process{}; wait for it to finish, stop it, or choose another output folder",
@@ -120,16 +126,61 @@ impl OutputLock {
     }
 }
 
-/// Writes `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the folder).
+/// Where an atomic write of `path` renames its temporary file to, and that temporary file's path.
+///
+/// The write replaces a regular file; through a symbolic link it replaces the file the link points
+/// to (the link stays). Anything else at `path` — a folder, a device such as `/dev/null`, a FIFO, a
+/// socket — is refused before anything is written, since renaming a file over it would destroy it.
 /// Creates the parent folder if needed.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
-    let parent = match path.parent() {
+///
+/// ```
+/// let dir = std::env::temp_dir().join(format!("bicql-target-doc-{}", std::process::id()));
+/// std::fs::create_dir_all(dir.join("sub"))?;
+/// let refused = bicql_core::store::atomic_target(&dir.join("sub")).unwrap_err();
+/// let why = std::error::Error::source(&refused).unwrap().to_string(); // "cannot write …: why"
+/// assert!(why.contains("is a folder"), "{why}");
+/// assert!(bicql_core::store::atomic_target(&dir.join("new.json")).is_ok());
+/// # std::fs::remove_dir_all(&dir).ok();
+/// # Ok::<(), std::io::Error>(())
+/// ```
+pub fn atomic_target(path: &Path) -> Result<(PathBuf, PathBuf), StoreError> {
+    let refuse = |what: &str| StoreError::Io {
+        action: "write",
+        path: path.to_path_buf(),
+        source: std::io::Error::other(format!(
+            "it is {what}; bicql replaces an output by renaming a new file over it, so give the path of a file \
+             (a new one, or a regular file to replace)"
+        )),
+    };
+    let mut target = path.to_path_buf();
+    if let Ok(meta) = std::fs::symlink_metadata(path) {
+        if meta.file_type().is_symlink() {
+            target = std::fs::canonicalize(path).map_err(io_error("follow the link", path))?;
+        }
+        let meta = std::fs::metadata(&target).map_err(io_error("read the metadata of", &target))?;
+        if meta.is_dir() {
+            return Err(refuse("a folder"));
+        }
+        if !meta.is_file() {
+            return Err(refuse("not a regular file (a device, a FIFO or a socket)"));
+        }
+    }
+    let parent = match target.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
     std::fs::create_dir_all(&parent).map_err(io_error("create the folder", &parent))?;
-    let file_name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let file_name = target.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let temporary = parent.join(format!(".{file_name}.tmp-{}", std::process::id()));
+    Ok((target, temporary))
+}
+
+/// Writes `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the folder); what
+/// may stand at `path` is [`atomic_target`]'s. Creates the parent folder if needed.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+    let (path, temporary) = atomic_target(path)?;
+    let path = path.as_path();
+    let parent = temporary.parent().unwrap_or(Path::new(".")).to_path_buf();
     let result = (|| {
         let mut file = std::fs::File::create(&temporary).map_err(io_error("create", &temporary))?;
         file.write_all(bytes).map_err(io_error("write", &temporary))?;
@@ -148,6 +199,27 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
     result
 }
 
+/// Refuses an output folder that exists and is not empty (or is not a folder), naming it and the
+/// fix; a missing or empty folder passes. For outputs that are written whole and never over
+/// anything (a derived reward folder: [`crate::reward::RewardModel::save_new`]).
+pub fn ensure_new_folder(dir: &Path) -> Result<(), StoreError> {
+    let refuse = |why: &str| StoreError::Io {
+        action: "write the new folder",
+        path: dir.to_path_buf(),
+        source: std::io::Error::other(why.to_string()),
+    };
+    match std::fs::read_dir(dir).map(|mut entries| entries.next().is_some()) {
+        Ok(true) => Err(refuse(
+            "it exists and is not empty (an output is never written over another one, or over its own input); \
+             choose a new --out or remove that folder first",
+        )),
+        Ok(false) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(_) if dir.exists() => Err(refuse("it exists and is not a folder; choose a new --out")),
+        Err(source) => Err(StoreError::Io { action: "read", path: dir.to_path_buf(), source }),
+    }
+}
+
 /// Writes `value` as pretty JSON, atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), StoreError> {
     let mut text = serde_json::to_vec_pretty(value).map_err(|source| StoreError::Json { path: path.into(), source })?;
@@ -159,6 +231,28 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), StoreError
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, StoreError> {
     let text = std::fs::read(path).map_err(io_error("read", path))?;
     serde_json::from_slice(&text).map_err(|source| StoreError::Json { path: path.into(), source })
+}
+
+/// Reads a configuration file: a JSON object of fields, each missing one at its default. Anything
+/// else is refused (serde alone would read `[]` as every field at its default).
+pub fn read_config<T: DeserializeOwned>(path: &Path) -> Result<T, StoreError> {
+    let value: serde_json::Value = read_json(path)?;
+    if !value.is_object() {
+        return Err(StoreError::Json {
+            path: path.into(),
+            source: serde::de::Error::custom(format!(
+                "expected a JSON object of configuration fields, e.g. {{\"seed\": 1}}, found {}",
+                match value {
+                    serde_json::Value::Array(_) => "an array",
+                    serde_json::Value::Null => "null",
+                    serde_json::Value::Bool(_) => "a boolean",
+                    serde_json::Value::Number(_) => "a number",
+                    _ => "a string",
+                }
+            )),
+        });
+    }
+    serde_json::from_value(value).map_err(|source| StoreError::Json { path: path.into(), source })
 }
 
 /// Writes f32 tensors and string metadata as a safetensors file, atomically.
@@ -208,6 +302,27 @@ pub fn load_tensors(path: &Path) -> Result<(Vec<NamedTensor>, BTreeMap<String, S
         tensors.push(NamedTensor { name, shape: view.shape().to_vec(), data });
     }
     tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok((tensors, metadata))
+}
+
+/// [`load_tensors`] for a model's weights (a policy, a reward, its support or shaping, a critic):
+/// a value that is NaN or infinite is refused, naming the tensor, since a network with one pays or
+/// acts NaN everywhere it reaches and nothing downstream could say why.
+pub fn load_finite_tensors(path: &Path) -> Result<(Vec<NamedTensor>, BTreeMap<String, String>), StoreError> {
+    let (tensors, metadata) = load_tensors(path)?;
+    for t in &tensors {
+        if let Some(i) = t.data.iter().position(|x| !x.is_finite()) {
+            return Err(StoreError::Tensors {
+                path: path.into(),
+                message: format!(
+                    "tensor {} holds {} at index {i} (of {}): the file is corrupt or was written by a diverged run",
+                    t.name,
+                    t.data[i],
+                    t.data.len()
+                ),
+            });
+        }
+    }
     Ok((tensors, metadata))
 }
 
@@ -282,8 +397,8 @@ pub enum OpenError {
     /// The lock, `config.json` or the checkpoint could not be taken, read or written.
     #[error(transparent)]
     Store(#[from] StoreError),
-    /// The start was refused: a resume with no checkpoint, of another checkpoint format or of
-    /// another configuration, or a fresh start in a folder that already holds a run.
+    /// The resume was refused: no checkpoint, one of another checkpoint format or of another
+    /// configuration. (A fresh start over an existing run is [`StoreError::Occupied`].)
     #[error("cannot resume from {dir}: {why}")]
     Refused {
         /// The output folder, or the checkpoint's folder (`checkpoints/step_*`).
@@ -419,15 +534,12 @@ impl<C: Clone + PartialEq + Serialize + DeserializeOwned> RunFolder<C> {
             (true, None) => {
                 return Err(OpenError::Refused {
                     dir: out.into(),
-                    why: "it holds no checkpoint (checkpoints/LATEST)".into(),
+                    why: "it holds no checkpoint (checkpoints/LATEST): the run stopped before its first one; give \
+                          the same command without --resume to start it afresh"
+                        .into(),
                 })
             }
-            (false, Some(_)) => {
-                return Err(OpenError::Refused {
-                    dir: out.into(),
-                    why: "it already holds a run; resume it (--resume) or choose another --out".into(),
-                })
-            }
+            (false, Some(_)) => return Err(OpenError::Store(StoreError::Occupied { dir: out.into() })),
             (false, None) => {
                 write_json(&out.join("config.json"), description)?;
                 Start::Fresh
@@ -505,11 +617,53 @@ pub fn holds_run(out: &Path) -> Result<bool, StoreError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::os::unix::fs::FileTypeExt;
 
     fn scratch(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("bicql-store-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         dir
+    }
+
+    #[test]
+    fn atomic_write_refuses_what_a_rename_would_destroy_and_writes_through_links() {
+        let dir = scratch("targets");
+        std::fs::create_dir_all(dir.join("folder")).unwrap();
+        let err = write_atomic(&dir.join("folder"), b"x").unwrap_err();
+        assert!(format!("{err}: {}", std::error::Error::source(&err).unwrap()).contains("is a folder"), "{err}");
+        assert!(dir.join("folder").is_dir());
+        // A FIFO stands for any non-regular file (a device such as /dev/null among them).
+        let fifo = dir.join("fifo");
+        assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+        let err = write_atomic(&fifo, b"x").unwrap_err();
+        assert!(std::error::Error::source(&err).unwrap().to_string().contains("not a regular file"), "{err}");
+        assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+        // Through a link: the file it points to is replaced, the link stays a link.
+        let target = dir.join("target.json");
+        write_atomic(&target, b"old").unwrap();
+        let link = dir.join("link.json");
+        std::os::unix::fs::symlink(&target, &link).unwrap();
+        write_atomic(&link, b"new").unwrap();
+        assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+        assert_eq!(std::fs::read(&target).unwrap(), b"new");
+        let names: Vec<String> =
+            std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_new_folder_is_missing_or_empty() {
+        let dir = scratch("new-folder");
+        assert!(ensure_new_folder(&dir).is_ok());
+        std::fs::create_dir_all(&dir).unwrap();
+        assert!(ensure_new_folder(&dir).is_ok());
+        write_atomic(&dir.join("reward.json"), b"{}").unwrap();
+        let err = ensure_new_folder(&dir).unwrap_err();
+        assert!(std::error::Error::source(&err).unwrap().to_string().contains("exists and is not empty"), "{err}");
+        let err = ensure_new_folder(&dir.join("reward.json")).unwrap_err();
+        assert!(std::error::Error::source(&err).unwrap().to_string().contains("not a folder"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -587,6 +741,12 @@ mod tests {
         let err = read_json::<Vec<i32>>(&path).unwrap_err();
         assert!(err.to_string().contains("broken.safetensors"), "{err}");
         let err = load_tensors(&dir.join("missing.safetensors")).unwrap_err();
+        let nan = dir.join("nan.safetensors");
+        let t = NamedTensor { name: "w".into(), shape: vec![3], data: vec![1.0, f32::NAN, 2.0] };
+        save_tensors(&nan, &[t], &BTreeMap::new()).unwrap();
+        assert!(load_tensors(&nan).is_ok());
+        let refused = load_finite_tensors(&nan).unwrap_err().to_string();
+        assert!(refused.contains("nan.safetensors") && refused.contains("tensor w holds NaN at index 1"), "{refused}");
         assert!(matches!(err, StoreError::Io { action: "read", .. }), "{err}");
         let wrong = NamedTensor { name: "x".into(), shape: vec![3], data: vec![1.0] };
         assert!(save_tensors(&path, &[wrong], &BTreeMap::new()).is_err());

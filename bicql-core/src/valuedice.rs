@@ -97,7 +97,8 @@ impl ValueDiceConfig {
 }
 
 impl ValueDiceConfig {
-    fn validate(&self) -> Result<(), ValueDiceError> {
+    /// Checks every field's range; the error names the field.
+    pub fn validate(&self) -> Result<(), ValueDiceError> {
         let bad = |field: &str, why: &str| Err(ValueDiceError::Config(format!("{field} {why}")));
         if self.steps == 0 || self.batch_size == 0 || self.eval_episodes == 0 {
             return bad("steps, batch_size and eval_episodes", "must be at least 1");
@@ -149,7 +150,7 @@ pub enum ValueDiceError {
         step: usize,
     },
     /// A start was refused ([`OpenError::Refused`]: a resume without a checkpoint or of another
-    /// format or configuration, a fresh start over a run), or the checkpoint's tensors do not fit
+    /// format or configuration; a fresh start over a run is `StoreError::Occupied`), or the checkpoint's tensors do not fit
     /// the networks.
     #[error("cannot resume from {dir}: {why}")]
     Resume {
