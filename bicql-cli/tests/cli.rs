@@ -1546,14 +1546,17 @@ fn bad_input_is_refused_before_any_work_naming_the_file() {
     let walker_reward = p(&shipped("docs/results/walker2d-10traj-default-gated-seed1/reward"));
     let out = bicql(&["audit", "--reward", &walker_reward, "--task", "halfcheetah", "--episodes", "1", "--no-kept"]);
     assert!(
-        !out.status.success() && stderr(&out).contains("the reward was learned on Walker2d-v4"),
+        !out.status.success()
+            && stderr(&out)
+                .contains("the task the reward was learned on (its `task`) is Walker2d-v4, not HalfCheetah-v4"),
         "{}",
         stderr(&out)
     );
     let walker_expert = p(&shipped("assets/policies/walker2d/expert"));
     let out = bicql(&["eval", "--policy", &walker_expert, "--task", "halfcheetah", "--episodes", "1"]);
     assert!(
-        !out.status.success() && stderr(&out).contains("the policy was trained on Walker2d-v4"),
+        !out.status.success()
+            && stderr(&out).contains("the task the policy was trained on (policy.json's `task`) is Walker2d-v4"),
         "{}",
         stderr(&out)
     );
@@ -1562,7 +1565,8 @@ fn bad_input_is_refused_before_any_work_naming_the_file() {
     assert!(out.status.success(), "{}", stderr(&out));
     let out = bicql(&["bc", "--data", &p(&data), "--task", "halfcheetah", "--out", &p(&dir.join("bc"))]);
     assert!(
-        !out.status.success() && stderr(&out).contains("it holds Walker2d-v4 transitions (its metadata"),
+        !out.status.success()
+            && stderr(&out).contains("the task of its transitions (metadata's `task`) is Walker2d-v4"),
         "{}",
         stderr(&out)
     );

@@ -241,19 +241,8 @@ impl Dataset {
             }
             // HalfCheetah and Walker2d have the same sizes: the metadata's task decides.
             if let Some(name) = &self.metadata.task {
-                match name.parse::<Task>() {
-                    Ok(data_task) if data_task != task => {
-                        return Err(invalid(format!(
-                            "it holds {} transitions (its metadata's `task`), not {}; pass --task {} or data of {}",
-                            data_task.gym_id(),
-                            task.gym_id(),
-                            data_task.name(),
-                            task.name()
-                        )))
-                    }
-                    Ok(_) => {}
-                    Err(e) => return Err(invalid(format!("metadata/bicql `task` {name:?}: {e}"))),
-                }
+                task.check_named(name)
+                    .map_err(|why| invalid(format!("the task of its transitions (metadata's `task`) {why}")))?;
             }
         }
         for (name, values, width) in [

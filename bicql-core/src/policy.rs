@@ -174,20 +174,10 @@ impl Policy {
                 ),
             });
         }
-        let invalid = |message: String| PolicyError::Invalid { path: path.to_path_buf(), message };
-        match self.card.task.parse::<Task>() {
-            Ok(card_task) if card_task != task => {
-                return Err(invalid(format!(
-                    "the policy was trained on {} (policy.json's `task`), not {}; pass --task {} or a policy of {}",
-                    card_task.gym_id(),
-                    task.gym_id(),
-                    card_task.name(),
-                    task.name()
-                )))
-            }
-            Ok(_) => {}
-            Err(e) => return Err(invalid(format!("policy.json's `task` {:?}: {e}", self.card.task))),
-        }
+        task.check_named(&self.card.task).map_err(|why| PolicyError::Invalid {
+            path: path.to_path_buf(),
+            message: format!("the task the policy was trained on (policy.json's `task`) {why}"),
+        })?;
         Ok(())
     }
 

@@ -629,21 +629,11 @@ impl RewardModel {
             });
         }
         if let Some(name) = &model.card.task {
-            let card_path = if path.is_dir() { path.join("reward.json") } else { path.with_file_name("reward.json") };
-            let invalid = |message: String| RewardError::Invalid { path: card_path.clone(), message };
-            match name.parse::<bicql_envs::Task>() {
-                Ok(card_task) if card_task != task => {
-                    return Err(invalid(format!(
-                        "the reward was learned on {} (its `task`), not {}; pass --task {} or a reward of {}",
-                        card_task.gym_id(),
-                        task.gym_id(),
-                        card_task.name(),
-                        task.name()
-                    )))
-                }
-                Ok(_) => {}
-                Err(e) => return Err(invalid(format!("`task` {name:?}: {e}"))),
-            }
+            let card = if path.is_dir() { path.join("reward.json") } else { path.with_file_name("reward.json") };
+            task.check_named(name).map_err(|why| RewardError::Invalid {
+                path: card,
+                message: format!("the task the reward was learned on (its `task`) {why}"),
+            })?;
         }
         Ok(model)
     }

@@ -191,6 +191,30 @@ impl Task {
         self.rules().sizes.nu
     }
 
+    /// Whether a file made for the task named `name` (its `task` field) may be used on `self`:
+    /// `Err` says what it names instead, or that no task has that name, and what to pass. Sizes
+    /// alone cannot tell: HalfCheetah and Walker2d both have 17 observations and 6 actions.
+    ///
+    /// ```
+    /// use bicql_envs::Task;
+    /// assert!(Task::Hopper.check_named("Hopper-v4").is_ok());
+    /// let err = Task::HalfCheetah.check_named("walker2d").unwrap_err();
+    /// assert!(err.contains("Walker2d-v4, not HalfCheetah-v4"), "{err}");
+    /// ```
+    pub fn check_named(self, name: &str) -> Result<(), String> {
+        match name.parse::<Task>() {
+            Ok(named) if named == self => Ok(()),
+            Ok(named) => Err(format!(
+                "is {}, not {}; pass --task {} or one made for {}",
+                named.gym_id(),
+                self.gym_id(),
+                named.name(),
+                self.name()
+            )),
+            Err(e) => Err(format!("{name:?}: {e}")),
+        }
+    }
+
     /// The task on its embedded model, with Gymnasium's defaults.
     pub fn make(self) -> Result<LocomotionEnv, EnvError> {
         self.make_with(self.default_config())
