@@ -111,13 +111,26 @@ impl OutputLock {
             .truncate(false)
             .open(&path)
             .map_err(io_error("open", &path))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                let holder = std::fs::read_to_string(&path).unwrap_or_default().trim().to_string();
-                return Err(StoreError::Busy { dir: dir.to_path_buf(), holder });
+        // A lock this process itself seems to hold may be a copy: a child that another thread is
+        // starting (`std::process::Command`) shares the open lock file until its `exec` closes it,
+        // so a lock just released here can look held for that moment. Such a holder is waited for
+        // briefly; a real second holder in this process is still refused after the wait.
+        let own = std::process::id().to_string();
+        let patience = std::time::Instant::now() + std::time::Duration::from_secs(2);
+        loop {
+            match file.try_lock() {
+                Ok(()) => break,
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    let holder = std::fs::read_to_string(&path).unwrap_or_default().trim().to_string();
+                    if holder != own || std::time::Instant::now() >= patience {
+                        return Err(StoreError::Busy { dir: dir.to_path_buf(), holder });
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+                Err(std::fs::TryLockError::Error(source)) => {
+                    return Err(StoreError::Io { action: "lock", path, source })
+                }
             }
-            Err(std::fs::TryLockError::Error(source)) => return Err(StoreError::Io { action: "lock", path, source }),
         }
         // Only the holder writes its id, so the text is never a mix of two.
         file.set_len(0).map_err(io_error("write", &path))?;
@@ -729,6 +742,33 @@ mod tests {
         assert_eq!(saved.learner["a"], 1);
         assert_eq!(saved.state["b"], 2);
         std::fs::remove_dir_all(&out).unwrap();
+    }
+
+    #[test]
+    fn a_released_lock_is_free_again_while_other_threads_start_processes() {
+        // A child being started holds a copy of every open file until its exec; the lock this
+        // process just released must not read as busy for that moment (CI saw it once).
+        let dir = scratch("lock-and-spawn");
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let spawner = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    let _ = std::process::Command::new("true").status();
+                }
+            })
+        };
+        for _ in 0..300 {
+            let held = OutputLock::acquire(&dir).unwrap();
+            drop(held);
+        }
+        let held = OutputLock::acquire(&dir).unwrap();
+        let busy = OutputLock::acquire(&dir).unwrap_err();
+        assert!(matches!(busy, StoreError::Busy { .. }), "{busy}");
+        drop(held);
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        spawner.join().unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
