@@ -1545,31 +1545,15 @@ fn bad_input_is_refused_before_any_work_naming_the_file() {
     // policy and a dataset alike.
     let walker_reward = p(&shipped("docs/results/walker2d-10traj-default-gated-seed1/reward"));
     let out = bicql(&["audit", "--reward", &walker_reward, "--task", "halfcheetah", "--episodes", "1", "--no-kept"]);
-    assert!(
-        !out.status.success()
-            && stderr(&out)
-                .contains("the task the reward was learned on (its `task`) is Walker2d-v4, not HalfCheetah-v4"),
-        "{}",
-        stderr(&out)
-    );
+    refused(&out, &["the task the reward was learned on (its `task`) is Walker2d-v4, not HalfCheetah-v4"]);
     let walker_expert = p(&shipped("assets/policies/walker2d/expert"));
     let out = bicql(&["eval", "--policy", &walker_expert, "--task", "halfcheetah", "--episodes", "1"]);
-    assert!(
-        !out.status.success()
-            && stderr(&out).contains("the task the policy was trained on (policy.json's `task`) is Walker2d-v4"),
-        "{}",
-        stderr(&out)
-    );
+    refused(&out, &["the task the policy was trained on (policy.json's `task`) is Walker2d-v4"]);
     let data = dir.join("walker.hdf5");
     let out = bicql(&["--threads", "1", "dataset", "--task", "walker2d", "--episodes", "1", "--out", &p(&data)]);
     assert!(out.status.success(), "{}", stderr(&out));
     let out = bicql(&["bc", "--data", &p(&data), "--task", "halfcheetah", "--out", &p(&dir.join("bc"))]);
-    assert!(
-        !out.status.success()
-            && stderr(&out).contains("the task of its transitions (metadata's `task`) is Walker2d-v4"),
-        "{}",
-        stderr(&out)
-    );
+    refused(&out, &["the task of its transitions (metadata's `task`) is Walker2d-v4"]);
     // An output path a rename would destroy is refused before the episodes are made, leaving nothing.
     let folder = dir.join("a-folder");
     std::fs::create_dir_all(&folder).unwrap();
@@ -1577,7 +1561,7 @@ fn bad_input_is_refused_before_any_work_naming_the_file() {
     assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
     for (target, says) in [(&folder, "it is a folder"), (&fifo, "not a regular file")] {
         let out = bicql(&["dataset", "--task", "hopper", "--episodes", "1", "--out", &p(target)]);
-        assert!(!out.status.success() && stderr(&out).contains(says), "{}", stderr(&out));
+        refused(&out, &[says]);
     }
     let names: Vec<String> =
         std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
@@ -1587,14 +1571,13 @@ fn bad_input_is_refused_before_any_work_naming_the_file() {
     std::fs::write(&bad_bc, r#"{"steps": 0}"#).unwrap();
     let run = dir.join("run");
     let out = bicql(&["run", "--budget", "quick", "--bc-config", &p(&bad_bc), "--quiet", "--out", &p(&run)]);
-    assert!(!out.status.success(), "{}", stderr(&out));
-    assert!(stderr(&out).contains("bad-bc.json") && stderr(&out).contains("steps"), "{}", stderr(&out));
+    refused(&out, &["bad-bc.json", "steps"]);
     assert!(!run.join("demonstrations.hdf5").exists(), "a refused run makes no demonstrations");
     // A configuration file is a JSON object: `[]` is not "every default".
     let array = dir.join("array.json");
     std::fs::write(&array, "[]").unwrap();
     let out = bicql(&["bc", "--data", &p(&data), "--config", &p(&array), "--out", &p(&dir.join("bc"))]);
-    assert!(!out.status.success() && stderr(&out).contains("expected a JSON object"), "{}", stderr(&out));
+    refused(&out, &["expected a JSON object"]);
     // Sweep options out of range are refused by the parser.
     let tiny = p(&shipped("assets/sweeps/tiny.toml"));
     let sweep = p(&dir.join("sweep"));

@@ -111,18 +111,19 @@ impl OutputLock {
             .truncate(false)
             .open(&path)
             .map_err(io_error("open", &path))?;
-        // A lock this process itself seems to hold may be a copy: a child that another thread is
-        // starting (`std::process::Command`) shares the open lock file until its `exec` closes it,
-        // so a lock just released here can look held for that moment. Such a holder is waited for
-        // briefly; a real second holder in this process is still refused after the wait.
-        let own = std::process::id().to_string();
+        // A lock this process (or the one that started it, a sweep's coordinator) seems to hold
+        // may be a copy: a child that another of its threads is starting (`std::process::Command`)
+        // shares the open lock file until its `exec` closes it, so a lock just released can look
+        // held for that moment. Such a holder is waited for briefly; a real one is still refused
+        // after the wait.
+        let ours = [std::process::id().to_string(), std::os::unix::process::parent_id().to_string()];
         let patience = std::time::Instant::now() + std::time::Duration::from_secs(2);
         loop {
             match file.try_lock() {
                 Ok(()) => break,
                 Err(std::fs::TryLockError::WouldBlock) => {
                     let holder = std::fs::read_to_string(&path).unwrap_or_default().trim().to_string();
-                    if holder != own || std::time::Instant::now() >= patience {
+                    if !ours.contains(&holder) || std::time::Instant::now() >= patience {
                         return Err(StoreError::Busy { dir: dir.to_path_buf(), holder });
                     }
                     std::thread::sleep(std::time::Duration::from_millis(5));
