@@ -30,9 +30,45 @@ pub struct BcArgs {
     /// No progress lines.
     #[arg(long)]
     quiet: bool,
+    /// Write over an earlier BC in --out (without it, a folder that holds anything is refused
+    /// before training, so a BC policy, or another command's run, is not replaced by accident).
+    #[arg(long)]
+    replace: bool,
+}
+
+/// Refuses an output folder that holds files, unless they are an earlier BC's and `replace` is
+/// given: BC writes `config.json` and `policy/`, which would destroy another command's run (its
+/// configuration is what `--resume` reads) or an earlier BC policy.
+fn check_out(out: &std::path::Path, replace: bool) -> anyhow::Result<()> {
+    let held = match std::fs::read_dir(out) {
+        Ok(entries) => entries.count() > 0,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+        Err(e) => anyhow::bail!("cannot read the output folder {}: {e}", out.display()),
+    };
+    if !held {
+        return Ok(());
+    }
+    let config = out.join("config.json");
+    let is_bc = std::fs::read(&config)
+        .ok()
+        .and_then(|bytes| serde_json::from_slice::<serde_json::Value>(&bytes).ok())
+        .is_some_and(|v| v["algorithm"] == "BC");
+    anyhow::ensure!(
+        is_bc,
+        "{} holds files that are not a BC's (its config.json is missing or of another command): choose an empty or \
+         new --out",
+        out.display()
+    );
+    anyhow::ensure!(
+        replace,
+        "{} already holds a BC policy: pass --replace to write over it, or choose another --out",
+        out.display()
+    );
+    Ok(())
 }
 
 pub fn run(args: BcArgs) -> anyhow::Result<ExitCode> {
+    check_out(&args.out, args.replace)?;
     let (data, task) = crate::offline::dataset_and_task(&args.data, args.task)?;
     let mut config = match &args.config {
         Some(path) => store::read_config::<BcConfig>(path)?,

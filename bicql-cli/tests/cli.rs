@@ -535,6 +535,14 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
     assert!(stdout(&out).contains("normalised score"), "{}", stdout(&out));
     let out = bicql(&["eval", "--policy", &p(&bc_dir.join("policy")), "--task", "hopper", "--episodes", "2"]);
     assert!(out.status.success(), "{}", stderr(&out));
+    // A second BC over it needs --replace; a run's folder (another command's files) is refused outright.
+    let policy_before = std::fs::read(bc_dir.join("policy/policy.safetensors")).unwrap();
+    let again = |out: &PathBuf, extra: &[&str]| {
+        bicql(&[&["bc", "--quiet", "--steps", "300", "--data", &p(&demos), "--out", &p(out)][..], extra].concat())
+    };
+    refused(&again(&bc_dir, &[]), &["already holds a BC policy", "--replace"]);
+    refused(&again(&report_dir, &["--replace"]), &["holds files that are not a BC's"]);
+    assert_eq!(std::fs::read(bc_dir.join("policy/policy.safetensors")).unwrap(), policy_before);
     // ValueDICE from the command line: stopped, refused without --resume, resumed; a bad config names its field.
     let vd_dir = dir.join("valuedice");
     let vd = |extra: &[&str]| {
