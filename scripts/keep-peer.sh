@@ -6,11 +6,26 @@
 # scripts/peers.sh folder or a `bicql run --iqlearn --csil` folder (the same layout); scripts/keep-result.sh
 # keeps a run's peer stages through this script, into docs/results/<name>/<method>/.
 #
+# METHOD dac keeps a finished `bicql dac --out OUT/dac` run (the online peer, no reward to audit): its
+# configs, evaluations and final policy, which tests/shipped.rs re-evaluates.
+#
 #   scripts/keep-peer.sh OUT METHOD [NAME [DEST]]   (NAME: OUT's folder name; DEST: docs/results/peers)
 set -euo pipefail
-out=${1:?usage: scripts/keep-peer.sh OUT iqlearn|csil [NAME [DEST]]} method=${2:?method}
+out=${1:?usage: scripts/keep-peer.sh OUT iqlearn|csil|dac [NAME [DEST]]} method=${2:?method}
 root="$(cd "$(dirname "$0")/.." && pwd)"
 name=${3:-$(basename "$out")}
+if [ "$method" = dac ]; then
+  src="$out/dac"
+  [ -d "$src/policy" ] || { echo "keep-peer.sh: $src has no final policy (run bicql dac to the end)" >&2; exit 1; }
+  dest="${4:-$root/docs/results/peers}/$name/dac"
+  rm -rf "$dest"
+  mkdir -p "$dest"
+  cp "$src/config.json" "$src/dac.json" "$src/evals.csv" "$dest/"
+  cp -r "$src/policy" "$dest/policy"
+  rm -f "$dest/policy/.bicql.lock"
+  echo "kept $src in $dest"
+  exit 0
+fi
 src="$out/$method"
 [ -f "$src/audit.json" ] || { echo "keep-peer.sh: $src has no audit.json (run scripts/peers.sh to the end)" >&2; exit 1; }
 cell="${4:-$root/docs/results/peers}/$name"

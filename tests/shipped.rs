@@ -213,4 +213,15 @@ fn every_kept_peer_reproduces() {
         }
     }
     assert!(checked >= 3, "expected the kept peers of two cells at least, found {checked}");
+    // The online peer (DAC, scripts/keep-peer.sh OUT dac): its final policy gives its last evaluation.
+    let mut online = 0;
+    for cell in cells(root.join("peers")) {
+        let dir = cell.join("dac");
+        let Ok(dac) = Policy::load(&dir.join("policy")) else { continue };
+        let task: Task = dac.card.task.parse().unwrap();
+        let again = evaluate_summary(&dac, task, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();
+        assert_eq!(again.mean_return, last_mean_return(&dir.join("evals.csv")), "{}: DAC", dir.display());
+        online += 1;
+    }
+    assert!(online >= 1, "expected a kept DAC peer at least");
 }
