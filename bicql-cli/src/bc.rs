@@ -40,25 +40,14 @@ pub struct BcArgs {
 /// given: BC writes `config.json` and `policy/`, which would destroy another command's run (its
 /// configuration is what `--resume` reads) or an earlier BC policy.
 fn check_out(out: &std::path::Path, replace: bool) -> anyhow::Result<()> {
-    let held = match std::fs::read_dir(out) {
-        Ok(entries) => entries.count() > 0,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
-        Err(e) => anyhow::bail!("cannot read the output folder {}: {e}", out.display()),
-    };
-    if !held {
-        return Ok(());
-    }
-    let config = out.join("config.json");
-    let is_bc = std::fs::read(&config)
+    let Err(not_new) = store::ensure_new_folder(out) else { return Ok(()) };
+    let is_bc = std::fs::read(out.join("config.json"))
         .ok()
         .and_then(|bytes| serde_json::from_slice::<serde_json::Value>(&bytes).ok())
         .is_some_and(|v| v["algorithm"] == "BC");
-    anyhow::ensure!(
-        is_bc,
-        "{} holds files that are not a BC's (its config.json is missing or of another command): choose an empty or \
-         new --out",
-        out.display()
-    );
+    if !is_bc {
+        return Err(not_new.into());
+    }
     anyhow::ensure!(
         replace,
         "{} already holds a BC policy: pass --replace to write over it, or choose another --out",

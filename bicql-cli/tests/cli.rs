@@ -541,7 +541,7 @@ fn the_whole_pipeline_runs_from_a_fresh_expert_to_a_report() {
         bicql(&[&["bc", "--quiet", "--steps", "300", "--data", &p(&demos), "--out", &p(out)][..], extra].concat())
     };
     refused(&again(&bc_dir, &[]), &["already holds a BC policy", "--replace"]);
-    refused(&again(&report_dir, &["--replace"]), &["holds files that are not a BC's"]);
+    refused(&again(&report_dir, &["--replace"]), &["it exists and is not empty"]);
     assert_eq!(std::fs::read(bc_dir.join("policy/policy.safetensors")).unwrap(), policy_before);
     // ValueDICE from the command line: stopped, refused without --resume, resumed; a bad config names its field.
     let vd_dir = dir.join("valuedice");
