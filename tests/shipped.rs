@@ -225,3 +225,104 @@ fn every_kept_peer_reproduces() {
     }
     assert!(online >= 1, "expected a kept DAC peer at least");
 }
+
+/// The README's table of the gated grid ("What the learned reward gives today") states what the kept cells
+/// hold: each number is its cell's `result.json` (normalised score and BC's, to the digit shown), a bold one
+/// is at the task's default budget and "at Nk" names the env steps of one that is not, "earlier expert" marks
+/// a cell made with the expert shipped before (its folder keeps that expert's `bank.json`), and every kept
+/// cell of the grid (`<task>-<n>traj-default-gated-seed<S>`) has its place in the table.
+#[test]
+fn the_readme_table_states_the_kept_results() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let section = readme
+        .split("\n## What the learned reward gives today")
+        .nth(1)
+        .expect("README.md has no section \"What the learned reward gives today\"");
+    let rows: Vec<Vec<String>> = section
+        .lines()
+        .skip_while(|l| !l.starts_with('|'))
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| l.trim_matches('|').split('|').map(|c| c.trim().to_string()).collect())
+        .collect();
+    assert!(rows.len() >= 6, "the README's table has {} rows", rows.len());
+    // Header columns after the first: "10 trajectories: seeds 0 / 1 / 2 / 3".
+    let columns: Vec<(usize, Vec<u64>)> = rows[0][1..]
+        .iter()
+        .map(|h| {
+            let n = h.split_whitespace().next().unwrap().parse().unwrap();
+            let seeds = h.split("seeds").nth(1).unwrap().split('/').map(|s| s.trim().parse().unwrap()).collect();
+            (n, seeds)
+        })
+        .collect();
+    let number = |s: &str| s.trim().replace('−', "-");
+    let mut stated = std::collections::BTreeSet::new();
+    for row in &rows[2..] {
+        let task: Task = row[0].split_whitespace().next().unwrap().parse().unwrap();
+        let budget = row[0].split('(').nth(1).unwrap().trim_end_matches(')');
+        let default_steps = bicql_core::sac::default_env_steps(task);
+        assert_eq!(steps_in_text(budget), default_steps, "README row {}: not the default budget", row[0]);
+        for ((n, seeds), cells) in columns.iter().zip(&row[1..]) {
+            let cells: Vec<&str> = cells.split(" / ").collect();
+            assert_eq!(cells.len(), seeds.len(), "README row {}: {} cells for seeds {seeds:?}", row[0], cells.len());
+            for (seed, cell) in seeds.iter().zip(cells) {
+                if cell == "—" {
+                    continue;
+                }
+                let name = format!("{}-{n}traj-default-gated-seed{seed}", task.name());
+                let dir = root.join("docs/results").join(&name);
+                let result: serde_json::Value = serde_json::from_str(
+                    &std::fs::read_to_string(dir.join("result.json"))
+                        .unwrap_or_else(|e| panic!("README cell {cell:?} names {}: {e}", dir.display())),
+                )
+                .unwrap();
+                let (score_text, bc_text) = cell.rsplit_once(" (").expect("a cell is `score (BC)`");
+                let bc_text = bc_text.trim_end_matches(')');
+                let bold = score_text.starts_with("**");
+                let score_text = score_text.trim_start_matches("**");
+                let (score, note) = match score_text.split_once("**") {
+                    Some((score, rest)) => (score, rest),
+                    None => score_text.split_once(' ').unwrap_or((score_text, "")),
+                };
+                let at = note.split("at ").nth(1).map(|s| steps_in_text(s.split(',').next().unwrap()));
+                let env_steps = result["env_steps"].as_u64().unwrap();
+                assert_eq!(result["task"], task.name(), "{name}");
+                assert_eq!((result["trajectories"].as_u64(), result["seed"].as_u64()), (Some(*n as u64), Some(*seed)));
+                assert_eq!((result["preset"].as_str(), result["threads"].as_u64()), (Some("gated"), Some(1)), "{name}");
+                let shown = |key: &str| format!("{:.1}", result[key].as_f64().unwrap());
+                assert_eq!(shown("normalised_score"), number(score), "README cell {cell:?} against {name}");
+                assert_eq!(shown("bc_normalised_score"), number(bc_text), "README cell {cell:?}: BC, against {name}");
+                match at {
+                    Some(steps) => assert!(!bold && env_steps == steps, "README cell {cell:?}: {name} ran {env_steps}"),
+                    None => assert!(bold && env_steps == default_steps, "README cell {cell:?}: {name} ran {env_steps}"),
+                }
+                let earlier = note.contains("earlier expert");
+                assert_eq!(dir.join("bank.json").exists(), earlier, "README cell {cell:?}: {name}'s expert");
+                stated.insert(name);
+            }
+        }
+    }
+    let kept: std::collections::BTreeSet<String> = std::fs::read_dir(root.join("docs/results"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|name| {
+            let Some((_, seed)) = name.split_once("-default-gated-seed") else { return false };
+            seed.parse::<u64>().is_ok()
+        })
+        .collect();
+    let missing: Vec<_> = kept.difference(&stated).collect();
+    assert!(missing.is_empty(), "kept cells missing from the README's table: {missing:?}");
+    println!("README table: {} cells, each its kept result", stated.len());
+}
+
+/// Env steps as the docs write them: `400k`, `1M`.
+fn steps_in_text(text: &str) -> u64 {
+    let text = text.trim();
+    let (digits, unit) = text.split_at(text.len() - 1);
+    let unit = match unit {
+        "k" => 1_000,
+        "M" => 1_000_000,
+        _ => panic!("{text:?}: env steps are written as 400k or 1M"),
+    };
+    digits.parse::<u64>().unwrap_or_else(|e| panic!("{text:?}: {e}")) * unit
+}
