@@ -215,7 +215,13 @@ fn a_sweep_runs_as_a_slurm_array_and_a_cancelled_task_resumes_on_resubmission() 
     std::fs::create_dir_all(&work).unwrap();
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/sweeps/tiny.toml");
     let spec = work.join("tiny.toml");
-    std::fs::write(&spec, std::fs::read_to_string(shipped).unwrap().replace("\nseeds = 2\n", "\nseeds = 3\n")).unwrap();
+    // Three seeds, and SAC long enough (20,000 env steps, its tiny networks: seconds) that the task cancelled
+    // after its first checkpoint (at 500) is still in SAC when the cancel lands, also on a loaded machine.
+    let tiny = std::fs::read_to_string(shipped).unwrap();
+    assert!(tiny.contains("\nseeds = 2\n") && tiny.contains("\ntotal_steps = 2000\n"));
+    let tiny =
+        tiny.replace("\nseeds = 2\n", "\nseeds = 3\n").replace("\ntotal_steps = 2000\n", "\ntotal_steps = 20000\n");
+    std::fs::write(&spec, tiny).unwrap();
     let ids = ["hopper-1traj-gated-seed0", "hopper-1traj-gated-seed1", "hopper-1traj-gated-seed2"];
     let (local, slurm) = (work.join("local"), work.join("slurm"));
 

@@ -31,6 +31,15 @@ fn tiny_spec(dir: &Path, seeds: usize) -> PathBuf {
     path
 }
 
+/// `spec` with SAC run for `steps` env steps (the tiny spec's 2,000 are well under a second): a test that stops
+/// a job after its first SAC checkpoint (at 500 steps) needs the stage to be still running when the signal
+/// lands, also on a loaded machine.
+pub fn with_sac_steps(spec: &Path, steps: u64) {
+    let text = std::fs::read_to_string(spec).unwrap();
+    assert!(text.contains("\ntotal_steps = 2000\n"));
+    std::fs::write(spec, text.replace("\ntotal_steps = 2000\n", &format!("\ntotal_steps = {steps}\n"))).unwrap();
+}
+
 fn sweep(spec: &Path, out: &Path, workers: &str) -> Output {
     bicql()
         .args(["sweep", spec.to_str().unwrap(), "--out", out.to_str().unwrap(), "--local", workers])
@@ -90,6 +99,7 @@ pub fn same_results(a: &Path, b: &Path) {
 fn a_local_sweep_killed_at_a_worker_and_at_the_coordinator_resumes_to_the_same_results() {
     let dir = scratch("kill");
     let spec = tiny_spec(&dir, 3);
+    with_sac_steps(&spec, 10_000);
     let (whole, killed) = (dir.join("whole"), dir.join("killed"));
     let ids = ["hopper-1traj-gated-seed0", "hopper-1traj-gated-seed1", "hopper-1traj-gated-seed2"];
 
