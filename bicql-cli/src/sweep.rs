@@ -58,7 +58,7 @@ pub(crate) struct ExecArgs {
     /// divided by --job-threads).
     #[arg(long, value_name = "N", num_args = 0..=1, value_parser = clap::value_parser!(u32).range(1..))]
     local: Option<Option<u32>>,
-    /// Threads of each local job (results are identical for the same count).
+    /// Threads of each local job (the results are the same on any count).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     job_threads: u32,
     /// Submit the unfinished jobs as a Slurm job array (sbatch), one array index per job.

@@ -100,6 +100,93 @@ fn rollout_is_deterministic_across_thread_counts() {
     assert!(stderr(&out).contains("--threads"));
 }
 
+/// Every learned network (`*.safetensors`), every evaluation curve (`evals.csv`, without a wall-time column)
+/// and the audit (its policies' folders named without the run folder's name) of a run folder, by path relative
+/// to it.
+fn learned_files(root: &Path) -> Vec<(String, Vec<u8>)> {
+    fn walk(dir: &Path, root: &Path, out: &mut Vec<(String, Vec<u8>)>) {
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+        entries.sort();
+        for path in entries {
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            if path.is_dir() {
+                walk(&path, root, out);
+                continue;
+            }
+            let bytes = std::fs::read(&path).unwrap();
+            let kept = if name.ends_with(".safetensors") {
+                bytes
+            } else if name == "audit.json" {
+                // The bank's policies are named by their folders, which hold the run folder's name.
+                let folder = root.file_name().unwrap().to_string_lossy();
+                String::from_utf8(bytes).unwrap().replace(&*folder, "RUN").into_bytes()
+            } else if name == "evals.csv" {
+                let text = String::from_utf8(bytes).unwrap();
+                if text.lines().next().is_some_and(|header| header.ends_with(",wall_s")) {
+                    let rows: Vec<&str> = text.lines().map(|l| l.rsplit_once(',').map_or(l, |(row, _)| row)).collect();
+                    rows.join("\n").into_bytes()
+                } else {
+                    text.into_bytes()
+                }
+            } else {
+                continue;
+            };
+            out.push((path.strip_prefix(root).unwrap().display().to_string(), kept));
+        }
+    }
+    let mut out = Vec::new();
+    walk(root, root, &mut out);
+    out
+}
+
+#[test]
+fn a_run_gives_the_same_files_on_one_and_on_two_threads() {
+    // Every learner of `bicql run` with 256-unit layers, so that their products are large enough to run on the
+    // pool (nn::gemm::PARALLEL_MIN_FLOP), on tiny budgets.
+    let dir = scratch("threads");
+    let configs = [
+        (
+            "sac",
+            r#"{"total_steps": 1500, "learning_starts": 500, "batch_size": 64, "eval_every": 750, "eval_episodes": 2, "checkpoint_every": 750}"#,
+        ),
+        ("irl", r#"{"outer_iterations": 2, "q_steps": 30, "reward_steps": 10, "batch_size": 64}"#),
+        ("bc", r#"{"steps": 200, "batch_size": 64, "eval_every": 100, "eval_episodes": 2}"#),
+        ("valuedice", r#"{"steps": 100, "batch_size": 64, "eval_every": 50, "eval_episodes": 2}"#),
+        ("dac", r#"{"batch_size": 64}"#),
+        ("iqlearn", r#"{"steps": 100, "batch_size": 64, "eval_every": 50, "eval_episodes": 2}"#),
+        ("csil", r#"{"steps": 100, "centres": 64}"#),
+    ];
+    let mut args: Vec<String> =
+        ["run", "--quiet", "--trajectories", "2", "--valuedice", "--dac", "--iqlearn", "--csil"]
+            .map(String::from)
+            .to_vec();
+    for (stage, json) in configs {
+        let path = dir.join(format!("{stage}.json"));
+        std::fs::write(&path, json).unwrap();
+        args.extend([format!("--{stage}-config"), path.display().to_string()]);
+    }
+    let run = |threads: &str| {
+        let out_dir = dir.join(format!("{threads}-threads"));
+        let mut all = vec!["--threads".to_string(), threads.to_string()];
+        all.extend(args.iter().cloned());
+        all.extend(["--out".to_string(), out_dir.display().to_string()]);
+        let out = Command::new(env!("CARGO_BIN_EXE_bicql")).args(&all).output().unwrap();
+        assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+        learned_files(&out_dir)
+    };
+    let (one, two) = (run("1"), run("2"));
+    let names: Vec<&String> = one.iter().map(|(n, _)| n).collect();
+    // Each learner's networks and curves are there: the comparison covers all of them.
+    for expected in ["sac/policy/policy.safetensors", "irl/reward", "bc/", "valuedice/", "dac/", "iqlearn/", "csil/"] {
+        assert!(names.iter().any(|n| n.starts_with(expected)), "no {expected} in {names:?}");
+    }
+    assert_eq!(names, two.iter().map(|(n, _)| n).collect::<Vec<_>>());
+    for ((name, a), (_, b)) in one.iter().zip(&two) {
+        assert!(a == b, "{name} differs between 1 and 2 threads");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn bench_env_prints_one_json_object() {
     let out = bicql(&[

@@ -10,8 +10,8 @@
 //! BiCQL-ML it never sees the true reward or the simulator while learning; the true return is
 //! measured afterwards, every `eval_every` steps, with the protocol of the rest of bicql
 //! (deterministic episodes from [`crate::eval::EVAL_SEED_BASE`]). A run is short (seconds to a
-//! minute), so it keeps no checkpoints: a killed run is run again, and with the same seed and
-//! thread count it gives the same files.
+//! minute), so it keeps no checkpoints: a killed run is run again, and with the same seed it
+//! gives the same files (on any thread count).
 
 use crate::dataset::Dataset;
 use crate::eval::{evaluate_summary, EVAL_SEED_BASE};

@@ -416,8 +416,8 @@ pub struct RunOutcome {
 }
 
 /// Runs `plan` into `out` (or resumes it there), taking the shipped expert and audit bank from
-/// [`crate::assets`]. The thread count of the calling rayon pool is part of the result's
-/// identity: the same plan on the same count gives the same bits.
+/// [`crate::assets`]. The same plan gives the same bits on any thread count of the calling rayon
+/// pool (on CPUs with the same vector units: the `gemm` crate picks its kernels from the CPU).
 pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -> Result<RunOutcome, PipelineError> {
     if plan.trajectories == 0 {
         return Err(PipelineError::Plan("trajectories must be at least 1".into()));
@@ -818,7 +818,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
             clock.timings().markdown()
         )
         + &format!(
-            "\nReproduce: `{}` (the same thread count gives the same numbers, bit for bit).\n",
+            "\nReproduce: `{}` (on any thread count and a CPU with the same vector units, the same numbers, bit for bit).\n",
             plan.command(threads)
         );
     let report = out.join("report.md");
@@ -1066,7 +1066,7 @@ pub struct RunResult {
     pub budget: String,
     /// Seed of the demonstrations (and of every stage, for the documented plans).
     pub seed: u64,
-    /// The thread count it ran with (results are identical for the same count).
+    /// The thread count it ran with (results are identical on any count since session 32; before, on the same count).
     #[serde(default)]
     pub threads: usize,
     /// How SAC saw the learned reward (`raw`, `standardised`, `non-negative`).

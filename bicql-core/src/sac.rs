@@ -16,11 +16,12 @@
 //! Q̄_k ← τ Q_k + (1 − τ) Q̄_k
 //! ```
 //! Threads: the two critics are independent, so each runs on its own core
-//! (`rayon::join` of [`serial`] work); the actor's passes split their batch across the pool.
+//! (`rayon::join` of [`serial`] work); the actor's passes run their GEMMs on the pool. Either way a
+//! run gives the same bits on any thread count.
 //!
 //! Checkpoints hold every network, every Adam state, the replay buffer, the env's full state
 //! and every random stream, so `--resume` after a `kill -9` continues exactly as the
-//! uninterrupted run would (same thread count). They are written as a new folder, then a
+//! uninterrupted run would (on any thread count). They are written as a new folder, then a
 //! pointer file is replaced atomically; the previous checkpoint is deleted only after.
 
 use crate::dataset::Dataset;

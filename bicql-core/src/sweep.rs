@@ -46,8 +46,8 @@
 //! script with one index per unfinished job and submits it. Either way the state lives in the
 //! run folders alone: a sweep killed at any moment (the coordinator, a worker, a Slurm task) and
 //! started again skips what is done and resumes the rest from their checkpoints, and since every
-//! stage resumes exactly, it ends with the same files as a sweep that never stopped (same thread
-//! count per job).
+//! stage resumes exactly, it ends with the same files as a sweep that never stopped (on any
+//! thread count per job).
 //!
 //! ```
 //! use bicql_core::sweep::SweepSpec;
@@ -1003,7 +1003,7 @@ pub enum LocalEvent<'a> {
 pub struct LocalOptions {
     /// Worker processes at a time.
     pub workers: usize,
-    /// `--threads` of each worker (results are identical for the same count).
+    /// `--threads` of each worker (the results are the same on any count).
     pub threads_per_job: usize,
     /// The `bicql` binary the workers run (`bicql sweep run-job DIR ID --exit-with-parent`).
     pub exe: PathBuf,

@@ -93,8 +93,8 @@ pub struct StepTiming {
     /// Best time of the Adam step alone (0 when the step has none).
     pub adam_us: f64,
     /// Best time of the step's GEMMs alone (same shapes, no bias, activation or copies), run on the full batch
-    /// with [`super::gemm::Parallelism::Auto`]: with several threads this is the per-GEMM parallel strategy the
-    /// MLP does not use (it splits the batch instead), so there it can exceed the whole step.
+    /// with [`super::gemm::Parallelism::Auto`], as the MLP runs them (the rest of the step is bias, activations and
+    /// copies).
     pub gemm_only_us: f64,
 }
 

@@ -8,15 +8,20 @@
 //! size (or the network) changes, so keep one tape per call site. (What is still allocated per call is small: a
 //! few slice lists here, and the `gemm` crate's packing buffers.)
 //!
-//! # Threads: the batch is split, not the GEMMs
+//! # Threads: the GEMMs are split, not the batch, so every thread count gives the same bits
 //!
-//! On a pool of `T > 1` threads a batch of `B` samples is cut into `T` runs of consecutive samples (contiguous in
-//! the `features x batch` layout). Each thread runs the whole forward pass of its run with serial GEMMs; backward,
-//! each thread backpropagates its run and computes partial weight gradients, summed at the end. That is one
-//! fork-join per pass instead of one per GEMM. Measured with 2 threads, interleaving both strategies in one
-//! process on the 23-256-256-1 critic (forward + backward, min / median of 500): batch 256, 434 / 623 us split vs
-//! 599 / 801 us with parallel GEMMs; 2560 rows, 4.25 / 5.06 ms vs 5.37 / 6.69 ms. Runs are at least
-//! `MIN_COLUMNS_PER_THREAD` (32) samples; smaller batches run as one run with [`Parallelism::Auto`] GEMMs.
+//! Every pass runs over the whole batch, layer by layer, with the products on the ambient pool
+//! ([`Parallelism::Auto`]). The `gemm` crate splits a product's output among the threads and never its sum over
+//! `k`, so a product on 2 threads has the bits of the same product on 1 (tested below, and end to end by
+//! `a_run_gives_the_same_files_on_one_and_on_two_threads` in `bicql-cli/tests/cli.rs`): a training run gives the same
+//! files on any thread count. Until session 32 a batch
+//! was cut into one run of samples per thread and the partial weight gradients summed — one fork-join per pass
+//! instead of one per GEMM, and faster on 2 threads (23-256-256-1 critic, forward + backward, min / median of
+//! 500: batch 256, 434 / 623 µs against 599 / 801 µs; 2,560 rows, 4.25 / 5.06 ms against 5.37 / 6.69 ms) — but
+//! the sums' order, and with it every result, depended on the thread count. Even cutting the input gradient's
+//! columns (no sum over samples) changes bits at small shapes: the crate picks its kernel from the product's
+//! shape. Where a step has independent passes (SAC's twin critics, DAC's two discriminator passes) each pass
+//! runs serially on its own thread instead ([`super::threads::serial`]), which is both fast and exact.
 
 use super::activation::Activation;
 use super::dense::{Dense, DenseGrads, GradMode};
@@ -25,7 +30,6 @@ use super::gemm::{gemm, Op, Parallelism};
 use super::init::Init;
 use nalgebra::DMatrix;
 use rand::Rng;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// A stack of dense layers, `features x batch` in and out.
@@ -75,8 +79,6 @@ pub struct MlpTape {
     deltas: Vec<DMatrix<f32>>,
     input_grad: DMatrix<f32>,
     input_grad_valid: bool,
-    /// Partial weight gradients of the second, third, ... run of samples when the batch is split across threads.
-    scratch_grads: Vec<MlpGrads>,
 }
 
 impl MlpTape {
@@ -212,21 +214,12 @@ impl Mlp {
     pub fn forward_tape<'t>(&self, tape: &'t mut MlpTape) -> &'t DMatrix<f32> {
         let batch = tape.input.ncols();
         tape.fit(self, batch);
-        let (chunks, columns) = batch_split(batch);
-        if chunks == 1 {
-            let mut outputs: Vec<&mut [f32]> = tape.outputs.iter_mut().map(|m| m.as_mut_slice()).collect();
-            self.forward_chunk(tape.input.as_slice(), &mut outputs, Parallelism::Auto);
-        } else {
-            let inputs = tape.input.as_slice().chunks(self.input_dim() * columns);
-            let mut outputs = split_columns(&mut tape.outputs, columns, chunks);
-            inputs.zip(outputs.iter_mut()).collect::<Vec<_>>().into_par_iter().for_each(|(x, outs)| {
-                self.forward_chunk(x, outs, Parallelism::Serial);
-            });
-        }
+        let mut outputs: Vec<&mut [f32]> = tape.outputs.iter_mut().map(|m| m.as_mut_slice()).collect();
+        self.forward_chunk(tape.input.as_slice(), &mut outputs, Parallelism::Auto);
         tape.output()
     }
 
-    /// The whole forward pass on one run of samples (columns `x.len() / input_dim`).
+    /// The whole forward pass on the samples of `x` (columns `x.len() / input_dim`).
     fn forward_chunk(&self, x: &[f32], outputs: &mut [&mut [f32]], par: Parallelism) {
         for (i, layer) in self.layers.iter().enumerate() {
             let (done, rest) = outputs.split_at_mut(i);
@@ -256,72 +249,23 @@ impl Mlp {
     }
 
     /// [`Mlp::backward`] with `dL/d(output)` already written into [`Mlp::output_grad_mut`].
-    ///
-    /// With several threads the batch is cut into one run of samples per thread: each thread backpropagates its
-    /// run through the whole network and computes partial weight gradients (the first into `grads`, the others
-    /// into scratch buffers of the tape), which are then summed. One fork-join per pass instead of one per GEMM.
     pub fn backward_tape(&self, tape: &mut MlpTape, grads: &mut MlpGrads, mode: GradMode, input_grad: InputGrad) {
         assert_eq!(grads.layers.len(), self.layers.len(), "Mlp::backward: grads of another network");
         for (g, l) in grads.layers.iter().zip(&self.layers) {
             assert_eq!(g.weight.shape(), l.weight.shape(), "Mlp::backward: grads of another network");
         }
-        let batch = tape.input.ncols();
         if input_grad == InputGrad::Compute {
-            resize(&mut tape.input_grad, self.input_dim(), batch);
+            resize(&mut tape.input_grad, self.input_dim(), tape.input.ncols());
         }
-        let (chunks, columns) = batch_split(batch);
         let outputs: Vec<&[f32]> = tape.outputs.iter().map(|m| m.as_slice()).collect();
-        if chunks == 1 {
-            let mut deltas: Vec<&mut [f32]> = tape.deltas.iter_mut().map(|m| m.as_mut_slice()).collect();
-            let dx = (input_grad == InputGrad::Compute).then(|| tape.input_grad.as_mut_slice());
-            let target = (mode != GradMode::Skip).then_some((&mut *grads, mode));
-            self.backward_chunk(tape.input.as_slice(), &outputs, &mut deltas, dx, target, Parallelism::Auto);
-        } else {
-            // Without parameter gradients the runs have nothing to sum: no scratch needed.
-            let scratch = if mode == GradMode::Skip { 0 } else { chunks - 1 };
-            tape.scratch_grads.resize_with(scratch, || self.zero_grads());
-            if tape.scratch_grads.iter().any(|g| !same_shapes(g, grads)) {
-                tape.scratch_grads = vec![self.zero_grads(); chunks - 1];
-            }
-            let inputs = tape.input.as_slice().chunks(self.input_dim() * columns);
-            let mut out_chunks: Vec<Vec<&[f32]>> = vec![Vec::with_capacity(outputs.len()); chunks];
-            for (m, rows) in outputs.iter().zip(self.layers.iter().map(Dense::fan_out)) {
-                for (c, part) in m.chunks(rows * columns).enumerate() {
-                    out_chunks[c].push(part);
-                }
-            }
-            let mut delta_chunks = split_columns(&mut tape.deltas, columns, chunks);
-            let mut dx_chunks: Vec<Option<&mut [f32]>> = match input_grad {
-                InputGrad::Compute => {
-                    tape.input_grad.as_mut_slice().chunks_mut(self.input_dim() * columns).map(Some).collect()
-                }
-                InputGrad::Skip => (0..chunks).map(|_| None).collect(),
-            };
-            // The first run writes `grads`, the others their scratch (none of them with GradMode::Skip).
-            let grad_targets: Vec<Option<(&mut MlpGrads, GradMode)>> = if mode == GradMode::Skip {
-                (0..chunks).map(|_| None).collect()
-            } else {
-                std::iter::once(Some((&mut *grads, mode)))
-                    .chain(tape.scratch_grads.iter_mut().map(|g| Some((g, GradMode::Overwrite))))
-                    .collect()
-            };
-            let work: Vec<_> = inputs
-                .zip(out_chunks.iter())
-                .zip(delta_chunks.iter_mut())
-                .zip(dx_chunks.iter_mut())
-                .zip(grad_targets)
-                .collect();
-            work.into_par_iter().for_each(|((((x, outs), deltas), dx), g)| {
-                self.backward_chunk(x, outs, deltas, dx.take(), g, Parallelism::Serial);
-            });
-        }
-        if chunks > 1 && mode != GradMode::Skip {
-            sum_into(grads, &tape.scratch_grads);
-        }
+        let mut deltas: Vec<&mut [f32]> = tape.deltas.iter_mut().map(|m| m.as_mut_slice()).collect();
+        let dx = (input_grad == InputGrad::Compute).then(|| tape.input_grad.as_mut_slice());
+        let target = (mode != GradMode::Skip).then_some((&mut *grads, mode));
+        self.backward_chunk(tape.input.as_slice(), &outputs, &mut deltas, dx, target, Parallelism::Auto);
         tape.input_grad_valid = input_grad == InputGrad::Compute;
     }
 
-    /// The whole backward pass on one run of samples; `deltas` hold `dL/dy` of the last layer on entry.
+    /// The whole backward pass on the samples of `x`; `deltas` hold `dL/dy` of the last layer on entry.
     #[allow(clippy::too_many_arguments)]
     fn backward_chunk(
         &self,
@@ -462,48 +406,6 @@ enum PenaltyForm {
     Above(f64),
 }
 
-/// Samples below which a run is not worth a thread of its own (its GEMMs get too thin to run at full speed).
-const MIN_COLUMNS_PER_THREAD: usize = 32;
-
-/// `(runs, columns per run)` to cut a batch into: one run per thread of the ambient pool, fewer for small batches;
-/// every run but the last has exactly `columns` samples, and `runs * columns >= batch > (runs - 1) * columns`.
-fn batch_split(batch: usize) -> (usize, usize) {
-    let wanted = super::threads::available().min(batch / MIN_COLUMNS_PER_THREAD).max(1);
-    let columns = batch.div_ceil(wanted).max(1);
-    (batch.div_ceil(columns).max(1), columns)
-}
-
-/// Each matrix's columns cut into runs of `columns` samples, regrouped by run: `result[c][l]` is run `c` of matrix `l`.
-fn split_columns(mats: &mut [DMatrix<f32>], columns: usize, chunks: usize) -> Vec<Vec<&mut [f32]>> {
-    let mut out: Vec<Vec<&mut [f32]>> = (0..chunks).map(|_| Vec::with_capacity(mats.len())).collect();
-    for m in mats.iter_mut() {
-        let rows = m.nrows();
-        for (c, part) in m.as_mut_slice().chunks_mut(rows * columns).enumerate() {
-            out[c].push(part);
-        }
-    }
-    out
-}
-
-fn same_shapes(a: &MlpGrads, b: &MlpGrads) -> bool {
-    a.layers.len() == b.layers.len()
-        && a.layers.iter().zip(&b.layers).all(|(x, y)| x.weight.shape() == y.weight.shape())
-}
-
-/// `grads += sum(parts)`, tensor by tensor.
-fn sum_into(grads: &mut MlpGrads, parts: &[MlpGrads]) {
-    super::simd::vectorized(
-        #[inline(always)]
-        || {
-            for part in parts {
-                for (g, p) in grads.tensors_mut().zip(part.tensors()) {
-                    g.iter_mut().zip(p).for_each(|(g, p)| *g += p);
-                }
-            }
-        },
-    )
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -529,24 +431,31 @@ mod tests {
         })
     }
 
+    fn same_bits(a: &[f32], b: &[f32]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
     #[test]
-    fn batch_split_across_threads_matches_one_thread() {
+    fn a_pass_has_the_same_bits_on_every_thread_count() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let net = Mlp::new(&[7, 40, 33, 3], Activation::Relu, Activation::Tanh, Init::TorchDefault, &mut rng).unwrap();
-        for batch in [1, 31, 64, 100, 257] {
-            let x = DMatrix::from_fn(7, batch, |_, _| rng.gen_range(-1.0f32..1.0));
-            let c = DMatrix::from_fn(3, batch, |_, _| rng.gen_range(-1.0f32..1.0));
-            for mode in [GradMode::Overwrite, GradMode::Accumulate] {
-                let one = pass(&net, &x, &c, 1, mode);
-                for threads in [2, 3] {
-                    let many = pass(&net, &x, &c, threads, mode);
-                    assert!((&one.0 - &many.0).abs().max() < 1e-6, "outputs, batch {batch}");
-                    assert!((&one.1 - &many.1).abs().max() < 1e-6, "input grads, batch {batch}");
-                    for (a, b) in one.2.iter().zip(&many.2) {
-                        assert!(
-                            (a - b).abs() < 1e-5 * (1.0 + a.abs()),
-                            "param grads, batch {batch} {mode:?}: {a} vs {b}"
-                        );
+        // A small net (serial GEMMs, runs of samples per thread) and a critic-sized one, whose products are large
+        // enough to run on the pool (PARALLEL_MIN_FLOP).
+        let nets = [
+            Mlp::new(&[7, 40, 33, 3], Activation::Relu, Activation::Tanh, Init::TorchDefault, &mut rng).unwrap(),
+            Mlp::new(&[23, 256, 256, 1], Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng).unwrap(),
+        ];
+        for net in &nets {
+            for batch in [1, 31, 64, 100, 257, 2560] {
+                let x = DMatrix::from_fn(net.input_dim(), batch, |_, _| rng.gen_range(-1.0f32..1.0));
+                let c = DMatrix::from_fn(net.output_dim(), batch, |_, _| rng.gen_range(-1.0f32..1.0));
+                for mode in [GradMode::Overwrite, GradMode::Accumulate, GradMode::Skip] {
+                    let one = pass(net, &x, &c, 1, mode);
+                    for threads in [2, 3] {
+                        let many = pass(net, &x, &c, threads, mode);
+                        let what = format!("batch {batch}, {mode:?}, {threads} threads");
+                        assert!(same_bits(one.0.as_slice(), many.0.as_slice()), "outputs, {what}");
+                        assert!(same_bits(one.1.as_slice(), many.1.as_slice()), "input grads, {what}");
+                        assert!(same_bits(&one.2, &many.2), "parameter grads, {what}");
                     }
                 }
             }

@@ -4,7 +4,8 @@
 //! Small networks use two cores best by putting independent work on each (SAC's twin critics,
 //! two nets of BiCQL-ML) rather than by splitting one batch of 256 across both. Inside
 //! `rayon::join(|| serial(|| critic_1), || serial(|| critic_2))` each critic runs entirely on
-//! its own worker, with serial GEMMs and an unsplit batch.
+//! its own worker, with serial GEMMs. (Either way the bits are those of one thread: no pass
+//! splits its batch, and the `gemm` crate splits a product by output, never along a sum.)
 
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -13,8 +14,7 @@ thread_local! {
     static SERIAL: Cell<bool> = const { Cell::new(false) };
 }
 
-/// Runs `f` with every nn operation on the calling thread only (no batch split, serial GEMMs,
-/// serial Adam).
+/// Runs `f` with every nn operation on the calling thread only (serial GEMMs, serial Adam).
 pub fn serial<R>(f: impl FnOnce() -> R) -> R {
     struct Restore(bool);
     impl Drop for Restore {
