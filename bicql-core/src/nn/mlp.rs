@@ -13,15 +13,17 @@
 //! Every pass runs over the whole batch, layer by layer, with the products on the ambient pool
 //! ([`Parallelism::Auto`]). The `gemm` crate splits a product's output among the threads and never its sum over
 //! `k`, so a product on 2 threads has the bits of the same product on 1 (tested below, and end to end by
-//! `a_run_gives_the_same_files_on_one_and_on_two_threads` in `bicql-cli/tests/cli.rs`): a training run gives the same
-//! files on any thread count. Until session 32 a batch
-//! was cut into one run of samples per thread and the partial weight gradients summed — one fork-join per pass
-//! instead of one per GEMM, and faster on 2 threads (23-256-256-1 critic, forward + backward, min / median of
-//! 500: batch 256, 434 / 623 µs against 599 / 801 µs; 2,560 rows, 4.25 / 5.06 ms against 5.37 / 6.69 ms) — but
-//! the sums' order, and with it every result, depended on the thread count. Even cutting the input gradient's
-//! columns (no sum over samples) changes bits at small shapes: the crate picks its kernel from the product's
-//! shape. Where a step has independent passes (SAC's twin critics, DAC's two discriminator passes) each pass
-//! runs serially on its own thread instead ([`super::threads::serial`]), which is both fast and exact.
+//! `a_run_gives_the_same_files_on_one_and_on_two_threads` in `bicql-cli/tests/cli.rs`): a training run gives the
+//! same files on any thread count.
+//!
+//! Until session 32 a batch was cut into one run of samples per thread and the partial weight gradients summed:
+//! one fork-join per pass instead of one per GEMM, and faster on 2 threads (23-256-256-1 critic, forward +
+//! backward, min / median of 500: batch 256, 434 / 623 µs against 599 / 801 µs; 2,560 rows, 4.25 / 5.06 ms
+//! against 5.37 / 6.69 ms), but the sums' order, and with it every result, depended on the thread count. Even
+//! cutting the input gradient's columns (no sum over samples) changes bits at small shapes: the crate picks its
+//! kernel from the product's shape. Where a step has independent passes (SAC's twin critics, DAC's two
+//! discriminator passes) each runs serially on its own thread instead ([`super::threads::serial`]), which is both
+//! fast and exact.
 
 use super::activation::Activation;
 use super::dense::{Dense, DenseGrads, GradMode};
@@ -214,18 +216,12 @@ impl Mlp {
     pub fn forward_tape<'t>(&self, tape: &'t mut MlpTape) -> &'t DMatrix<f32> {
         let batch = tape.input.ncols();
         tape.fit(self, batch);
-        let mut outputs: Vec<&mut [f32]> = tape.outputs.iter_mut().map(|m| m.as_mut_slice()).collect();
-        self.forward_chunk(tape.input.as_slice(), &mut outputs, Parallelism::Auto);
-        tape.output()
-    }
-
-    /// The whole forward pass on the samples of `x` (columns `x.len() / input_dim`).
-    fn forward_chunk(&self, x: &[f32], outputs: &mut [&mut [f32]], par: Parallelism) {
         for (i, layer) in self.layers.iter().enumerate() {
-            let (done, rest) = outputs.split_at_mut(i);
-            let input = if i == 0 { x } else { &*done[i - 1] };
-            layer.forward_block(input, rest[0], self.activation(i), par);
+            let (done, rest) = tape.outputs.split_at_mut(i);
+            let x = if i == 0 { tape.input.as_slice() } else { done[i - 1].as_slice() };
+            layer.forward_block(x, rest[0].as_mut_slice(), self.activation(i), Parallelism::Auto);
         }
+        tape.output()
     }
 
     /// Backward pass of the last forward pass on `tape`, given `d_output = dL/d(output)` (`output_dim x batch`).
@@ -254,42 +250,20 @@ impl Mlp {
         for (g, l) in grads.layers.iter().zip(&self.layers) {
             assert_eq!(g.weight.shape(), l.weight.shape(), "Mlp::backward: grads of another network");
         }
-        if input_grad == InputGrad::Compute {
+        let dx_wanted = input_grad == InputGrad::Compute;
+        if dx_wanted {
             resize(&mut tape.input_grad, self.input_dim(), tape.input.ncols());
         }
-        let outputs: Vec<&[f32]> = tape.outputs.iter().map(|m| m.as_slice()).collect();
-        let mut deltas: Vec<&mut [f32]> = tape.deltas.iter_mut().map(|m| m.as_mut_slice()).collect();
-        let dx = (input_grad == InputGrad::Compute).then(|| tape.input_grad.as_mut_slice());
-        let target = (mode != GradMode::Skip).then_some((&mut *grads, mode));
-        self.backward_chunk(tape.input.as_slice(), &outputs, &mut deltas, dx, target, Parallelism::Auto);
-        tape.input_grad_valid = input_grad == InputGrad::Compute;
-    }
-
-    /// The whole backward pass on the samples of `x`; `deltas` hold `dL/dy` of the last layer on entry.
-    #[allow(clippy::too_many_arguments)]
-    fn backward_chunk(
-        &self,
-        x: &[f32],
-        outputs: &[&[f32]],
-        deltas: &mut [&mut [f32]],
-        mut input_grad: Option<&mut [f32]>,
-        mut grads: Option<(&mut MlpGrads, GradMode)>,
-        par: Parallelism,
-    ) {
-        for i in (0..self.layers.len()).rev() {
-            let input = if i == 0 { x } else { outputs[i - 1] };
-            let (lower, upper) = deltas.split_at_mut(i);
-            let dx = if i == 0 { input_grad.take() } else { Some(&mut *lower[i - 1]) };
-            self.layers[i].backward_block(
-                input,
-                outputs[i],
-                self.activation(i),
-                upper[0],
-                grads.as_mut().map(|(g, mode)| (&mut g.layers[i], *mode)),
-                dx,
-                par,
-            );
+        let mut first_dx = dx_wanted.then(|| tape.input_grad.as_mut_slice());
+        for (i, layer) in self.layers.iter().enumerate().rev() {
+            let x = if i == 0 { tape.input.as_slice() } else { tape.outputs[i - 1].as_slice() };
+            let (lower, upper) = tape.deltas.split_at_mut(i);
+            let dx = if i == 0 { first_dx.take() } else { Some(lower[i - 1].as_mut_slice()) };
+            let target = (mode != GradMode::Skip).then(|| (&mut grads.layers[i], mode));
+            let (y, delta) = (tape.outputs[i].as_slice(), upper[0].as_mut_slice());
+            layer.backward_block(x, y, self.activation(i), delta, target, dx, Parallelism::Auto);
         }
+        tape.input_grad_valid = dx_wanted;
     }
 
     /// The gradient penalty of WGAN-GP / DAC on the inputs of the last forward pass: adds
