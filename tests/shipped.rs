@@ -223,7 +223,7 @@ fn every_kept_peer_reproduces() {
         assert_eq!(again.mean_return, last_mean_return(&dir.join("evals.csv")), "{}: DAC", dir.display());
         online += 1;
     }
-    assert!(online >= 1, "expected a kept DAC peer at least");
+    assert!(online >= 4, "expected the four kept DAC peers (Hopper 1, Walker2d 1 and 10, the earlier variant on Walker2d 10), found {online}");
 }
 
 /// The README's table of the gated grid ("What the learned reward gives today") states what the kept cells
