@@ -593,7 +593,8 @@ pub struct Prepared {
 /// is written), records the spec as the folder's `spec.toml`, and extends the jobs the spec gives
 /// more methods: their `job.json` takes the new record and a finished job's `result.json` is
 /// kept as `result.previous.json`, so the job runs again and its pipeline skips the stages that
-/// are done and runs only the added ones.
+/// are done and runs only the added ones. A finished run folder moved in as a job (a
+/// `result.json`, no `job.json`) is set aside the same way, for all the plan's methods.
 pub fn prepare(dir: &SweepDir, spec: &SweepSpec, spec_text: &str) -> Result<Prepared, SweepError> {
     // Refused while a local coordinator runs this sweep: its workers read `spec.toml`.
     let _lock = OutputLock::acquire(&dir.root)?;
@@ -601,8 +602,16 @@ pub fn prepare(dir: &SweepDir, spec: &SweepSpec, spec_text: &str) -> Result<Prep
     let mut extended = Vec::new();
     for job in &jobs {
         let plan = spec.plan(job).map_err(|message| SweepError::Spec { file: "the spec".into(), message })?;
-        if let Record::Extended(added) = check_record(dir, job, &plan, false)? {
-            extended.push((job, plan, added));
+        match check_record(dir, job, &plan, false)? {
+            Record::Extended(added) => extended.push((job, plan, added)),
+            // A run folder moved in as the job (no `job.json`) with a `result.json`: that result
+            // need not cover the plan's methods (a `bicql run` without `--valuedice --dac`), so the
+            // job runs again, its finished stages skipped, as if the spec had added them all.
+            Record::New if dir.job(&job.id).join("result.json").exists() => {
+                let methods = planned_methods(&plan);
+                extended.push((job, plan, methods));
+            }
+            Record::New | Record::Same => {}
         }
     }
     std::fs::create_dir_all(dir.root.join("logs")).map_err(|source| StoreError::Io {
@@ -652,6 +661,18 @@ const METHOD_FIELDS: [(&str, &str); 6] = [
     ("csil", "csil"),
     ("true_reward_control", "sac-true-reward"),
 ];
+
+/// The methods a plan runs besides its BiCQL-ML preset, by their spec names ([`METHOD_FIELDS`]).
+fn planned_methods(plan: &RunPlan) -> Vec<String> {
+    let record = json(&JobRecord::of(plan));
+    METHOD_FIELDS
+        .iter()
+        .filter(|(field, _)| {
+            !matches!(record.get(*field), None | Some(serde_json::Value::Null | serde_json::Value::Bool(false)))
+        })
+        .map(|(_, method)| method.to_string())
+        .collect()
+}
 
 /// Compares the job's `job.json` with its plan (writing it when `write` and it is not there).
 /// A plan that only adds methods ([`METHOD_FIELDS`] absent, null or false in the record, set in
@@ -1534,6 +1555,27 @@ mod tests {
         assert!(!dir.job(&job.id).join("result.json").exists());
         assert!(dir.job(&job.id).join("result.previous.json").exists());
         assert_eq!(check_record(&dir, &job_more, &plan_more, false).unwrap(), Record::Same);
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn a_finished_run_folder_moved_in_as_a_job_runs_again_for_the_specs_methods() {
+        let root = std::env::temp_dir().join(format!("bicql-sweep-moved-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let dir = SweepDir::new(&root);
+        let spec = spec("methods = [\"bicql-gated\", \"bc\", \"valuedice\", \"dac\"]").unwrap();
+        let [moved, fresh] = [0, 1].map(|i| spec.jobs().remove(i));
+        // `moved`: a finished `bicql run` folder (result.json, no job.json); `fresh`: a new job.
+        std::fs::create_dir_all(dir.job(&moved.id)).unwrap();
+        std::fs::write(dir.job(&moved.id).join("result.json"), b"{}").unwrap();
+        let prepared = prepare(&dir, &spec, "spec").unwrap();
+        assert_eq!(prepared.extended, vec![(moved.id.clone(), vec!["bc".into(), "valuedice".into(), "dac".into()])]);
+        assert!(!dir.job(&moved.id).join("result.json").exists());
+        assert!(dir.job(&moved.id).join("result.previous.json").exists());
+        assert_eq!(check_record(&dir, &moved, &spec.plan(&moved).unwrap(), false).unwrap(), Record::Same);
+        assert!(!dir.job(&fresh.id).join("job.json").exists());
+        // Started again, nothing more is set aside.
+        assert!(prepare(&dir, &spec, "spec").unwrap().extended.is_empty());
         std::fs::remove_dir_all(&root).unwrap();
     }
 }
