@@ -662,16 +662,15 @@ const METHOD_FIELDS: [(&str, &str); 6] = [
     ("true_reward_control", "sac-true-reward"),
 ];
 
+/// A `job.json` field that runs no method: absent, null or false.
+fn unset(v: Option<&serde_json::Value>) -> bool {
+    matches!(v, None | Some(serde_json::Value::Null | serde_json::Value::Bool(false)))
+}
+
 /// The methods a plan runs besides its BiCQL-ML preset, by their spec names ([`METHOD_FIELDS`]).
 fn planned_methods(plan: &RunPlan) -> Vec<String> {
     let record = json(&JobRecord::of(plan));
-    METHOD_FIELDS
-        .iter()
-        .filter(|(field, _)| {
-            !matches!(record.get(*field), None | Some(serde_json::Value::Null | serde_json::Value::Bool(false)))
-        })
-        .map(|(_, method)| method.to_string())
-        .collect()
+    METHOD_FIELDS.iter().filter(|(field, _)| !unset(record.get(*field))).map(|(_, method)| method.to_string()).collect()
 }
 
 /// Compares the job's `job.json` with its plan (writing it when `write` and it is not there).
@@ -692,9 +691,6 @@ fn check_record(dir: &SweepDir, job: &Job, plan: &RunPlan, write: bool) -> Resul
     if kept == now {
         return Ok(Record::Same);
     }
-    let unset = |v: Option<&serde_json::Value>| {
-        matches!(v, None | Some(serde_json::Value::Null | serde_json::Value::Bool(false)))
-    };
     let empty = serde_json::Map::new();
     let (kept_fields, now_fields) = (kept.as_object().unwrap_or(&empty), now.as_object().unwrap_or(&empty));
     for key in kept_fields.keys().chain(now_fields.keys().filter(|k| !kept_fields.contains_key(*k))) {
