@@ -208,6 +208,9 @@ pub(crate) fn execute(
         LocalEvent::Failed { id, failure, tally } => {
             println!("[{tally}] {id} FAILED: {} (log {})", first_line(&failure.message), failure.log.display())
         }
+        LocalEvent::Elsewhere { id } => {
+            println!("{id}: another process runs it (the pid in its folder's .bicql.lock); waiting for it, resumed here if it stops unfinished")
+        }
     })?;
     println!("bicql sweep: {tally}");
     Ok((dir, if tally.failed > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS }))

@@ -2,6 +2,7 @@
 //! worker and then coordinator are killed with SIGKILL, started again, ending with the same
 //! files as a sweep that never stopped. (The Slurm path is tests/slurm.rs.)
 
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -299,4 +300,63 @@ fn reproduce_runs_a_grid_and_writes_its_figures_curves_and_table() {
         text(&dry)
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_job_another_process_runs_is_waited_for_and_resumed_here_when_it_stops_unfinished() {
+    let dir = scratch("elsewhere");
+    let spec = tiny_spec(&dir, 2);
+    let out_dir = dir.join("sweep");
+    let taken = out_dir.join("jobs/hopper-1traj-gated-seed1");
+    std::fs::create_dir_all(&taken).unwrap();
+    let lock = taken.join(".bicql.lock");
+    // Another process holds the job: a stand-in for a Slurm task's worker (`flock` keeps the lock,
+    // its command line names a `bicql … run-job`, its pid is in the lock file as a worker's is).
+    let holder = Command::new("flock")
+        .arg("-o")
+        .arg(&lock)
+        .args(["sh", "-c", "sleep 600", "bicql-sweep", "run-job"])
+        .process_group(0)
+        .spawn()
+        .expect("flock (util-linux) runs");
+    let holder = Group(holder);
+    let held = Instant::now() + Duration::from_secs(60);
+    while Command::new("flock").arg("-n").arg(&lock).arg("true").status().unwrap().success() {
+        assert!(Instant::now() < held, "flock did not take {}", lock.display());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::fs::write(&lock, format!("{}\n", holder.0.id())).unwrap();
+
+    let coordinator = bicql()
+        .args(["sweep", spec.to_str().unwrap(), "--out", out_dir.to_str().unwrap(), "--local", "2"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The free job finishes; the taken one is neither started nor failed while its holder lives.
+    wait_for(&out_dir.join("jobs/hopper-1traj-gated-seed0/result.json"));
+    std::thread::sleep(Duration::from_millis(500));
+    let s = status(&out_dir);
+    assert!(s.contains("running  hopper-1traj-gated-seed1"), "{s}");
+    assert!(!taken.join("failed.json").exists() && !taken.join("irl").exists(), "the taken job was started");
+    // The holder stops with the job unfinished: the coordinator runs it to the end.
+    drop(holder);
+    let out = coordinator.wait_with_output().unwrap();
+    let printed = text(&out);
+    assert!(out.status.success(), "{printed}");
+    assert!(printed.contains("hopper-1traj-gated-seed1: another process runs it"), "{printed}");
+    assert!(printed.contains("started hopper-1traj-gated-seed1"), "{printed}");
+    assert!(printed.contains("bicql sweep: 2/2 done, 0 running, 0 failed, 0 pending"), "{printed}");
+    assert!(!printed.contains("FAILED"), "{printed}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A process group started by a test, killed with SIGKILL (and reaped) when the test ends, also by a panic.
+struct Group(std::process::Child);
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        let _ = Command::new("kill").args(["-9", "--", &format!("-{}", self.0.id())]).status();
+        let _ = self.0.wait();
+    }
 }

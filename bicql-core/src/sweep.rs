@@ -42,7 +42,9 @@
 //!
 //! **Running.** [`run_local`] keeps `workers` child processes busy (`bicql sweep run-job DIR ID`,
 //! one 1-thread job per core by default), so a crash of one cannot take down the others; a failed
-//! job is reported with its log and the rest go on. [`submit_slurm`] writes an `sbatch` array
+//! job is reported with its log and the rest go on; a job another process is running (a Slurm
+//! task, the worker of a coordinator just killed) is waited for, not started twice, and resumed
+//! here if that process stops before it is done. [`submit_slurm`] writes an `sbatch` array
 //! script with one index per unfinished job and submits it. Either way the state lives in the
 //! run folders alone: a sweep killed at any moment (the coordinator, a worker, a Slurm task) and
 //! started again skips what is done and resumes the rest from their checkpoints, and since every
@@ -1013,6 +1015,13 @@ pub enum LocalEvent<'a> {
         /// The counts after it.
         tally: Tally,
     },
+    /// Another process runs the job (a live `bicql sweep run-job` holds its folder's lock: a Slurm
+    /// task of the same sweep, or a worker of a coordinator just killed): the job is left to it,
+    /// neither started nor failed here, and joins the queue if that process ends before it is done.
+    Elsewhere {
+        /// The job.
+        id: &'a str,
+    },
 }
 
 /// How [`run_local`] runs its workers.
@@ -1042,8 +1051,31 @@ pub fn run_local(
     let mut queue: std::collections::VecDeque<&Job> =
         jobs.iter().filter(|j| !matches!(states[j.id.as_str()], JobState::Done(_))).collect();
     on_event(LocalEvent::Queue { total: jobs.len(), todo: queue.len() });
+    // A job another process runs now is watched, not started: its worker would only find the lock
+    // taken. If that process ends with the job unfinished, the job joins the queue.
+    let mut elsewhere: Vec<&Job> = Vec::new();
+    queue.retain(|job| {
+        let taken = matches!(states[job.id.as_str()], JobState::Running(_));
+        if taken {
+            on_event(LocalEvent::Elsewhere { id: &job.id });
+            elsewhere.push(job);
+        }
+        !taken
+    });
     let mut running: Vec<(&Job, Child, PathBuf)> = Vec::new();
     loop {
+        let mut i = 0;
+        while i < elsewhere.len() {
+            match job_state(dir, &elsewhere[i].id, &none) {
+                JobState::Running(_) => i += 1,
+                JobState::Done(result) => {
+                    let job = elsewhere.swap_remove(i);
+                    states.insert(&job.id, JobState::Done(result.clone()));
+                    on_event(LocalEvent::Finished { id: &job.id, result: &result, tally: Tally::of(states.values()) });
+                }
+                _ => queue.push_back(elsewhere.swap_remove(i)),
+            }
+        }
         while running.len() < options.workers.max(1) {
             let Some(job) = queue.pop_front() else { break };
             let log = dir.log(&job.id);
@@ -1052,7 +1084,7 @@ pub fn run_local(
             on_event(LocalEvent::Started { id: &job.id, log: &log });
             running.push((job, child, log));
         }
-        if running.is_empty() {
+        if running.is_empty() && elsewhere.is_empty() {
             break;
         }
         std::thread::sleep(Duration::from_millis(100));
@@ -1072,6 +1104,11 @@ pub fn run_local(
                 JobState::Done(result) => {
                     states.insert(&job.id, JobState::Done(result.clone()));
                     on_event(LocalEvent::Finished { id: &job.id, result: &result, tally: Tally::of(states.values()) });
+                }
+                // Taken by another process between the queue and the worker's start: watched, as above.
+                JobState::Running(_) => {
+                    on_event(LocalEvent::Elsewhere { id: &job.id });
+                    elsewhere.push(job);
                 }
                 other => {
                     // The worker wrote failed.json for an error; a crash or a signal did not.
