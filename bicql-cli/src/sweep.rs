@@ -223,14 +223,23 @@ fn time_left(dir: &SweepDir, cores: usize) -> String {
     if states.iter().all(|(_, s)| matches!(s, JobState::Done(_))) {
         return String::new();
     }
-    match sweep::core_hours_left(&sweep::costs(dir, &states)) {
+    let Ok(costs) = sweep::costs(dir, &states) else { return String::new() };
+    match sweep::core_hours_left(&costs) {
         Some(left) => {
-            let wall_h = left / cores.max(1) as f64;
+            let wall_h = left.core_hours / cores.max(1) as f64;
             let wall = if wall_h < 1.0 { format!("{:.0} min", wall_h * 60.0) } else { format!("{wall_h:.1} h") };
-            format!("; about {left:.2} core-hours left, ~{wall} on {cores} cores")
+            format!("; about {:.2} core-hours left, ~{wall} on {cores} cores{}", left.core_hours, unmeasured(&left))
         }
         None => String::new(),
     }
+}
+
+/// ` (and stages no job has timed yet: …)` when [`sweep::Left::unmeasured`] names any.
+fn unmeasured(left: &sweep::Left) -> String {
+    if left.unmeasured.is_empty() {
+        return String::new();
+    }
+    format!(" (and stages no job has timed yet: {})", left.unmeasured.join(", "))
 }
 
 fn first_line(s: &str) -> &str {
@@ -247,19 +256,22 @@ fn print_status(dir: &SweepDir) -> anyhow::Result<usize> {
     let states = sweep::status(dir)?;
     let tally = Tally::of(states.iter().map(|(_, s)| s));
     // What the jobs cost so far, from their run folders' timings.json (done and started ones).
-    let costs = sweep::costs(dir, &states);
-    let hours: Vec<Option<f64>> = costs.iter().map(|c| c.core_hours).collect();
+    let costs = sweep::costs(dir, &states)?;
+    let hours: Vec<Option<f64>> = costs.iter().map(|c| c.core_hours()).collect();
     let spent: f64 = hours.iter().flatten().sum();
-    let done: Vec<f64> = costs.iter().filter(|c| c.done).filter_map(|c| c.core_hours).collect();
+    let done: Vec<f64> = costs.iter().filter(|c| c.done).filter_map(|c| c.core_hours()).collect();
     let per_job = if done.is_empty() {
         String::new()
     } else {
         format!(", {:.2} per finished job", done.iter().sum::<f64>() / done.len() as f64)
     };
     let left = match sweep::core_hours_left(&costs) {
-        Some(left) if tally.done < states.len() => {
-            format!("; about {left:.2} core-hours left (the finished jobs' mean, per task and trajectories)")
-        }
+        Some(left) if tally.done < states.len() => format!(
+            "; about {:.2} core-hours left (each stage still to run at its mean over the jobs that ran it, of the same \
+             task and trajectories where there are such){}",
+            left.core_hours,
+            unmeasured(&left)
+        ),
         _ => String::new(),
     };
     println!("{}: {tally}; {spent:.2} core-hours so far{per_job}{left}", dir.root.display());

@@ -195,10 +195,18 @@ fn a_failed_job_is_reported_with_its_log_and_the_others_go_on() {
     assert!(printed.contains("logs/hopper-1traj-gated-seed1.log"), "{printed}");
     assert!(printed.contains("1/2 done, 0 running, 1 failed, 0 pending"), "{printed}");
     assert!(out_dir.join("jobs/hopper-1traj-gated-seed0/result.json").exists());
+    // The stages the estimate of the time left counts are the ones a run times.
+    let spec_read = bicql_core::sweep::SweepSpec::read(&spec).unwrap();
+    let job = spec_read.jobs().into_iter().find(|j| j.id == "hopper-1traj-gated-seed0").unwrap();
+    let timings = bicql_core::timing::Timings::read(&out_dir.join("jobs").join(&job.id)).unwrap();
+    let timed: Vec<&str> = timings.stages.iter().map(|s| s.0.as_str()).collect();
+    let planned: Vec<&str> = spec_read.plan(&job).unwrap().timed_stages().iter().map(|s| s.0).collect();
+    assert_eq!(timed, planned);
     let s = status(&out_dir);
     assert!(s.contains("failed   hopper-1traj-gated-seed1") && s.contains("step_0000000040"), "{s}");
-    // The failed job will run again: what it costs is estimated from the finished one.
-    assert!(s.contains(" left (the finished jobs' mean, per task and trajectories)"), "{s}");
+    // The failed job will run again: what it costs is estimated from the finished one's stages.
+    assert!(s.contains(" core-hours left (each stage still to run at its mean over the jobs that ran it"), "{s}");
+    assert!(!s.contains("no job has timed yet"), "{s}");
     let log = std::fs::read_to_string(out_dir.join("logs/hopper-1traj-gated-seed1.log")).unwrap();
     assert!(log.contains("step_0000000040"), "{log}");
 

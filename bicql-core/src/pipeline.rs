@@ -93,7 +93,72 @@ pub struct RunPlan {
     pub true_reward_control: bool,
 }
 
+/// The stages' names in `timings.json` ([`crate::timing`]): their folders, but for the first and the last.
+pub mod timed {
+    /// The demonstrations (made or checked).
+    pub const DEMONSTRATIONS: &str = "demonstrations";
+    /// BiCQL-ML's reward.
+    pub const REWARD: &str = "irl";
+    /// SAC on the learned reward.
+    pub const SAC: &str = "sac";
+    /// SAC on the true reward (the control).
+    pub const TRUE_REWARD: &str = "true-reward";
+    /// Behavioural cloning.
+    pub const BC: &str = "bc";
+    /// Offline ValueDICE.
+    pub const VALUEDICE: &str = "valuedice";
+    /// Online DAC.
+    pub const DAC: &str = "dac";
+    /// Offline IQ-Learn.
+    pub const IQLEARN: &str = "iqlearn";
+    /// SAC on IQ-Learn's reward, and its audit.
+    pub const IQLEARN_SAC: &str = "iqlearn/sac";
+    /// CSIL's reward.
+    pub const CSIL: &str = "csil";
+    /// SAC on CSIL's reward, and its audit.
+    pub const CSIL_SAC: &str = "csil/sac";
+    /// The reward's audit, the report's figure and the policy's clip.
+    pub const AUDIT: &str = "audit, figure and clip";
+}
+
 impl RunPlan {
+    /// The stages [`run`] times for this plan, in their order, by their names in `timings.json`
+    /// ([`timed`]), each with the env steps it takes (0 for the offline ones): what a sweep's
+    /// estimate of the time left counts ([`crate::sweep::core_hours_left`]).
+    ///
+    /// ```
+    /// use bicql_core::{bicql::Preset, budget::Budget, pipeline::RunPlan};
+    /// use bicql_envs::Task;
+    /// let plan = RunPlan::new(Task::Walker2d, 1, Budget::Default, Preset::Gated, 1).with_baselines(false, true);
+    /// let stages = plan.timed_stages();
+    /// let names: Vec<&str> = stages.iter().map(|s| s.0).collect();
+    /// assert_eq!(names, ["demonstrations", "irl", "sac", "bc", "dac", "audit, figure and clip"]);
+    /// assert_eq!((stages[2].1, stages[3].1, stages[4].1), (1_000_000, 0, 1_000_000));
+    /// ```
+    pub fn timed_stages(&self) -> Vec<(&'static str, u64)> {
+        let online = self.sac.total_steps;
+        let mut stages = vec![(timed::DEMONSTRATIONS, 0), (timed::REWARD, 0), (timed::SAC, online)];
+        if self.true_reward_control {
+            stages.push((timed::TRUE_REWARD, online));
+        }
+        for (runs, stage) in [(self.bc.is_some(), timed::BC), (self.valuedice.is_some(), timed::VALUEDICE)] {
+            if runs {
+                stages.push((stage, 0));
+            }
+        }
+        if self.dac.is_some() {
+            stages.push((timed::DAC, online));
+        }
+        if self.iqlearn.is_some() {
+            stages.extend([(timed::IQLEARN, 0), (timed::IQLEARN_SAC, online)]);
+        }
+        if self.csil.is_some() {
+            stages.extend([(timed::CSIL, 0), (timed::CSIL_SAC, online)]);
+        }
+        stages.push((timed::AUDIT, 0));
+        stages
+    }
+
     /// The documented run: every stage at `budget` with `seed`, the reward learner's `preset`,
     /// SAC on the non-negatively scaled reward, BC beside it; ValueDICE and DAC off (they cost
     /// as much again each: [`RunPlan::with_baselines`]).
@@ -469,7 +534,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
     let episodes = &data.metadata.episodes;
     let demo_return = episodes.iter().map(|e| e.episode_return).sum::<f64>() / episodes.len().max(1) as f64;
     on_event(RunEvent::Finished(StageOutcome::Demonstrations { transitions: data.len(), mean_return: demo_return }));
-    clock.lap("demonstrations")?;
+    clock.lap(timed::DEMONSTRATIONS)?;
 
     // 2. The reward (a finished learner resumes to its end at once).
     let irl_dir = out.join("irl");
@@ -495,7 +560,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         expert_log_likelihood: chosen.map(|l| l.expert_log_likelihood),
         held_out_log_likelihood: chosen.and_then(|l| l.held_out_log_likelihood),
     }));
-    clock.lap("irl")?;
+    clock.lap(timed::REWARD)?;
 
     // 3. SAC on the learned reward (scaled with its statistics on the data), measured by the true
     // return; with a demonstration_share, the demonstrations (paid the learned reward) fill that
@@ -526,7 +591,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         final_return,
         normalised_score: score(final_return),
     }));
-    clock.lap("sac")?;
+    clock.lap(timed::SAC)?;
 
     // 3b. The control: SAC on the true reward with the same configuration and seed (never with
     // the demonstrations in its batches: it measures the evaluator alone).
@@ -541,7 +606,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
             })?)
         })?;
         let finished = agent_finished(Stage::TrueReward, &control_dir, &s, &score, on_event);
-        clock.lap("true-reward")?;
+        clock.lap(timed::TRUE_REWARD)?;
         finished
     } else {
         (None, Vec::new())
@@ -561,7 +626,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 final_return: r,
                 normalised_score: score(r),
             }));
-            clock.lap("bc")?;
+            clock.lap(timed::BC)?;
             last
         }
     };
@@ -584,7 +649,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 final_return: r,
                 normalised_score: score(r),
             }));
-            clock.lap("valuedice")?;
+            clock.lap(timed::VALUEDICE)?;
             last
         }
     };
@@ -602,7 +667,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 })?)
             })?;
             let finished = agent_finished(Stage::Dac, &dac_dir, &s, &score, on_event);
-            clock.lap("dac")?;
+            clock.lap(timed::DAC)?;
             finished
         }
     };
@@ -652,10 +717,10 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
             Ok(iqlearn::train(&data, task, config, &iq_dir, &options, &mut |_| {})?)
         })?;
         iq_policy = s.evals.last().map(|e| (e.mean_return, e.std_return));
-        clock.lap("iqlearn")?;
+        clock.lap(timed::IQLEARN)?;
         (iq_sac, iq_curve) = sac_on(&iq_dir.join("reward"), &iq_dir.join("sac"), Stage::IqLearn, on_event)?;
         iq_audit = Some(audit_peer(&iq_dir.join("reward"), &iq_dir, &[("iqlearn-policy", iq_dir.join("policy"))])?);
-        clock.lap("iqlearn/sac")?;
+        clock.lap(timed::IQLEARN_SAC)?;
     }
     let csil_dir = out.join("csil");
     let (mut csil_sac, mut csil_curve, mut csil_audit) = (None, Vec::new(), None);
@@ -665,10 +730,10 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
             let options = CsilOptions { resume: has_checkpoint(&csil_dir)?, stop_at: None };
             Ok(csil::train(&data, task, config, &csil_dir, &options, &mut |_| {})?)
         })?;
-        clock.lap("csil")?;
+        clock.lap(timed::CSIL)?;
         (csil_sac, csil_curve) = sac_on(&csil_dir.join("reward"), &csil_dir.join("sac"), Stage::Csil, on_event)?;
         csil_audit = Some(audit_peer(&csil_dir.join("reward"), &csil_dir, &[])?);
-        clock.lap("csil/sac")?;
+        clock.lap(timed::CSIL_SAC)?;
     }
 
     // The reward audit: the chosen reward as SAC saw it, against the bank, with this run's BC
@@ -737,7 +802,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         log::warn!("no clip of the final policy: {why}");
     }
     // The audit, the figure and the clip, timed before the report that prints the times.
-    clock.lap("audit, figure and clip")?;
+    clock.lap(timed::AUDIT)?;
     let threads = rayon::current_num_threads();
     let result = RunResult {
         task: task.name().into(),

@@ -75,6 +75,7 @@ use crate::pipeline::{RunPlan, RunResult};
 use crate::reward::RewardScaling;
 use crate::sac::SacConfig;
 use crate::store::{self, OutputLock, StoreError};
+use crate::timing::Timings;
 use crate::valuedice::ValueDiceConfig;
 use bicql_envs::Task;
 use serde::de::DeserializeOwned;
@@ -903,79 +904,136 @@ pub fn status(dir: &SweepDir) -> Result<Vec<(Job, JobState)>, SweepError> {
 }
 
 /// One job's cost so far, for [`core_hours_left`].
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct JobCost<'a> {
     /// The job.
     pub job: &'a Job,
     /// Whether it has finished (its `result.json` is there).
     pub done: bool,
-    /// The core-hours its run folder's `timings.json` counts (None: no such file yet).
-    pub core_hours: Option<f64>,
+    /// The stages its plan runs, with their env steps ([`RunPlan::timed_stages`]).
+    pub stages: Vec<(&'static str, u64)>,
+    /// Its run folder's `timings.json`: the stages it has finished (None: no such file yet).
+    pub timings: Option<Timings>,
+}
+
+impl JobCost<'_> {
+    /// The core-hours its `timings.json` counts (None: no such file yet).
+    pub fn core_hours(&self) -> Option<f64> {
+        self.timings.as_ref().map(|t| t.total().core_s / 3600.0)
+    }
+}
+
+/// What a sweep's unfinished jobs will still cost ([`core_hours_left`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Left {
+    /// Core-hours, over the stages some job has timed.
+    pub core_hours: f64,
+    /// The stages still to run that no job has timed yet (not in `core_hours`), by name.
+    pub unmeasured: Vec<&'static str>,
 }
 
 /// What the unfinished jobs of a sweep (pending, running, queued or failed) will still cost, in
-/// core-hours, estimated from the finished ones: each is taken to cost what the finished jobs of
-/// its kind cost on average — its other seeds (same task, trajectories, preset and baselines),
-/// else the same but for the trajectories, else every finished job — less what it has spent
-/// already, never below 0. A job's cost depends on its task's simulator and sizes and on the
-/// methods it carries, hence the kinds. None until a job with a known cost has finished.
+/// core-hours, stage by stage: each stage of a job's plan that its `timings.json` does not list
+/// yet is taken to cost what that stage cost, on average, in the jobs that have timed it — of the
+/// same task, trajectories and preset, else the same task and preset, else the same task, else
+/// any task, its online stages scaled by their env steps. So a job that only adds methods is
+/// charged for those alone, and a task's DAC is estimated from another task's as soon as one
+/// has run. A stage under way counts whole (its time is written when it ends). Stages that no
+/// job has timed are named in [`Left::unmeasured`]; None while no job has timed any stage.
 ///
 /// ```
 /// use bicql_core::sweep::{core_hours_left, JobCost, SweepSpec};
+/// use bicql_core::timing::{StageTime, Timings};
 /// let spec = SweepSpec::parse(
-///     "tasks = [\"hopper\"]\ntrajectories = [1]\nseeds = 3\nbudget = \"quick\"\nmethods = [\"bicql-gated\"]\n",
+///     "tasks = [\"hopper\"]\ntrajectories = [1]\nseeds = 2\nbudget = \"quick\"\nmethods = [\"bicql-gated\", \"dac\"]\n",
 ///     "s.toml",
 /// )?;
 /// let jobs = spec.jobs();
+/// let stage = |name: &str, hours: f64| (name.to_string(), StageTime { wall_s: hours * 3600.0, core_s: hours * 3600.0 });
+/// let cost = |i: usize, done, timed: Vec<(String, StageTime)>| JobCost {
+///     job: &jobs[i],
+///     done,
+///     stages: spec.plan(&jobs[i]).unwrap().timed_stages(),
+///     timings: Some(Timings { stages: timed }),
+/// };
+/// // Seed 0 has learned its reward (0.25 core-hours) and trained SAC on it (0.5); seed 1 its reward.
 /// let costs = [
-///     JobCost { job: &jobs[0], done: true, core_hours: Some(0.25) },
-///     JobCost { job: &jobs[1], done: false, core_hours: Some(0.10) }, // a third of the way
-///     JobCost { job: &jobs[2], done: false, core_hours: None },       // not started
+///     cost(0, false, vec![stage("demonstrations", 0.0), stage("irl", 0.25), stage("sac", 0.5)]),
+///     cost(1, false, vec![stage("demonstrations", 0.0), stage("irl", 0.25)]),
 /// ];
 /// let left = core_hours_left(&costs).unwrap();
-/// assert!((left - (0.15 + 0.25)).abs() < 1e-12);
-/// assert_eq!(core_hours_left(&costs[1..]), None);
+/// assert!((left.core_hours - 0.5).abs() < 1e-12); // seed 1's SAC, as seed 0's
+/// assert_eq!(left.unmeasured, ["dac", "audit, figure and clip"]);
 /// # Ok::<(), bicql_core::sweep::SweepError>(())
 /// ```
-pub fn core_hours_left(costs: &[JobCost<'_>]) -> Option<f64> {
-    let finished: Vec<(&Job, f64)> =
-        costs.iter().filter(|c| c.done).filter_map(|c| c.core_hours.map(|h| (c.job, h))).collect();
-    if finished.is_empty() {
+pub fn core_hours_left(costs: &[JobCost<'_>]) -> Option<Left> {
+    // Every timed stage: (its job, its name, its env steps in that job's plan, its core-hours).
+    let timed: Vec<(&Job, &str, u64, f64)> = costs
+        .iter()
+        .filter_map(|c| c.timings.as_ref().map(|t| (c, t)))
+        .flat_map(|(c, t)| {
+            t.by_stage().into_iter().map(move |(name, time)| {
+                let steps = c.stages.iter().find(|s| s.0 == name).map_or(0, |s| s.1);
+                (c.job, name, steps, time.core_s / 3600.0)
+            })
+        })
+        .collect();
+    if timed.is_empty() {
         return None;
     }
-    let same_methods = |a: &Job, b: &Job| {
-        a.task == b.task
-            && a.preset == b.preset
-            && (a.bc, a.valuedice, a.dac, a.iqlearn, a.csil, a.true_reward)
-                == (b.bc, b.valuedice, b.dac, b.iqlearn, b.csil, b.true_reward)
-    };
-    let mean_of = |kind: &dyn Fn(&Job) -> bool| {
-        let hours: Vec<f64> = finished.iter().filter(|(j, _)| kind(j)).map(|(_, h)| *h).collect();
-        (!hours.is_empty()).then(|| hours.iter().sum::<f64>() / hours.len() as f64)
-    };
-    let left = costs
-        .iter()
-        .filter(|c| !c.done)
-        .map(|c| {
-            let expected = mean_of(&|j| same_methods(j, c.job) && j.trajectories == c.job.trajectories)
-                .or_else(|| mean_of(&|j| same_methods(j, c.job)))
-                .or_else(|| mean_of(&|_| true))
-                .unwrap_or(0.0);
-            (expected - c.core_hours.unwrap_or(0.0)).max(0.0)
-        })
-        .sum();
+    let mut left = Left { core_hours: 0.0, unmeasured: Vec::new() };
+    for c in costs.iter().filter(|c| !c.done) {
+        let finished = c.timings.as_ref().map(Timings::by_stage).unwrap_or_default();
+        for &(stage, steps) in c.stages.iter().filter(|s| !finished.contains_key(s.0)) {
+            let kinds: [&dyn Fn(&Job) -> bool; 4] = [
+                &|j| j.task == c.job.task && j.trajectories == c.job.trajectories && j.preset == c.job.preset,
+                &|j| j.task == c.job.task && j.preset == c.job.preset,
+                &|j| j.task == c.job.task,
+                &|_| true,
+            ];
+            let estimate = kinds.iter().find_map(|kind| {
+                let hours: Vec<f64> = timed
+                    .iter()
+                    .filter(|(j, name, _, _)| *name == stage && kind(j))
+                    .map(
+                        |&(_, _, their_steps, h)| {
+                            if their_steps > 0 {
+                                h * steps as f64 / their_steps as f64
+                            } else {
+                                h
+                            }
+                        },
+                    )
+                    .collect();
+                (!hours.is_empty()).then(|| hours.iter().sum::<f64>() / hours.len() as f64)
+            });
+            match estimate {
+                Some(h) => left.core_hours += h,
+                None if !left.unmeasured.contains(&stage) => left.unmeasured.push(stage),
+                None => {}
+            }
+        }
+    }
     Some(left)
 }
 
-/// Every job's [`JobCost`]: `states` as [`status`] gives them, the core-hours from each run
-/// folder's `timings.json` (wall time × threads, so a job that shared its cores counts more).
-pub fn costs<'a>(dir: &SweepDir, states: &'a [(Job, JobState)]) -> Vec<JobCost<'a>> {
+/// Every job's [`JobCost`]: `states` as [`status`] gives them, the stages from the sweep's spec,
+/// the core-hours from each run folder's `timings.json` (wall time × threads, so a job that
+/// shared its cores counts more).
+pub fn costs<'a>(dir: &SweepDir, states: &'a [(Job, JobState)]) -> Result<Vec<JobCost<'a>>, SweepError> {
+    let spec = dir.read_spec()?;
     states
         .iter()
-        .map(|(job, state)| JobCost {
-            job,
-            done: matches!(state, JobState::Done(_)),
-            core_hours: crate::timing::Timings::read(&dir.job(&job.id)).map(|t| t.total().core_s / 3600.0),
+        .map(|(job, state)| {
+            let plan = spec
+                .plan(job)
+                .map_err(|message| SweepError::Spec { file: dir.spec().display().to_string(), message })?;
+            Ok(JobCost {
+                job,
+                done: matches!(state, JobState::Done(_)),
+                stages: plan.timed_stages(),
+                timings: Timings::read(&dir.job(&job.id)),
+            })
         })
         .collect()
 }
@@ -1388,31 +1446,71 @@ mod tests {
     }
 
     #[test]
-    fn what_is_left_is_read_off_the_finished_jobs_of_the_same_kind() {
-        // hopper and walker2d × 1 and 10 trajectories × 2 seeds; the baselines ride with the
-        // paper preset's jobs, so the gated ones are another kind.
-        let s = spec("methods = [\"bicql-paper\", \"bc\", \"bicql-gated\"]").unwrap();
+    fn what_is_left_is_read_off_the_stages_other_jobs_have_timed() {
+        // hopper (300k env steps) and walker2d (1M) × 1 and 10 trajectories × 2 seeds; BC and DAC
+        // ride with the paper preset's jobs, the gated ones learn and run SAC only.
+        let s = SweepSpec::parse(
+            "tasks = [\"hopper\", \"walker2d\"]\ntrajectories = [1, 10]\nseeds = 2\nbudget = \"default\"\n\
+             methods = [\"bicql-paper\", \"bc\", \"dac\", \"bicql-gated\"]\n",
+            "t.toml",
+        )
+        .unwrap();
         let jobs = s.jobs();
         let find = |id: &str| jobs.iter().find(|j| j.id == id).unwrap();
-        let cost = |id: &str, done: bool, h: Option<f64>| JobCost { job: find(id), done, core_hours: h };
-        let finished = [
-            cost("hopper-1traj-paper-seed0", true, Some(1.0)),
-            cost("hopper-10traj-paper-seed0", true, Some(3.0)),
-            cost("walker2d-1traj-gated-seed0", true, Some(10.0)),
+        let cost = |id: &str, done: bool, timed: &[(&str, f64)]| JobCost {
+            job: find(id),
+            done,
+            stages: s.plan(find(id)).unwrap().timed_stages(),
+            timings: (!timed.is_empty()).then(|| Timings {
+                stages: timed
+                    .iter()
+                    .map(|&(n, h)| (n.to_string(), crate::timing::StageTime { wall_s: h * 3600.0, core_s: h * 3600.0 }))
+                    .collect(),
+            }),
+        };
+        let all = |irl: f64, sac: f64, dac: f64| {
+            [
+                ("demonstrations", 0.0),
+                ("irl", irl),
+                ("sac", sac),
+                ("bc", 0.01),
+                ("dac", dac),
+                ("audit, figure and clip", 0.0),
+            ]
+        };
+        let measured = [
+            cost("hopper-1traj-paper-seed0", true, &all(0.1, 1.0, 2.0)),
+            cost("hopper-10traj-paper-seed0", true, &all(0.3, 1.2, 2.2)),
         ];
-        let left = |rest: &[JobCost]| core_hours_left(&[&finished[..], rest].concat()).unwrap();
-        // Its other seed: the same task, trajectories and methods.
-        assert_eq!(left(&[cost("hopper-1traj-paper-seed1", false, None)]), 1.0);
-        // Less what it has spent, never below 0.
-        assert_eq!(left(&[cost("hopper-10traj-paper-seed1", false, Some(1.0))]), 2.0);
-        assert_eq!(left(&[cost("hopper-10traj-paper-seed1", false, Some(5.0))]), 0.0);
-        // No seed of its trajectories done: the same task and methods (its 1-trajectory job).
-        assert_eq!(left(&[cost("walker2d-10traj-gated-seed1", false, None)]), 10.0);
-        // Nothing of its task and methods done: every finished job's mean.
-        assert_eq!(left(&[cost("hopper-1traj-gated-seed0", false, None)]), 14.0 / 3.0);
-        // A finished job without timings.json does not count; nothing finished, no estimate.
-        let unknown = [cost("hopper-1traj-paper-seed0", true, None), cost("hopper-1traj-paper-seed1", false, None)];
-        assert_eq!(core_hours_left(&unknown), None);
+        let left = |rest: &[JobCost]| core_hours_left(&[&measured[..], rest].concat()).unwrap();
+        let close = |a: f64, b: f64| assert!((a - b).abs() < 1e-9, "{a} against {b}");
+        // Its other seed: every stage as seed 0's, nothing unmeasured.
+        let other_seed = left(&[cost("hopper-1traj-paper-seed1", false, &[])]);
+        close(other_seed.core_hours, 0.1 + 1.0 + 0.01 + 2.0);
+        assert!(other_seed.unmeasured.is_empty(), "{other_seed:?}");
+        // A job that has run some stages (a finished cell that the spec gives DAC) is charged for
+        // the rest alone; a finished job for nothing.
+        let grown = cost("hopper-10traj-paper-seed1", false, &[("irl", 0.3), ("sac", 1.5), ("bc", 0.01)]);
+        close(left(&[grown]).core_hours, 2.2 + 0.0 + 0.0);
+        close(left(&[cost("hopper-10traj-paper-seed1", true, &[])]).core_hours, 0.0);
+        // Another task: both of hopper's trajectory counts, the online stages scaled by their env
+        // steps (1M against 300k), the offline ones as they are.
+        close(
+            left(&[cost("walker2d-1traj-paper-seed0", false, &[])]).core_hours,
+            0.2 + 0.01 + (1.1 + 2.1) * 10.0 / 3.0,
+        );
+        // The same task's other preset (its learner and SAC only), when no job of its own preset has run.
+        close(left(&[cost("hopper-1traj-gated-seed0", false, &[])]).core_hours, 0.2 + 1.1);
+        // A stage that no job has timed is named, and not counted.
+        let early = core_hours_left(&[
+            cost("hopper-1traj-paper-seed0", false, &[("demonstrations", 0.0), ("irl", 0.1)]),
+            cost("hopper-1traj-paper-seed1", false, &[]),
+        ])
+        .unwrap();
+        close(early.core_hours, 0.1);
+        assert_eq!(early.unmeasured, ["sac", "bc", "dac", "audit, figure and clip"]);
+        // Nothing timed yet: no estimate.
+        assert_eq!(core_hours_left(&[cost("hopper-1traj-paper-seed0", false, &[])]), None);
     }
 
     #[test]
