@@ -268,14 +268,16 @@ fn print_status(dir: &SweepDir) -> anyhow::Result<usize> {
     let left = match sweep::core_hours_left(&costs) {
         Some(left) if tally.done < states.len() => format!(
             "; about {:.2} core-hours left (each stage still to run at its mean over the jobs that ran it, of the same \
-             task and trajectories where there are such){}",
+             task and trajectories where there are such; a stage under way from its last checkpoint){}",
             left.core_hours,
             unmeasured(&left)
         ),
         _ => String::new(),
     };
     println!("{}: {tally}; {spent:.2} core-hours so far{per_job}{left}", dir.root.display());
-    for ((job, state), h) in states.iter().zip(&hours) {
+    for (((job, state), h), cost) in states.iter().zip(&hours).zip(&costs) {
+        let at =
+            |open: &str, close: &str| cost.progress.as_ref().map_or(String::new(), |p| format!("{open}{p}{close}"));
         let detail = match state {
             JobState::Done(r) => format!(
                 "normalised score {:.1}, {} env steps{}{}",
@@ -284,9 +286,10 @@ fn print_status(dir: &SweepDir) -> anyhow::Result<usize> {
                 r.bc_normalised_score.map_or(String::new(), |b| format!(", BC {b:.1}")),
                 h.map_or(String::new(), |h| format!(", {h:.2} core-hours"))
             ),
-            JobState::Running(how) | JobState::Queued(how) => how.clone(),
+            JobState::Running(how) => format!("{how}{}", at(": ", "")),
+            JobState::Queued(how) => how.clone(),
             JobState::Failed(f) => format!("{} (log {})", first_line(&f.message), f.log.display()),
-            JobState::Pending { started: true } => "started: resumes from its checkpoints".into(),
+            JobState::Pending { started: true } => format!("started: resumes from its checkpoints{}", at(" (", ")")),
             JobState::Pending { started: false } => String::new(),
         };
         println!("{:<8} {:<36} {detail}", state.word(), job.id);

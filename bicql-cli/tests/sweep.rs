@@ -153,7 +153,7 @@ fn a_local_sweep_killed_at_a_worker_and_at_the_coordinator_resumes_to_the_same_r
     }
     let s = status(&killed);
     assert!(s.contains("0/3 done, 0 running, 1 failed, 2 pending"), "{s}");
-    assert!(s.contains("started: resumes from its checkpoints"), "{s}");
+    assert!(s.contains("started: resumes from its checkpoints (sac at "), "{s}");
     assert!(!job(0).join("result.json").exists() && !job(1).join("result.json").exists());
 
     // Started again: the failed and the killed job resume, the third starts; nothing else changes.
@@ -200,7 +200,7 @@ fn a_failed_job_is_reported_with_its_log_and_the_others_go_on() {
     let job = spec_read.jobs().into_iter().find(|j| j.id == "hopper-1traj-gated-seed0").unwrap();
     let timings = bicql_core::timing::Timings::read(&out_dir.join("jobs").join(&job.id)).unwrap();
     let timed: Vec<&str> = timings.stages.iter().map(|s| s.0.as_str()).collect();
-    let planned: Vec<&str> = spec_read.plan(&job).unwrap().timed_stages().iter().map(|s| s.0).collect();
+    let planned: Vec<&str> = spec_read.plan(&job).unwrap().timed_stages().iter().map(|s| s.name).collect();
     assert_eq!(timed, planned);
     let s = status(&out_dir);
     assert!(s.contains("failed   hopper-1traj-gated-seed1") && s.contains("step_0000000040"), "{s}");

@@ -93,6 +93,43 @@ pub struct RunPlan {
     pub true_reward_control: bool,
 }
 
+/// One stage of a run as [`RunPlan::timed_stages`] lists it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TimedStage {
+    /// Its name in `timings.json` ([`timed`]); also its folder in the run folder, but for the
+    /// demonstrations and the audit, which keep no checkpoints.
+    pub name: &'static str,
+    /// How long it is, in `unit` (0 for [`StageUnit::Once`]); its checkpoints count the same.
+    pub length: u64,
+    /// What `length` counts.
+    pub unit: StageUnit,
+}
+
+/// What a stage's length and checkpoints count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StageUnit {
+    /// Nothing: done at once, without checkpoints (the demonstrations, the audit).
+    Once,
+    /// BiCQL-ML's outer iterations (the selection rule may stop before the last).
+    OuterIterations,
+    /// Gradient steps of an offline learner.
+    Steps,
+    /// Env steps of an online agent: what its cost grows with, from task to task.
+    EnvSteps,
+}
+
+impl StageUnit {
+    /// The unit's words, as progress shows them.
+    pub fn words(self) -> &'static str {
+        match self {
+            StageUnit::Once => "",
+            StageUnit::OuterIterations => "outer iterations",
+            StageUnit::Steps => "steps",
+            StageUnit::EnvSteps => "env steps",
+        }
+    }
+}
+
 /// The stages' names in `timings.json` ([`crate::timing`]): their folders, but for the first and the last.
 pub mod timed {
     /// The demonstrations (made or checked).
@@ -123,39 +160,46 @@ pub mod timed {
 
 impl RunPlan {
     /// The stages [`run`] times for this plan, in their order, by their names in `timings.json`
-    /// ([`timed`]), each with the env steps it takes (0 for the offline ones): what a sweep's
-    /// estimate of the time left counts ([`crate::sweep::core_hours_left`]).
+    /// ([`timed`]), each with its length: what a sweep's estimate of the time left counts
+    /// ([`crate::sweep::core_hours_left`]) and its progress shows.
     ///
     /// ```
-    /// use bicql_core::{bicql::Preset, budget::Budget, pipeline::RunPlan};
+    /// use bicql_core::{bicql::Preset, budget::Budget, pipeline::{RunPlan, StageUnit}};
     /// use bicql_envs::Task;
     /// let plan = RunPlan::new(Task::Walker2d, 1, Budget::Default, Preset::Gated, 1).with_baselines(false, true);
     /// let stages = plan.timed_stages();
-    /// let names: Vec<&str> = stages.iter().map(|s| s.0).collect();
+    /// let names: Vec<&str> = stages.iter().map(|s| s.name).collect();
     /// assert_eq!(names, ["demonstrations", "irl", "sac", "bc", "dac", "audit, figure and clip"]);
-    /// assert_eq!((stages[2].1, stages[3].1, stages[4].1), (1_000_000, 0, 1_000_000));
+    /// assert_eq!((stages[4].length, stages[4].unit), (1_000_000, StageUnit::EnvSteps));
     /// ```
-    pub fn timed_stages(&self) -> Vec<(&'static str, u64)> {
-        let online = self.sac.total_steps;
-        let mut stages = vec![(timed::DEMONSTRATIONS, 0), (timed::REWARD, 0), (timed::SAC, online)];
+    pub fn timed_stages(&self) -> Vec<TimedStage> {
+        let stage = |name, length, unit| TimedStage { name, length, unit };
+        let online = |name| stage(name, self.sac.total_steps, StageUnit::EnvSteps);
+        let offline = |name, steps: usize| stage(name, steps as u64, StageUnit::Steps);
+        let mut stages = vec![
+            stage(timed::DEMONSTRATIONS, 0, StageUnit::Once),
+            stage(timed::REWARD, self.irl.outer_iterations as u64, StageUnit::OuterIterations),
+            online(timed::SAC),
+        ];
         if self.true_reward_control {
-            stages.push((timed::TRUE_REWARD, online));
+            stages.push(online(timed::TRUE_REWARD));
         }
-        for (runs, stage) in [(self.bc.is_some(), timed::BC), (self.valuedice.is_some(), timed::VALUEDICE)] {
-            if runs {
-                stages.push((stage, 0));
-            }
+        if let Some(c) = &self.bc {
+            stages.push(offline(timed::BC, c.steps));
+        }
+        if let Some(c) = &self.valuedice {
+            stages.push(offline(timed::VALUEDICE, c.steps));
         }
         if self.dac.is_some() {
-            stages.push((timed::DAC, online));
+            stages.push(online(timed::DAC));
         }
-        if self.iqlearn.is_some() {
-            stages.extend([(timed::IQLEARN, 0), (timed::IQLEARN_SAC, online)]);
+        if let Some(c) = &self.iqlearn {
+            stages.extend([offline(timed::IQLEARN, c.steps), online(timed::IQLEARN_SAC)]);
         }
-        if self.csil.is_some() {
-            stages.extend([(timed::CSIL, 0), (timed::CSIL_SAC, online)]);
+        if let Some(c) = &self.csil {
+            stages.extend([offline(timed::CSIL, c.steps), online(timed::CSIL_SAC)]);
         }
-        stages.push((timed::AUDIT, 0));
+        stages.push(stage(timed::AUDIT, 0, StageUnit::Once));
         stages
     }
 

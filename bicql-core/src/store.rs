@@ -364,6 +364,12 @@ impl Checkpoints {
         }
     }
 
+    /// The step of the latest complete checkpoint (None: none yet, or a pointer it cannot read).
+    pub fn latest_step(&self) -> Option<u64> {
+        let latest = self.latest().ok()??;
+        latest.file_name()?.to_str()?.strip_prefix("step_")?.parse().ok()
+    }
+
     /// Writes checkpoint `step_{step}` and makes it the latest.
     pub fn save<T: Serialize>(
         &self,

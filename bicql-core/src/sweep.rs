@@ -71,7 +71,7 @@ use crate::budget::Budget;
 use crate::csil::CsilConfig;
 use crate::dac::DacConfig;
 use crate::iqlearn::IqLearnConfig;
-use crate::pipeline::{RunPlan, RunResult};
+use crate::pipeline::{RunPlan, RunResult, StageUnit, TimedStage};
 use crate::reward::RewardScaling;
 use crate::sac::SacConfig;
 use crate::store::{self, OutputLock, StoreError};
@@ -910,8 +910,10 @@ pub struct JobCost<'a> {
     pub job: &'a Job,
     /// Whether it has finished (its `result.json` is there).
     pub done: bool,
-    /// The stages its plan runs, with their env steps ([`RunPlan::timed_stages`]).
-    pub stages: Vec<(&'static str, u64)>,
+    /// The stages its plan runs ([`RunPlan::timed_stages`]).
+    pub stages: Vec<TimedStage>,
+    /// Where the first stage it has not finished stands (None: it has not started one).
+    pub progress: Option<Progress>,
     /// Its run folder's `timings.json`: the stages it has finished (None: no such file yet).
     pub timings: Option<Timings>,
 }
@@ -938,7 +940,8 @@ pub struct Left {
 /// same task, trajectories and preset, else the same task and preset, else the same task, else
 /// any task, its online stages scaled by their env steps. So a job that only adds methods is
 /// charged for those alone, and a task's DAC is estimated from another task's as soon as one
-/// has run. A stage under way counts whole (its time is written when it ends). Stages that no
+/// has run. A stage under way counts for the part after its last checkpoint ([`Progress`]; BiCQL-ML's
+/// part at its configured outer iterations, of which its selection rule may run fewer). Stages that no
 /// job has timed are named in [`Left::unmeasured`]; None while no job has timed any stage.
 ///
 /// ```
@@ -954,6 +957,7 @@ pub struct Left {
 ///     job: &jobs[i],
 ///     done,
 ///     stages: spec.plan(&jobs[i]).unwrap().timed_stages(),
+///     progress: None,
 ///     timings: Some(Timings { stages: timed }),
 /// };
 /// // Seed 0 has learned its reward (0.25 core-hours) and trained SAC on it (0.5); seed 1 its reward.
@@ -967,15 +971,17 @@ pub struct Left {
 /// # Ok::<(), bicql_core::sweep::SweepError>(())
 /// ```
 pub fn core_hours_left(costs: &[JobCost<'_>]) -> Option<Left> {
-    // Every timed stage: (its job, its name, its env steps in that job's plan, its core-hours).
+    // Every timed stage: (its job, its name, its env steps in that job's plan (0: offline), its core-hours).
+    let env_steps = |stages: &[TimedStage], name: &str| {
+        stages.iter().find(|s| s.name == name && s.unit == StageUnit::EnvSteps).map_or(0, |s| s.length)
+    };
     let timed: Vec<(&Job, &str, u64, f64)> = costs
         .iter()
         .filter_map(|c| c.timings.as_ref().map(|t| (c, t)))
         .flat_map(|(c, t)| {
-            t.by_stage().into_iter().map(move |(name, time)| {
-                let steps = c.stages.iter().find(|s| s.0 == name).map_or(0, |s| s.1);
-                (c.job, name, steps, time.core_s / 3600.0)
-            })
+            t.by_stage()
+                .into_iter()
+                .map(move |(name, time)| (c.job, name, env_steps(&c.stages, name), time.core_s / 3600.0))
         })
         .collect();
     if timed.is_empty() {
@@ -984,7 +990,14 @@ pub fn core_hours_left(costs: &[JobCost<'_>]) -> Option<Left> {
     let mut left = Left { core_hours: 0.0, unmeasured: Vec::new() };
     for c in costs.iter().filter(|c| !c.done) {
         let finished = c.timings.as_ref().map(Timings::by_stage).unwrap_or_default();
-        for &(stage, steps) in c.stages.iter().filter(|s| !finished.contains_key(s.0)) {
+        for stage in c.stages.iter().filter(|s| !finished.contains_key(s.name)) {
+            let steps = env_steps(&c.stages, stage.name);
+            // The stage under way: the part after its last checkpoint.
+            let share = match &c.progress {
+                Some(p) if p.stage == stage.name && p.of > 0 => 1.0 - (p.step as f64 / p.of as f64).min(1.0),
+                _ => 1.0,
+            };
+            let stage = stage.name;
             let kinds: [&dyn Fn(&Job) -> bool; 4] = [
                 &|j| j.task == c.job.task && j.trajectories == c.job.trajectories && j.preset == c.job.preset,
                 &|j| j.task == c.job.task && j.preset == c.job.preset,
@@ -1008,7 +1021,7 @@ pub fn core_hours_left(costs: &[JobCost<'_>]) -> Option<Left> {
                 (!hours.is_empty()).then(|| hours.iter().sum::<f64>() / hours.len() as f64)
             });
             match estimate {
-                Some(h) => left.core_hours += h,
+                Some(h) => left.core_hours += h * share,
                 None if !left.unmeasured.contains(&stage) => left.unmeasured.push(stage),
                 None => {}
             }
@@ -1028,14 +1041,47 @@ pub fn costs<'a>(dir: &SweepDir, states: &'a [(Job, JobState)]) -> Result<Vec<Jo
             let plan = spec
                 .plan(job)
                 .map_err(|message| SweepError::Spec { file: dir.spec().display().to_string(), message })?;
-            Ok(JobCost {
-                job,
-                done: matches!(state, JobState::Done(_)),
-                stages: plan.timed_stages(),
-                timings: Timings::read(&dir.job(&job.id)),
-            })
+            let (stages, timings) = (plan.timed_stages(), Timings::read(&dir.job(&job.id)));
+            let done = matches!(state, JobState::Done(_));
+            let progress = if done { None } else { progress(&dir.job(&job.id), &stages, timings.as_ref()) };
+            Ok(JobCost { job, done, stages, progress, timings })
         })
         .collect()
+}
+
+/// Where an unfinished job stands: the first stage of its plan that its `timings.json` does not
+/// list as finished, and that stage's last checkpoint.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Progress {
+    /// The stage, by its name in `timings.json`.
+    pub stage: &'static str,
+    /// Its last checkpoint's step, in its unit (0: none yet).
+    pub step: u64,
+    /// The stage's length in the same unit (0: a stage without checkpoints).
+    pub of: u64,
+    /// What `step` and `of` count.
+    pub unit: StageUnit,
+}
+
+impl std::fmt::Display for Progress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.unit {
+            StageUnit::Once => write!(f, "{}", self.stage),
+            unit => write!(f, "{} at {} of {} {}", self.stage, self.step, self.of, unit.words()),
+        }
+    }
+}
+
+/// [`Progress`] of the run folder `job` whose plan runs `stages` (None: every stage is finished,
+/// or the folder has no `timings.json` and no checkpoint of its first stage yet).
+pub fn progress(job: &Path, stages: &[TimedStage], timings: Option<&Timings>) -> Option<Progress> {
+    let finished = timings.map(Timings::by_stage).unwrap_or_default();
+    let stage = stages.iter().find(|s| !finished.contains_key(s.name))?;
+    let step = match stage.unit {
+        StageUnit::Once => 0,
+        _ => store::Checkpoints::new(job.join(stage.name).join("checkpoints")).latest_step().unwrap_or(0),
+    };
+    (timings.is_some() || step > 0).then_some(Progress { stage: stage.name, step, of: stage.length, unit: stage.unit })
 }
 
 /// What [`run_local`] tells its caller.
@@ -1461,6 +1507,7 @@ mod tests {
             job: find(id),
             done,
             stages: s.plan(find(id)).unwrap().timed_stages(),
+            progress: None,
             timings: (!timed.is_empty()).then(|| Timings {
                 stages: timed
                     .iter()
@@ -1501,6 +1548,11 @@ mod tests {
         );
         // The same task's other preset (its learner and SAC only), when no job of its own preset has run.
         close(left(&[cost("hopper-1traj-gated-seed0", false, &[])]).core_hours, 0.2 + 1.1);
+        // The stage under way counts from its last checkpoint: half of DAC's 300k env steps left.
+        let mut under_way = cost("hopper-10traj-paper-seed1", false, &[("irl", 0.3), ("sac", 1.5), ("bc", 0.01)]);
+        under_way.progress =
+            Some(Progress { stage: "dac", step: 150_000, of: 300_000, unit: crate::pipeline::StageUnit::EnvSteps });
+        close(left(&[under_way]).core_hours, 2.2 / 2.0);
         // A stage that no job has timed is named, and not counted.
         let early = core_hours_left(&[
             cost("hopper-1traj-paper-seed0", false, &[("demonstrations", 0.0), ("irl", 0.1)]),
@@ -1511,6 +1563,33 @@ mod tests {
         assert_eq!(early.unmeasured, ["sac", "bc", "dac", "audit, figure and clip"]);
         // Nothing timed yet: no estimate.
         assert_eq!(core_hours_left(&[cost("hopper-1traj-paper-seed0", false, &[])]), None);
+    }
+
+    #[test]
+    fn progress_is_the_first_unfinished_stage_at_its_last_checkpoint() {
+        let plan = RunPlan::new(Task::Hopper, 1, Budget::Default, Preset::Gated, 0).with_baselines(false, true);
+        let stages = plan.timed_stages();
+        let dir = std::env::temp_dir().join(format!("bicql-progress-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // Nothing yet: no progress.
+        assert_eq!(progress(&dir, &stages, None), None);
+        let time = crate::timing::StageTime { wall_s: 1.0, core_s: 1.0 };
+        let timed = |names: &[&str]| Timings { stages: names.iter().map(|n| (n.to_string(), time)).collect() };
+        // The reward learned, SAC without a checkpoint yet.
+        let t = timed(&["demonstrations", "irl"]);
+        let p = progress(&dir, &stages, Some(&t)).unwrap();
+        assert_eq!((p.stage, p.step, p.of), ("sac", 0, 300_000));
+        // SAC at its checkpoint of 50k env steps.
+        std::fs::create_dir_all(dir.join("sac/checkpoints")).unwrap();
+        std::fs::write(dir.join("sac/checkpoints/LATEST"), "step_0000050000").unwrap();
+        let p = progress(&dir, &stages, Some(&t)).unwrap();
+        assert_eq!(p.to_string(), "sac at 50000 of 300000 env steps");
+        // SAC and BC done: DAC next; every stage done: none.
+        let p = progress(&dir, &stages, Some(&timed(&["demonstrations", "irl", "sac", "bc"]))).unwrap();
+        assert_eq!((p.stage, p.step), ("dac", 0));
+        let all: Vec<&str> = stages.iter().map(|s| s.name).collect();
+        assert_eq!(progress(&dir, &stages, Some(&timed(&all))), None);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
