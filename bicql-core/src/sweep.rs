@@ -992,12 +992,19 @@ pub fn core_hours_left(costs: &[JobCost<'_>]) -> Option<Left> {
         let finished = c.timings.as_ref().map(Timings::by_stage).unwrap_or_default();
         for stage in c.stages.iter().filter(|s| !finished.contains_key(s.name)) {
             let steps = env_steps(&c.stages, stage.name);
+            // An online stage of another length costs in proportion to its env steps.
+            let scaled = |their_steps: u64, hours: f64| {
+                if their_steps > 0 {
+                    hours * steps as f64 / their_steps as f64
+                } else {
+                    hours
+                }
+            };
             // The stage under way: the part after its last checkpoint.
             let share = match &c.progress {
                 Some(p) if p.stage == stage.name && p.of > 0 => 1.0 - (p.step as f64 / p.of as f64).min(1.0),
                 _ => 1.0,
             };
-            let stage = stage.name;
             let kinds: [&dyn Fn(&Job) -> bool; 4] = [
                 &|j| j.task == c.job.task && j.trajectories == c.job.trajectories && j.preset == c.job.preset,
                 &|j| j.task == c.job.task && j.preset == c.job.preset,
@@ -1007,22 +1014,14 @@ pub fn core_hours_left(costs: &[JobCost<'_>]) -> Option<Left> {
             let estimate = kinds.iter().find_map(|kind| {
                 let hours: Vec<f64> = timed
                     .iter()
-                    .filter(|(j, name, _, _)| *name == stage && kind(j))
-                    .map(
-                        |&(_, _, their_steps, h)| {
-                            if their_steps > 0 {
-                                h * steps as f64 / their_steps as f64
-                            } else {
-                                h
-                            }
-                        },
-                    )
+                    .filter(|(j, name, _, _)| *name == stage.name && kind(j))
+                    .map(|&(_, _, their_steps, h)| scaled(their_steps, h))
                     .collect();
                 (!hours.is_empty()).then(|| hours.iter().sum::<f64>() / hours.len() as f64)
             });
             match estimate {
                 Some(h) => left.core_hours += h * share,
-                None if !left.unmeasured.contains(&stage) => left.unmeasured.push(stage),
+                None if !left.unmeasured.contains(&stage.name) => left.unmeasured.push(stage.name),
                 None => {}
             }
         }
