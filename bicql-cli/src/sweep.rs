@@ -216,8 +216,9 @@ pub(crate) fn execute(
     Ok((dir, if tally.failed > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS }))
 }
 
-/// `; about X core-hours left, ~Y h (or min) on C cores` while jobs are unfinished (empty once all are done
-/// or before any has a known cost): [`sweep::core_hours_left`] over the folders as they are now.
+/// `; about X core-hours left, ~Y h (or min) on C cores` (`at least X` while a stage to run has no
+/// measured cost) while jobs are unfinished (empty once all are done or before any has a known cost):
+/// [`sweep::core_hours_left`] over the folders as they are now.
 fn time_left(dir: &SweepDir, cores: usize) -> String {
     let Ok(states) = sweep::status(dir) else { return String::new() };
     if states.iter().all(|(_, s)| matches!(s, JobState::Done(_))) {
@@ -228,10 +229,16 @@ fn time_left(dir: &SweepDir, cores: usize) -> String {
         Some(left) => {
             let wall_h = left.core_hours / cores.max(1) as f64;
             let wall = if wall_h < 1.0 { format!("{:.0} min", wall_h * 60.0) } else { format!("{wall_h:.1} h") };
-            format!("; about {:.2} core-hours left, ~{wall} on {cores} cores{}", left.core_hours, unmeasured(&left))
+            format!("; {} core-hours left, ~{wall} on {cores} cores{}", amount(&left), unmeasured(&left))
         }
         None => String::new(),
     }
+}
+
+/// `about X`, or `at least X` while some stage still to run has no measured cost ([`sweep::Left::unmeasured`]).
+fn amount(left: &sweep::Left) -> String {
+    let bound = if left.unmeasured.is_empty() { "about" } else { "at least" };
+    format!("{bound} {:.2}", left.core_hours)
 }
 
 /// ` (and stages no job has timed yet: …)` when [`sweep::Left::unmeasured`] names any.
@@ -267,9 +274,9 @@ fn print_status(dir: &SweepDir) -> anyhow::Result<usize> {
     };
     let left = match sweep::core_hours_left(&costs) {
         Some(left) if tally.done < states.len() => format!(
-            "; about {:.2} core-hours left (each stage still to run at its mean over the jobs that ran it, of the same \
+            "; {} core-hours left (each stage still to run at its mean over the jobs that ran it, of the same \
              task and trajectories where there are such; a stage under way from its last checkpoint){}",
-            left.core_hours,
+            amount(&left),
             unmeasured(&left)
         ),
         _ => String::new(),
@@ -335,5 +342,16 @@ mod tests {
             let err = super::slurm_time(bad).unwrap_err();
             assert!(err.contains("not a Slurm time limit"), "{bad}: {err}");
         }
+    }
+
+    #[test]
+    fn what_is_left_is_a_lower_bound_while_a_stage_has_no_measured_cost() {
+        use super::{amount, sweep, unmeasured};
+        let measured = sweep::Left { core_hours: 2.5, unmeasured: Vec::new() };
+        assert_eq!(amount(&measured), "about 2.50");
+        assert_eq!(unmeasured(&measured), "");
+        let partly = sweep::Left { core_hours: 2.5, unmeasured: vec!["sac", "dac"] };
+        assert_eq!(amount(&partly), "at least 2.50");
+        assert_eq!(unmeasured(&partly), " (and stages no job has timed yet: sac, dac)");
     }
 }

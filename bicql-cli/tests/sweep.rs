@@ -205,8 +205,12 @@ fn a_failed_job_is_reported_with_its_log_and_the_others_go_on() {
     let s = status(&out_dir);
     assert!(s.contains("failed   hopper-1traj-gated-seed1") && s.contains("step_0000000040"), "{s}");
     // The failed job will run again: what it costs is estimated from the finished one's stages.
-    assert!(s.contains(" core-hours left (each stage still to run at its mean over the jobs that ran it"), "{s}");
-    assert!(!s.contains("no job has timed yet"), "{s}");
+    assert!(
+        s.contains("; about ")
+            && s.contains(" core-hours left (each stage still to run at its mean over the jobs that ran it"),
+        "{s}"
+    );
+    assert!(!s.contains("no job has timed yet") && !s.contains("at least"), "{s}");
     let log = std::fs::read_to_string(out_dir.join("logs/hopper-1traj-gated-seed1.log")).unwrap();
     assert!(log.contains("step_0000000040"), "{log}");
 
