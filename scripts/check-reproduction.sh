@@ -2,13 +2,15 @@
 # Compares the jobs of a `bicql sweep` over assets/sweeps/default.toml with the cells kept in docs/results
 # (`<task>-<N>traj-default-gated-seed<S>/`, made by `bicql --threads 1 run` — the job's command — in earlier
 # sessions, often on another machine): the BiCQL-ML iterations' diagnostics, the learned reward and its
-# support, SAC's evaluations (every column but the wall time) and final policy, BC's evaluations and policy.
+# support, SAC's evaluations (every column but the wall time) and final policy (its card without the wall time
+# it records), BC's evaluations and policy.
 # A job still running is compared as far as it went (its evaluations so far against the kept ones' first
 # lines). Prints one line per file compared; exits 1 when any differs.
 #
 #   scripts/check-reproduction.sh SWEEP_DIR [KEPT_ROOT]     (KEPT_ROOT defaults to docs/results)
 set -euo pipefail
-sweep=${1:?usage: scripts/check-reproduction.sh SWEEP_DIR [KEPT_ROOT]}
+if [ $# -lt 1 ]; then echo "usage: scripts/check-reproduction.sh SWEEP_DIR [KEPT_ROOT]" >&2; exit 2; fi
+sweep=$1
 root="$(cd "$(dirname "$0")/.." && pwd)"
 kept_root=${2:-$root/docs/results}
 [ -d "$sweep/jobs" ] || { echo "check-reproduction.sh: $sweep has no jobs/ folder (not a bicql sweep folder?)" >&2; exit 2; }
@@ -19,16 +21,22 @@ without_wall() {
   awk -F, 'NR == 1 { for (i = 1; i <= NF; i++) if ($i == "wall_s") w = i }
            { out = ""; for (i = 1; i <= NF; i++) if (i != w) out = out (out == "" ? "" : ",") $i; print out }' "$1"
 }
-# compare NAME NEW KEPT [prefix]: identical files, or (prefix) NEW is the first lines of KEPT.
+# Prints a JSON file without its `"wall_s": …` lines (a policy card records its training's wall time).
+without_wall_json() { grep -v '^ *"wall_s": ' "$1" || true; }
+# compare NAME NEW KEPT [prefix]: identical files, or (prefix) NEW's lines are the first lines of KEPT.
 compare() {
   local name=$1 new=$2 kept=$3 prefix=${4:-}
   if [ ! -e "$new" ]; then echo "  $name: not made yet"; return; fi
   if [ ! -e "$kept" ]; then echo "  $name: nothing kept to compare with"; return; fi
   local a b
-  if [[ $new == *.csv ]]; then a=$(without_wall "$new"); b=$(without_wall "$kept"); else a=$(sha256sum <"$new"); b=$(sha256sum <"$kept"); fi
+  case $new in
+    *.csv) a=$(without_wall "$new"); b=$(without_wall "$kept") ;;
+    *.json) a=$(without_wall_json "$new"); b=$(without_wall_json "$kept") ;;
+    *) a=$(sha256sum <"$new"); b=$(sha256sum <"$kept") ;;
+  esac
   if [ "$a" = "$b" ]; then
     echo "  $name: identical"
-  elif [ -n "$prefix" ] && [ "$b" != "${b#"$a"}" ]; then
+  elif [ -n "$prefix" ] && [[ $b == "$a"$'\n'* ]]; then
     echo "  $name: identical as far as it went ($(($(printf '%s\n' "$a" | wc -l) - 1)) of $(($(printf '%s\n' "$b" | wc -l) - 1)) rows)"
   else
     local d
@@ -57,6 +65,6 @@ for job in "$sweep"/jobs/*-gated-seed*; do
     compare "sac/policy/$f" "$job/sac/policy/$f" "$kept/policy/$f"
     compare "bc/policy/$f" "$job/bc/policy/$f" "$kept/bc_policy/$f"
   done
-  compare "bc/evals.csv" "$job/bc/evals.csv" "$kept/bc_evals.csv"
+  compare "bc/evals.csv" "$job/bc/evals.csv" "$kept/bc_evals.csv" prefix
 done
 exit $differ
