@@ -275,7 +275,7 @@ fn print_status(dir: &SweepDir) -> anyhow::Result<usize> {
     let left = match sweep::core_hours_left(&costs) {
         Some(left) if tally.done < states.len() => format!(
             "; {} core-hours left (each stage still to run at its mean over the jobs that ran it, of the same \
-             task and trajectories where there are such; a stage under way from its last checkpoint){}",
+             task, trajectories and preset where there are such; a stage under way from its last checkpoint){}",
             amount(&left),
             unmeasured(&left)
         ),

@@ -171,6 +171,15 @@ fn a_local_sweep_killed_at_a_worker_and_at_the_coordinator_resumes_to_the_same_r
     for id in ids {
         same_results(&whole.join("jobs").join(id), &killed.join("jobs").join(id));
     }
+    // The killed invocations took no lap, but SAC's time up to its checkpoint is in timings.json:
+    // the stage's entry covers SAC's own count over both invocations.
+    for (i, id) in ids.iter().enumerate().take(2) {
+        let own: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(job(i).join("sac/summary.json")).unwrap()).unwrap();
+        let timings = bicql_core::timing::Timings::read(&job(i)).unwrap();
+        let sac = timings.by_stage()["sac"];
+        assert!(sac.wall_s >= own["wall_s"].as_f64().unwrap(), "{id}: {sac:?} against {own}");
+    }
     assert!(!job(0).join("failed.json").exists(), "the failure record is cleared by the rerun");
     // A finished sweep started again does nothing.
     let out = sweep(&spec, &killed, "2");

@@ -635,7 +635,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         final_return,
         normalised_score: score(final_return),
     }));
-    clock.lap(timed::SAC)?;
+    clock.lap_covering(timed::SAC, summary.wall_s)?;
 
     // 3b. The control: SAC on the true reward with the same configuration and seed (never with
     // the demonstrations in its batches: it measures the evaluator alone).
@@ -650,7 +650,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
             })?)
         })?;
         let finished = agent_finished(Stage::TrueReward, &control_dir, &s, &score, on_event);
-        clock.lap(timed::TRUE_REWARD)?;
+        clock.lap_covering(timed::TRUE_REWARD, s.wall_s)?;
         finished
     } else {
         (None, Vec::new())
@@ -711,7 +711,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 })?)
             })?;
             let finished = agent_finished(Stage::Dac, &dac_dir, &s, &score, on_event);
-            clock.lap(timed::DAC)?;
+            clock.lap_covering(timed::DAC, s.wall_s)?;
             finished
         }
     };
@@ -735,7 +735,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
                 &mut |p| on_event(RunEvent::Agent(p)),
             )?)
         })?;
-        Ok::<_, PipelineError>(agent_finished(stage, dir, &s, &score, on_event))
+        Ok::<_, PipelineError>((agent_finished(stage, dir, &s, &score, on_event), s.wall_s))
     };
     // Each other reward goes through the audit as SAC saw it, with this run's BC policy, the SAC
     // policy trained on it (and IQ-Learn's own policy) in the bank; `<stage>/audit.json`.
@@ -762,9 +762,11 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         })?;
         iq_policy = s.evals.last().map(|e| (e.mean_return, e.std_return));
         clock.lap(timed::IQLEARN)?;
-        (iq_sac, iq_curve) = sac_on(&iq_dir.join("reward"), &iq_dir.join("sac"), Stage::IqLearn, on_event)?;
+        let sac_wall_s;
+        ((iq_sac, iq_curve), sac_wall_s) =
+            sac_on(&iq_dir.join("reward"), &iq_dir.join("sac"), Stage::IqLearn, on_event)?;
         iq_audit = Some(audit_peer(&iq_dir.join("reward"), &iq_dir, &[("iqlearn-policy", iq_dir.join("policy"))])?);
-        clock.lap(timed::IQLEARN_SAC)?;
+        clock.lap_covering(timed::IQLEARN_SAC, sac_wall_s)?;
     }
     let csil_dir = out.join("csil");
     let (mut csil_sac, mut csil_curve, mut csil_audit) = (None, Vec::new(), None);
@@ -775,9 +777,11 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
             Ok(csil::train(&data, task, config, &csil_dir, &options, &mut |_| {})?)
         })?;
         clock.lap(timed::CSIL)?;
-        (csil_sac, csil_curve) = sac_on(&csil_dir.join("reward"), &csil_dir.join("sac"), Stage::Csil, on_event)?;
+        let sac_wall_s;
+        ((csil_sac, csil_curve), sac_wall_s) =
+            sac_on(&csil_dir.join("reward"), &csil_dir.join("sac"), Stage::Csil, on_event)?;
         csil_audit = Some(audit_peer(&csil_dir.join("reward"), &csil_dir, &[])?);
-        clock.lap(timed::CSIL_SAC)?;
+        clock.lap_covering(timed::CSIL_SAC, sac_wall_s)?;
     }
 
     // The reward audit: the chosen reward as SAC saw it, against the bank, with this run's BC

@@ -42,9 +42,11 @@
 //!
 //! **Running.** [`run_local`] keeps `workers` child processes busy (`bicql sweep run-job DIR ID`,
 //! one 1-thread job per core by default), so a crash of one cannot take down the others; a failed
-//! job is reported with its log and the rest go on; a job another process is running (a Slurm
-//! task, the worker of a coordinator just killed) is waited for, not started twice, and resumed
-//! here if that process stops before it is done. [`submit_slurm`] writes an `sbatch` array
+//! job is reported with its log and the rest go on; a job another process on this machine is
+//! running (a Slurm task on this node, the worker of a coordinator just killed) is waited for, not
+//! started twice, and resumed here if that process stops before it is done (a lock's holder is
+//! looked up in this machine's processes: a Slurm task on another node is not seen, so run a sweep
+//! either `--local` or on Slurm, not both at once across nodes). [`submit_slurm`] writes an `sbatch` array
 //! script with one index per unfinished job and submits it. Either way the state lives in the
 //! run folders alone: a sweep killed at any moment (the coordinator, a worker, a Slurm task) and
 //! started again skips what is done and resumes the rest from their checkpoints, and since every
@@ -1118,9 +1120,10 @@ pub enum LocalEvent<'a> {
         /// The counts after it.
         tally: Tally,
     },
-    /// Another process runs the job (a live `bicql sweep run-job` holds its folder's lock: a Slurm
-    /// task of the same sweep, or a worker of a coordinator just killed): the job is left to it,
-    /// neither started nor failed here, and joins the queue if that process ends before it is done.
+    /// Another process on this machine runs the job (a live `bicql sweep run-job` holds its
+    /// folder's lock: a Slurm task of the same sweep on this node, or a worker of a coordinator
+    /// just killed): the job is left to it, neither started nor failed here, and joins the queue if
+    /// that process ends before it is done.
     Elsewhere {
         /// The job.
         id: &'a str,

@@ -4,13 +4,16 @@
 //!
 //! A [`StageClock`] takes laps: each lap's time goes to the stage that just ended, and the file is
 //! rewritten (atomically) after every lap. A resumed run adds its laps to the file's, so the
-//! totals are those of the whole run; the part of a stage that a kill threw away (the steps after
-//! its last checkpoint) is not counted, and a stage found finished adds only the seconds it took
-//! to load it. Core seconds are wall seconds × the thread count of the pool: what the run held,
-//! which on two threads is more than it kept busy. A run folder begun by a bicql from before this
-//! file existed counts only what ran since (its SAC stages' own `summary.json` `wall_s` has the
-//! whole). `timings.json` measures the machine, not the result, so it is the one file of a run
-//! folder that differs between two runs of the same seed.
+//! totals are those of the whole run. An invocation ended by a kill takes no lap: the online
+//! stages (SAC, DAC, the control, SAC on a peer's reward) keep their own count of wall time up to
+//! their last checkpoint, and their entry is raised to it ([`StageClock::lap_covering`]), so
+//! what a kill threw away (the steps after the last checkpoint) is all they miss; an offline
+//! stage (BiCQL-ML, BC, ValueDICE, IQ-Learn, CSIL) killed and resumed counts its last invocation
+//! alone. A stage found finished adds only the seconds it took to load it, but for the online
+//! stages' own count. Core seconds are wall seconds × the thread count of the pool: what the run
+//! held, which on two threads is more than it kept busy. `timings.json` measures the machine, not
+//! the result, so it is the one file of a run folder that differs between two runs of the same
+//! seed.
 //!
 //! ```
 //! use bicql_core::timing::StageClock;
@@ -129,14 +132,43 @@ impl StageClock {
 
     /// Gives the time since the last lap (or the start) to `stage` and rewrites the file.
     pub fn lap(&mut self, stage: &str) -> Result<(), StoreError> {
+        self.lap_covering(stage, 0.0)
+    }
+
+    /// As [`lap`](Self::lap), for a stage that keeps its own count of wall time over every
+    /// invocation up to its last checkpoint (a SAC loop's `summary.json` `wall_s`): where the
+    /// laps come to less, the stage's entry is raised to that count (its core seconds at this
+    /// pool's thread count). The laps alone would miss what an invocation ended by a kill did up
+    /// to its checkpoint (it takes no lap), and all of a stage run before this file existed.
+    ///
+    /// ```
+    /// use bicql_core::timing::StageClock;
+    /// let dir = std::env::temp_dir().join(format!("bicql-timing-covering-{}", std::process::id()));
+    /// std::fs::create_dir_all(&dir)?;
+    /// let mut clock = StageClock::start(&dir);
+    /// // SAC resumed from a checkpoint that 3,600 s of an earlier, killed invocation had reached.
+    /// clock.lap_covering("sac", 3600.0 + 0.01)?;
+    /// let sac = clock.timings().by_stage()["sac"];
+    /// assert!(sac.wall_s >= 3600.0 && sac.wall_s < 3601.0);
+    /// # std::fs::remove_dir_all(&dir)?;
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn lap_covering(&mut self, stage: &str, own_wall_s: f64) -> Result<(), StoreError> {
+        let threads = rayon::current_num_threads() as f64;
         let wall_s = self.since.elapsed().as_secs_f64();
-        let core_s = wall_s * rayon::current_num_threads() as f64;
-        match self.timings.stages.iter_mut().find(|(name, _)| name == stage) {
-            Some((_, t)) => {
-                t.wall_s += wall_s;
-                t.core_s += core_s;
+        let i = match self.timings.stages.iter().position(|(name, _)| name == stage) {
+            Some(i) => i,
+            None => {
+                self.timings.stages.push((stage.to_string(), StageTime::default()));
+                self.timings.stages.len() - 1
             }
-            None => self.timings.stages.push((stage.to_string(), StageTime { wall_s, core_s })),
+        };
+        let t = &mut self.timings.stages[i].1;
+        t.wall_s += wall_s;
+        t.core_s += wall_s * threads;
+        if t.wall_s < own_wall_s {
+            t.wall_s = own_wall_s;
+            t.core_s = t.core_s.max(own_wall_s * threads);
         }
         store::write_json(&self.path, &self.timings)?;
         self.since = Instant::now();
@@ -182,6 +214,30 @@ mod tests {
         let fresh = StageClock::start(&dir);
         assert!(fresh.timings().stages.is_empty());
         assert_eq!(std::fs::read(dir.join("timings.json.unreadable")).unwrap(), b"{ not json");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_stages_own_count_raises_its_laps_and_never_lowers_them() {
+        let dir = std::env::temp_dir().join(format!("bicql-timing-own-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let threads = rayon::current_num_threads() as f64;
+        let mut clock = StageClock::start(&dir);
+        // A SAC stage killed after its checkpoint at 100 s of its own count, then resumed and
+        // finished 50 s later: the laps saw only the resumed invocation.
+        clock.lap_covering("sac", 150.0).unwrap();
+        let sac = Timings::read(&dir).unwrap().by_stage()["sac"];
+        assert!((150.0..151.0).contains(&sac.wall_s), "{sac:?}");
+        assert!((sac.core_s - 150.0 * threads).abs() < threads, "{sac:?}");
+        // Found finished on the next invocation: its count is already there, nothing is lowered.
+        let mut again = StageClock::start(&dir);
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        again.lap_covering("sac", 150.0).unwrap();
+        let after = Timings::read(&dir).unwrap().by_stage()["sac"];
+        assert!(after.wall_s >= sac.wall_s + 0.02 && after.wall_s < sac.wall_s + 1.0, "{after:?}");
+        // A plain lap is a lap with no count of its own.
+        again.lap("bc").unwrap();
+        assert!(Timings::read(&dir).unwrap().by_stage()["bc"].wall_s < 1.0);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
