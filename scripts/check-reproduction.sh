@@ -5,7 +5,9 @@
 # support, SAC's evaluations (every column but the wall time) and final policy (its card without the wall time
 # it records), BC's evaluations and policy.
 # A job still running is compared as far as it went (its evaluations so far against the kept ones' first
-# lines). Prints one line per file compared; exits 1 when any differs.
+# lines). Prints one line per file compared, and the `gemm` kernels the job ran with (its timings.json): the
+# kept cells were made on AVX-512 CPUs (`avx512f`), and a CPU with other vector units gives other numbers
+# from BiCQL-ML's first iteration on (docs/results.md). Exits 1 when any file differs.
 #
 #   scripts/check-reproduction.sh SWEEP_DIR [KEPT_ROOT]     (KEPT_ROOT defaults to docs/results)
 set -euo pipefail
@@ -55,7 +57,11 @@ for job in "$sweep"/jobs/*-gated-seed*; do
   seed=${id##*-seed}
   kept="$kept_root/$task-${traj}traj-default-gated-seed$seed"
   if [ ! -d "$kept" ]; then echo "$id: no kept cell $kept"; continue; fi
-  echo "$id against $kept:"
+  kernels=
+  if [ -f "$job/timings.json" ]; then
+    kernels=$(tr -d ' \n' <"$job/timings.json" | sed -n 's/.*"kernels":\[\([^]]*\)\].*/\1/p' | tr -d '"')
+  fi
+  echo "$id (${kernels:-unrecorded} kernels) against $kept:"
   compare "irl/iterations.csv" "$job/irl/iterations.csv" "$kept/irl_iterations.csv" prefix
   for f in reward.json reward.safetensors support.safetensors; do
     compare "irl/reward/$f" "$job/irl/reward/$f" "$kept/reward/$f"

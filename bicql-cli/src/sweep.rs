@@ -287,11 +287,13 @@ fn print_status(dir: &SweepDir) -> anyhow::Result<usize> {
             |open: &str, close: &str| cost.progress.as_ref().map_or(String::new(), |p| format!("{open}{p}{close}"));
         let detail = match state {
             JobState::Done(r) => format!(
-                "normalised score {:.1}, {} env steps{}{}",
+                "normalised score {:.1}, {} env steps{}{}{}",
                 r.normalised_score,
                 r.env_steps,
                 r.bc_normalised_score.map_or(String::new(), |b| format!(", BC {b:.1}")),
-                h.map_or(String::new(), |h| format!(", {h:.2} core-hours"))
+                h.map_or(String::new(), |h| format!(", {h:.2} core-hours")),
+                // The CPUs' kernels: a job's numbers are those of any CPU with the same.
+                if r.kernels.is_empty() { String::new() } else { format!(", {} kernels", r.kernels.join(" then ")) }
             ),
             JobState::Running(how) => format!("{how}{}", at(": ", "")),
             JobState::Queued(how) => how.clone(),

@@ -118,7 +118,8 @@ fn a_local_sweep_killed_at_a_worker_and_at_the_coordinator_resumes_to_the_same_r
     assert!(s.contains("3/3 done") && s.matches("\ndone ").count() == 3, "{s}");
     // What they cost, from each job's timings.json: per job and in all.
     assert!(s.contains("core-hours so far, ") && s.contains(" per finished job"), "{s}");
-    assert_eq!(s.matches(" core-hours\n").count(), 3, "{s}");
+    let kernels = bicql_core::nn::bench::simd_level();
+    assert_eq!(s.matches(&format!(" core-hours, {kernels} kernels\n")).count(), 3, "{s}");
     assert!(!s.contains(" left ("), "a finished sweep has nothing left to estimate: {s}");
 
     // One worker at a time. SIGKILL the first job's worker after its first SAC checkpoint: the

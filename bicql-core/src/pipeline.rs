@@ -858,6 +858,7 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
         budget: plan.budget.to_string(),
         seed: plan.seed,
         threads,
+        kernels: clock.timings().kernels.clone(),
         reward_scaling: plan.reward_scaling.to_string(),
         sac_demonstration_share: plan.sac.demonstration_share,
         preset: preset_of(task, &plan.irl),
@@ -931,8 +932,10 @@ pub fn run(plan: &RunPlan, out: &Path, on_event: &mut dyn FnMut(RunEvent<'_>)) -
             clock.timings().markdown()
         )
         + &format!(
-            "\nReproduce: `{}` (on any thread count and a CPU with the same vector units, the same numbers, bit for bit).\n",
-            plan.command(threads)
+            "\nReproduce: `{}` (on any thread count and a CPU with the same vector units, the same numbers, bit for \
+             bit; made with the `gemm` crate's {} kernels).\n",
+            plan.command(threads),
+            result.kernels.join(" then ")
         );
     let report = out.join("report.md");
     store::write_atomic(&report, markdown.as_bytes())?;
@@ -1182,6 +1185,12 @@ pub struct RunResult {
     /// The thread count it ran with (results are identical on any count since session 32; before, on the same count).
     #[serde(default)]
     pub threads: usize,
+    /// The `gemm` crate's kernel families of the CPUs that made it
+    /// ([`Timings::kernels`](crate::timing::Timings::kernels): `avx512f`, `avx2+fma`; two when it
+    /// was resumed on another kind of CPU), empty in results from before they were recorded. Its
+    /// numbers are those of any CPU with the same family.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub kernels: Vec<String>,
     /// How SAC saw the learned reward (`raw`, `standardised`, `non-negative`).
     pub reward_scaling: String,
     /// The fraction of SAC's batches drawn from the demonstrations

@@ -960,7 +960,7 @@ pub struct Left {
 ///     done,
 ///     stages: spec.plan(&jobs[i]).unwrap().timed_stages(),
 ///     progress: None,
-///     timings: Some(Timings { stages: timed }),
+///     timings: Some(Timings { stages: timed, ..Default::default() }),
 /// };
 /// // Seed 0 has learned its reward (0.25 core-hours) and trained SAC on it (0.5); seed 1 its reward.
 /// let costs = [
@@ -1515,6 +1515,7 @@ mod tests {
                     .iter()
                     .map(|&(n, h)| (n.to_string(), crate::timing::StageTime { wall_s: h * 3600.0, core_s: h * 3600.0 }))
                     .collect(),
+                ..Default::default()
             }),
         };
         let all = |irl: f64, sac: f64, dac: f64| {
@@ -1576,7 +1577,10 @@ mod tests {
         // Nothing yet: no progress.
         assert_eq!(progress(&dir, &stages, None), None);
         let time = crate::timing::StageTime { wall_s: 1.0, core_s: 1.0 };
-        let timed = |names: &[&str]| Timings { stages: names.iter().map(|n| (n.to_string(), time)).collect() };
+        let timed = |names: &[&str]| Timings {
+            stages: names.iter().map(|n| (n.to_string(), time)).collect(),
+            ..Default::default()
+        };
         // The reward learned, SAC without a checkpoint yet.
         let t = timed(&["demonstrations", "irl"]);
         let p = progress(&dir, &stages, Some(&t)).unwrap();

@@ -53,6 +53,13 @@ pub struct StageTime {
 pub struct Timings {
     /// Stage name (the stage's folder: `irl`, `sac`, `dac`, `iqlearn/sac`, …) → its time.
     pub stages: Vec<(String, StageTime)>,
+    /// The `gemm` crate's kernel family on the CPUs of the invocations that took laps
+    /// ([`simd_level`](crate::nn::bench::simd_level): `avx512f`, `avx2+fma`), each once, in the
+    /// order first seen. The numbers of a run are those of any CPU with the same family; a run
+    /// that lists two was resumed on another kind of CPU, and its numbers after that resume are
+    /// that CPU's. Empty in files from before it was recorded.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub kernels: Vec<String>,
 }
 
 impl Timings {
@@ -170,6 +177,10 @@ impl StageClock {
             t.wall_s = own_wall_s;
             t.core_s = t.core_s.max(own_wall_s * threads);
         }
+        let kernels = crate::nn::bench::simd_level();
+        if !self.timings.kernels.iter().any(|k| k == kernels) {
+            self.timings.kernels.push(kernels.to_string());
+        }
         store::write_json(&self.path, &self.timings)?;
         self.since = Instant::now();
         Ok(())
@@ -195,6 +206,7 @@ mod tests {
         clock.lap("sac").unwrap();
         let first = clock.timings().clone();
         assert_eq!(first.stages.iter().map(|s| s.0.as_str()).collect::<Vec<_>>(), ["irl", "sac"]);
+        assert_eq!(first.kernels, [crate::nn::bench::simd_level()], "this CPU's kernel family, once");
         assert!(first.stages[0].1.wall_s >= 0.02);
         assert!(first.stages[0].1.core_s >= first.stages[0].1.wall_s);
 
