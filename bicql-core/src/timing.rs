@@ -53,7 +53,7 @@ pub struct StageTime {
 pub struct Timings {
     /// Stage name (the stage's folder: `irl`, `sac`, `dac`, `iqlearn/sac`, …) → its time.
     pub stages: Vec<(String, StageTime)>,
-    /// The `gemm` crate's kernel family on the CPUs of the invocations that took laps
+    /// The `gemm` crate's kernel family on the CPUs of the invocations that worked on the run
     /// ([`simd_level`](crate::nn::bench::simd_level): `avx512f`, `avx2+fma`), each once, in the
     /// order first seen. The numbers of a run are those of any CPU with the same family; a run
     /// that lists two was resumed on another kind of CPU, and its numbers after that resume are
@@ -111,6 +111,16 @@ pub fn clock_text(seconds: f64) -> String {
     }
 }
 
+/// Adds this CPU's kernel family to `timings` when it is not there yet; whether it was added.
+fn record_kernels(timings: &mut Timings) -> bool {
+    let kernels = crate::nn::bench::simd_level();
+    let new = !timings.kernels.iter().any(|k| k == kernels);
+    if new {
+        timings.kernels.push(kernels.to_string());
+    }
+    new
+}
+
 /// Laps of a run's stages, written to `timings.json` after each one.
 #[derive(Debug)]
 pub struct StageClock {
@@ -123,9 +133,11 @@ impl StageClock {
     /// Starts the clock for the run folder `out`, keeping the laps of earlier invocations. A
     /// `timings.json` that cannot be read is set aside as `timings.json.unreadable` (with a
     /// warning) and the count starts again: it is a measurement, never a reason to stop a run.
+    /// This CPU's kernel family is recorded at once (in [`Timings::kernels`], when new), so an
+    /// invocation killed before its first lap still says which CPU its checkpoints came from.
     pub fn start(out: &Path) -> StageClock {
         let path = out.join(TIMINGS_FILE);
-        let timings = match std::fs::read(&path) {
+        let mut timings = match std::fs::read(&path) {
             Err(_) => Timings::default(),
             Ok(bytes) => serde_json::from_slice(&bytes).unwrap_or_else(|e| {
                 let aside = out.join(format!("{TIMINGS_FILE}.unreadable"));
@@ -134,6 +146,11 @@ impl StageClock {
                 Timings::default()
             }),
         };
+        if record_kernels(&mut timings) {
+            if let Err(e) = store::write_json(&path, &timings) {
+                log::warn!("could not record this CPU's kernels in {}: {e}", path.display());
+            }
+        }
         StageClock { path, timings, since: Instant::now() }
     }
 
@@ -177,10 +194,7 @@ impl StageClock {
             t.wall_s = own_wall_s;
             t.core_s = t.core_s.max(own_wall_s * threads);
         }
-        let kernels = crate::nn::bench::simd_level();
-        if !self.timings.kernels.iter().any(|k| k == kernels) {
-            self.timings.kernels.push(kernels.to_string());
-        }
+        record_kernels(&mut self.timings);
         store::write_json(&self.path, &self.timings)?;
         self.since = Instant::now();
         Ok(())
@@ -225,6 +239,8 @@ mod tests {
         std::fs::write(dir.join(TIMINGS_FILE), b"{ not json").unwrap();
         let fresh = StageClock::start(&dir);
         assert!(fresh.timings().stages.is_empty());
+        // Started, not yet lapped: the file already names this CPU's kernels.
+        assert_eq!(Timings::read(&dir).unwrap().kernels, [crate::nn::bench::simd_level()]);
         assert_eq!(std::fs::read(dir.join("timings.json.unreadable")).unwrap(), b"{ not json");
         std::fs::remove_dir_all(&dir).unwrap();
     }
