@@ -310,6 +310,35 @@ fn reproduce_runs_a_grid_and_writes_its_figures_curves_and_table() {
     // Every job wrote its timings.json: each method's core-hours per seed, and the sweep's in all.
     assert!(table.contains("core-hours per seed |") && table.contains(" method runs timed)."), "{table}");
     assert!(!table.contains("| 2000 | - |"), "every online row has its core-hours: {table}");
+
+    // scripts/keep-sweep.sh keeps the finished jobs' small files as a sweep folder: a sweep started from a copy
+    // of it runs nothing, and its figures' CSV and table are the sweep's.
+    let keep = Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/keep-sweep.sh"))
+        .args([out.to_str().unwrap(), "kept", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(keep.status.success(), "{}", text(&keep));
+    assert!(text(&keep).contains("kept 2 finished job(s)"), "{}", text(&keep));
+    let kept_job = dir.join("kept/jobs/hopper-1traj-gated-seed0");
+    for small in ["job.json", "result.json", "timings.json", "sac/evals.csv", "sac/policy/policy.safetensors"] {
+        assert!(kept_job.join(small).is_file(), "kept job lacks {small}");
+    }
+    for large in ["demonstrations.hdf5", "sac/checkpoints", "sac/tensorboard", "irl/checkpoints", "sac/log.jsonl"] {
+        assert!(!kept_job.join(large).exists(), "kept job has {large}");
+    }
+    let restored = dir.join("restored");
+    std::fs::rename(dir.join("kept"), &restored).unwrap();
+    let again = bicql()
+        .args(["reproduce", "--spec", spec.to_str().unwrap(), "--seeds", "2", "--out", restored.to_str().unwrap()])
+        .args(["--local", "2"])
+        .output()
+        .unwrap();
+    assert!(again.status.success(), "{}", text(&again));
+    assert!(text(&again).contains("2 of 2 jobs done already, 0 to run"), "{}", text(&again));
+    for file in ["curves.csv", "results.md"] {
+        let read = |root: &Path| std::fs::read_to_string(root.join("figures").join(file)).unwrap();
+        assert_eq!(read(&restored), read(&out), "{file}");
+    }
     // The budget and seeds replace the spec's (the paper's grid at the quick budget, in a dry run).
     let dry = bicql()
         .args(["reproduce", "--budget", "quick", "--seeds", "2", "--out", dir.join("paper").to_str().unwrap()])
