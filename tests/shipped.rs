@@ -54,30 +54,187 @@ fn the_committed_main_result_reproduces() {
     println!("main result: {:.1} ± {:.1}, as committed", again.mean_return, again.std_return);
 }
 
-/// Every result kept under docs/results/ (by scripts/keep-result.sh) re-evaluates to its
-/// result.json bit for bit, whatever its score: the numbers in docs/results.md are the files'.
+/// A kept `bicql run`: a cell kept by scripts/keep-result.sh (`docs/results/<name>/`, its stages' files side by
+/// side: `policy/`, `sac_config.json`, `dac_policy/`, `bc_policy/`, `reward/`), or a finished job of a sweep kept
+/// by scripts/keep-sweep.sh (`docs/results/<sweep>/jobs/<id>/`, in the run folder's own layout).
+struct KeptRun {
+    dir: PathBuf,
+    result: serde_json::Value,
+    /// SAC's final policy on the learned reward.
+    policy: PathBuf,
+    reward: PathBuf,
+    bc_policy: PathBuf,
+    /// The final policies kept of the stages whose final return `result.json` holds: the key, the policy, the
+    /// stage's `config.json` (its evaluation episodes), and whether the layout always keeps that policy.
+    finals: Vec<(&'static str, PathBuf, PathBuf, bool)>,
+}
+
+/// The folders of a kept sweep (`docs/results/<sweep>/` with a `spec.toml` and `jobs/`).
+fn kept_sweeps() -> Vec<PathBuf> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results");
+    sorted_entries(&root).into_iter().filter(|d| d.join("spec.toml").is_file() && d.join("jobs").is_dir()).collect()
+}
+
+/// Every kept run with its `result.json` and SAC policy, the kept cells and the kept sweeps' jobs.
+fn kept_runs() -> Vec<KeptRun> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results");
+    let read = |dir: &std::path::Path| {
+        let text = std::fs::read_to_string(dir.join("result.json")).ok()?;
+        Some(serde_json::from_str::<serde_json::Value>(&text).unwrap_or_else(|e| panic!("{}: {e}", dir.display())))
+    };
+    let mut runs = Vec::new();
+    for dir in sorted_entries(&root) {
+        let Some(result) = read(&dir) else { continue };
+        if dir.join("policy").is_dir() {
+            runs.push(KeptRun {
+                policy: dir.join("policy"),
+                reward: dir.join("reward"),
+                bc_policy: dir.join("bc_policy"),
+                finals: vec![
+                    ("final_return", dir.join("policy"), dir.join("sac_config.json"), true),
+                    // DAC's policy is kept since DAC ran in `bicql run`; older cells have its return only.
+                    ("dac_final_return", dir.join("dac_policy"), dir.join("dac_sac_config.json"), false),
+                ],
+                dir,
+                result,
+            });
+        }
+    }
+    for sweep in kept_sweeps() {
+        for dir in sorted_entries(&sweep.join("jobs")) {
+            // A dot folder is a copy keep-sweep.sh was building when it stopped.
+            if dir.file_name().unwrap().to_string_lossy().starts_with('.') {
+                continue;
+            }
+            let result = read(&dir).unwrap_or_else(|| panic!("{}: a kept job without its result.json", dir.display()));
+            let stage =
+                |key, stage: &str| (key, dir.join(stage).join("policy"), dir.join(stage).join("config.json"), true);
+            runs.push(KeptRun {
+                policy: dir.join("sac/policy"),
+                reward: dir.join("irl/reward"),
+                bc_policy: dir.join("bc/policy"),
+                finals: vec![
+                    stage("final_return", "sac"),
+                    stage("dac_final_return", "dac"),
+                    stage("bc_final_return", "bc"),
+                    stage("valuedice_final_return", "valuedice"),
+                ],
+                dir,
+                result,
+            });
+        }
+    }
+    runs
+}
+
+/// A folder's sub-folders, by name.
+fn sorted_entries(dir: &std::path::Path) -> Vec<PathBuf> {
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .collect();
+    entries.sort();
+    entries
+}
+
+/// The evaluation episodes of a stage's `config.json` (`{"config": {"eval_episodes": …}}`); 10, every learner's
+/// default, where a kept cell has no config of the stage.
+fn eval_episodes(path: &std::path::Path) -> usize {
+    let Ok(text) = std::fs::read_to_string(path) else { return 10 };
+    let config: serde_json::Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    config["config"]["eval_episodes"].as_u64().unwrap_or_else(|| panic!("{}: no eval_episodes", path.display()))
+        as usize
+}
+
+/// Every result kept under docs/results/ (by scripts/keep-result.sh, and the jobs of a sweep kept by
+/// scripts/keep-sweep.sh) re-evaluates to its result.json bit for bit, whatever its score: SAC's final policy on
+/// the learned reward, DAC's where it is kept, and in a kept sweep's jobs BC's and ValueDICE's too. The numbers
+/// in docs/results.md are the files'.
 #[test]
 fn every_kept_result_reproduces() {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results");
     let mut checked = 0;
-    for entry in std::fs::read_dir(&root).unwrap() {
-        let dir = entry.unwrap().path();
-        let (Ok(text), true) = (std::fs::read_to_string(dir.join("result.json")), dir.join("policy").is_dir()) else {
-            continue;
-        };
-        let result: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for run in kept_runs() {
+        let (dir, result) = (&run.dir, &run.result);
         let task: Task = result["task"].as_str().unwrap().parse().unwrap();
-        let policy = Policy::load(&dir.join("policy")).unwrap();
-        let again = evaluate_summary(&policy, task, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();
-        assert_eq!(again.mean_return, result["final_return"].as_f64().unwrap(), "{}", dir.display());
-        // The DAC baseline's final policy, when the run had one.
-        if let (Ok(dac), Some(kept)) = (Policy::load(&dir.join("dac_policy")), result["dac_final_return"].as_f64()) {
-            let again = evaluate_summary(&dac, task, 10, bicql_core::eval::EVAL_SEED_BASE).unwrap();
-            assert_eq!(again.mean_return, kept, "{}: DAC", dir.display());
+        for (key, policy, config, always_kept) in &run.finals {
+            let Some(kept) = result[*key].as_f64() else { continue };
+            if !always_kept && !policy.is_dir() {
+                continue;
+            }
+            let policy = Policy::load(policy).unwrap_or_else(|e| panic!("{}: {key}: {e}", dir.display()));
+            let again =
+                evaluate_summary(&policy, task, eval_episodes(config), bicql_core::eval::EVAL_SEED_BASE).unwrap();
+            assert_eq!(again.mean_return, kept, "{}: {key}", dir.display());
         }
         checked += 1;
     }
     assert!(checked >= 2, "expected the kept results of two seeds at least, found {checked}");
+}
+
+/// A kept sweep (scripts/keep-sweep.sh) is a sweep folder: copied to a new place and prepared with its own spec,
+/// as `bicql sweep` does when it starts, every kept job is already done (its `job.json` is the spec's job, none
+/// is run again) and the figures' collection finds BiCQL-ML and every baseline of each kept job.
+#[test]
+fn every_kept_sweep_is_a_sweep_its_jobs_done() {
+    use bicql_core::sweep::{self, JobState, SweepDir};
+    let sweeps = kept_sweeps();
+    assert!(!sweeps.is_empty(), "no kept sweep (scripts/keep-sweep.sh) under docs/results");
+    for kept in sweeps {
+        let copy = std::env::temp_dir().join(format!(
+            "bicql-kept-sweep-{}-{}",
+            kept.file_name().unwrap().to_string_lossy(),
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&copy);
+        copy_tree(&kept, &copy);
+        let dir = SweepDir::new(&copy);
+        let text = std::fs::read_to_string(dir.spec()).unwrap();
+        let spec = sweep::SweepSpec::parse(&text, "spec.toml").unwrap();
+        let prepared = sweep::prepare(&dir, &spec, &text).unwrap();
+        assert!(prepared.extended.is_empty(), "{}: jobs run again: {:?}", kept.display(), prepared.extended);
+        let ids: Vec<String> = sorted_entries(&kept.join("jobs"))
+            .iter()
+            .map(|d| d.file_name().unwrap().to_string_lossy().into_owned())
+            .filter(|id| !id.starts_with('.'))
+            .collect();
+        assert!(!ids.is_empty(), "{}: no kept job", kept.display());
+        let runs = bicql_core::reproduce::collect(&dir).unwrap();
+        for id in &ids {
+            let state = sweep::job_state(&dir, id, &Default::default());
+            assert!(matches!(state, JobState::Done(_)), "{}: {id} is {}", kept.display(), state.word());
+            let (job, plan) = sweep::load_job(&dir, id).unwrap();
+            let methods: Vec<&str> = runs
+                .iter()
+                .filter(|r| r.task == job.task.name() && r.trajectories == job.trajectories && r.seed == job.seed)
+                .map(|r| r.method.as_str())
+                .collect();
+            let wanted = [
+                (true, "BiCQL-ML (gated)"),
+                (plan.bc.is_some(), "BC"),
+                (plan.valuedice.is_some(), "ValueDICE"),
+                (plan.dac.is_some(), "DAC"),
+            ];
+            for (_, method) in wanted.iter().filter(|w| w.0) {
+                assert!(methods.contains(method), "{}: {id}: the figures lack {method} ({methods:?})", kept.display());
+            }
+        }
+        std::fs::remove_dir_all(&copy).unwrap();
+    }
+}
+
+/// Copies a folder tree.
+fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_tree(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
 }
 
 /// The reward audit of every kept run that has one reproduces: the same bank as `bicql run` used (the
@@ -90,20 +247,18 @@ fn every_kept_reward_audit_reproduces() {
     use bicql_core::reward::{RewardModel, RewardScaling};
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut checked = 0;
-    for entry in std::fs::read_dir(root.join("docs/results")).unwrap() {
-        let dir = entry.unwrap().path();
+    for run in kept_runs() {
+        let (dir, result) = (&run.dir, &run.result);
         let Ok(kept) = std::fs::read_to_string(dir.join("audit.json")) else { continue };
         let kept: serde_json::Value = serde_json::from_str(&kept).unwrap();
-        let result: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("result.json")).unwrap()).unwrap();
         let task: Task = result["task"].as_str().unwrap().parse().unwrap();
         let scaling: RewardScaling = result["reward_scaling"].as_str().unwrap().parse().unwrap();
-        let reward = RewardModel::load_for(&dir.join("reward"), task).unwrap().scaled(scaling);
+        let reward = RewardModel::load_for(&run.reward, task).unwrap().scaled(scaling);
         let mut extra = kept_policies(&root.join("assets/audit").join(task.name())).unwrap();
-        if dir.join("bc_policy").is_dir() {
-            extra.push(("bc".into(), dir.join("bc_policy")));
+        if run.bc_policy.is_dir() {
+            extra.push(("bc".into(), run.bc_policy.clone()));
         }
-        extra.push((OWN_SAC_SET.into(), dir.join("policy")));
+        extra.push((OWN_SAC_SET.into(), run.policy.clone()));
         // A run made with an earlier shipped expert names that expert's folder in its bank.json (the
         // bank's expert, noisy-expert and medium sets are that expert's), else the current one.
         let policies = match std::fs::read_to_string(dir.join("bank.json")) {
