@@ -270,7 +270,7 @@ fn every_kept_reward_audit_reproduces() {
         };
         let bank = standard_bank(task, &policies, &extra).unwrap();
         let again = audit(task, &reward, &bank, &AuditOptions::default()).unwrap();
-        assert_audit_reproduces(&dir, &kept, &again);
+        assert_audit_reproduces(dir, &kept, &again);
         assert_eq!(result["audit_expert_paid_most"].as_bool(), Some(again.expert_paid_most), "{}", dir.display());
         checked += 1;
     }
