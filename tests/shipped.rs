@@ -209,8 +209,9 @@ fn every_kept_sweep_is_a_sweep_its_jobs_done() {
                 .filter(|r| r.task == job.task.name() && r.trajectories == job.trajectories && r.seed == job.seed)
                 .map(|r| r.method.as_str())
                 .collect();
+            let bicql = format!("BiCQL-ML ({})", job.preset.name());
             let wanted = [
-                (true, "BiCQL-ML (gated)"),
+                (true, bicql.as_str()),
                 (plan.bc.is_some(), "BC"),
                 (plan.valuedice.is_some(), "ValueDICE"),
                 (plan.dac.is_some(), "DAC"),
