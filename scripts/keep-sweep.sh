@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Keeps the finished jobs of a `bicql sweep` folder in docs/results/<name>/, in the sweep's own layout: its
 # spec.toml and, for each job with a result.json, jobs/<id>/ with the small files (job.json, result.json,
-# timings.json, report.md, return.svg, audit.json; each stage's config.json, dac.json, summary.json, evals.csv and
-# iterations.csv; the final policy/ and the learned reward/) — not the demonstrations, checkpoints, snapshots,
-# per-episode logs or TensorBoard events. Unfinished jobs are skipped and named.
+# timings.json, report.md, return.svg, audit.json; each stage's config.json, dac.json, evals.csv and iterations.csv;
+# the final policy/ and the learned reward/) — not the demonstrations, checkpoints, snapshots, per-episode logs,
+# TensorBoard events or the stages' summary.json (they name this machine's paths; a job is done by its result.json). Unfinished jobs are skipped and named.
 #
 # The kept folder is itself a sweep folder, so
 #   - `bicql reproduce --spec docs/results/<name>/spec.toml --out <copy> --local` on a copy of it draws the figures
@@ -43,7 +43,7 @@ for job in "$sweep"/jobs/*/; do
     done
     # Each stage's records (stages nest: iqlearn/sac), its final policy and its learned reward.
     find . -mindepth 2 -maxdepth 3 -type f \
-      \( -name config.json -o -name dac.json -o -name summary.json -o -name evals.csv -o -name iterations.csv \) \
+      \( -name config.json -o -name dac.json -o -name evals.csv -o -name iterations.csv \) \
       -not -path '*/checkpoints/*' -print0 |
       while IFS= read -r -d '' f; do
         mkdir -p "$tmp/$(dirname "$f")"
