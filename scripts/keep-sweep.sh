@@ -3,7 +3,8 @@
 # spec.toml and, for each job with a result.json, jobs/<id>/ with the small files (job.json, result.json,
 # timings.json, report.md, return.svg, audit.json; each stage's config.json, dac.json, evals.csv and iterations.csv;
 # the final policy/ and the learned reward/) — not the demonstrations, checkpoints, snapshots, per-episode logs,
-# TensorBoard events or the stages' summary.json (they name this machine's paths; a job is done by its result.json). Unfinished jobs are skipped and named.
+# TensorBoard events or the stages' summary.json (they name this machine's paths; a job is done by its
+# result.json). Unfinished jobs are skipped and named.
 #
 # The kept folder is itself a sweep folder, so
 #   - `bicql reproduce --spec docs/results/<name>/spec.toml --out <copy> --local` on a copy of it draws the figures
